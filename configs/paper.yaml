@@ -1,0 +1,66 @@
+# The paper's two-inertia rig (Lee, Kim, Kuc 2022): Table 1 (plant) and Table 2 (observer design),
+# run against the emulated rig. Every physical value carries its unit; the loader converts to SI.
+plant:
+  J_m: 0.001027 kg*m^2        # Table 1
+  J_l: 0.001027 kg*m^2        # NOT in the paper: assumed equal to J_m (two equal motors). The observer never uses it.
+  D: 600 N*m*s/rad
+  k1: 1.5e6 N*m/rad
+  k2: 9.85e11 N*m/rad^3
+  theta_B: 2 arcmin
+  f_v: 0.006 N*m*s/rad
+  f_c: 1.5 N*m
+  mu_k: 0.5
+  alpha: 5 s/rad
+  beta: 0.5 s/rad
+  mgl: 0 N*m                  # no gravity on the two-inertia rig
+
+encoder:
+  resolution: 8388608 counts/rev   # 2^23, a 23-bit servo encoder (the paper does not say)
+  noise: 0 counts
+
+observer:
+  epsilon: 1.0e-6                  # Table 2
+  gain: [324.77 1/s, 302.86 1/s^2, 160.21 1/s, 667.88 1/s^2]   # Table 2, used by proposed and conventional
+  run: [proposed, conventional, rigid, luenberger]
+  acceleration: second_difference
+  lowpass_cutoff: 200 Hz
+
+loop:
+  rate: 1000 Hz
+  duration: 10 s
+  wait: sleep_spin
+  spin_margin: 200 us
+  tpdo_deadline: 500 us
+
+controller:                        # the paper's "pre-installed PID" on motor position
+  kp: 20 N*m/rad
+  ki: 50 N*m/(rad*s)
+  kd: 0.5 N*m*s/rad
+  torque_limit: 10 N*m
+  trajectory: {kind: sine, amplitude: 1 rad, frequency: 0.5 Hz}
+  load_torque: {kind: none}
+
+safety:
+  following_error: 0.5 rad
+  tpdo_holdover: 3 cycles
+
+bus:                               # the emulator: a private multicast group, never off this machine (hop_limit=0)
+  interface: udp_multicast
+  channel: 239.74.163.2
+  port: 0                          # 0: a port of its own for every run
+  bitrate: 1 Mbit/s
+
+drives:
+  motor: {node_id: 1, rated_torque: 2 N*m, torque_limit: 10 N*m, direction: 1, offset: 0 rad}
+  load:  {node_id: 2, rated_torque: 2 N*m, torque_limit: 10 N*m, direction: 1, offset: 0 rad}
+  heartbeat: 100 ms
+  heartbeat_timeout: 350 ms
+  boot_timeout: 3 s
+  sdo_timeout: 200 ms
+  state_timeout: 500 ms
+  watchdog_cycles: 5 cycles
+
+emulator:
+  mode: lockstep
+  faults: []
+  seed: 1

@@ -1,0 +1,46 @@
+"""python-can bus creation from configuration — the one place a ``can.BusABC`` is opened.
+
+``udp_multicast`` is always opened with ``hop_limit=0``: otherwise its frames leave the machine.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+
+from hil.config import BusConfig
+from observer.errors import BusError
+
+
+def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = ()) -> can.BusABC:
+    """Open the configured bus.
+
+    Parameters
+    ----------
+    cfg : BusConfig
+        Interface, channel, bitrate.
+    port : int, optional
+        UDP port for ``udp_multicast`` (overrides ``cfg.port``; one per run so parallel runs cannot hear each other).
+    can_ids : sequence of int
+        Exact 11-bit identifiers to receive; set as kernel filters where the interface supports them.
+
+    Raises
+    ------
+    BusError
+        The interface or channel cannot be opened (e.g. no SocketCAN in this kernel), naming both.
+    """
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in can_ids] or None
+    kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
+    if cfg.interface == "udp_multicast":
+        kwargs["port"] = port if port is not None else cfg.port
+        kwargs["hop_limit"] = 0
+        if not kwargs["port"]:
+            raise BusError(f"udp_multicast on {cfg.channel}: no port given (each run needs a port of its own)")
+    elif cfg.interface == "socketcan":
+        kwargs["bitrate"] = int(cfg.bitrate)
+    try:
+        bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
+    except (can.CanError, OSError, ImportError, ValueError) as exc:
+        raise BusError(f"cannot open CAN interface {cfg.interface!r} channel {cfg.channel!r}: {exc}") from exc
+    return bus

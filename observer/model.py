@@ -1,0 +1,145 @@
+"""The paper's model: friction (2), stiffness (3), and the Lipschitz form (6).
+
+One implementation, shared by the observers and by the plant emulator.
+
+Notes
+-----
+Viscous friction is counted **once**. The paper's A has ``-(D + f_v)/J_m`` in row 4 *and* ψ contains ``f_v x4``;
+here ψ holds the whole friction F_m of (2) (viscous term included) and row 4 of A has ``-D/J_m`` only.
+Ω is 4-dimensional (the paper prints a 3-vector); only its 4th row is non-zero.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from observer.params import PlantParams
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def friction(p: PlantParams, omega: float) -> float:
+    r"""Motor friction F_m of (2) [N m].
+
+    .. math:: F_m(\omega) = f_v\,\omega + f_c\,\big(\mu_k + (1-\mu_k)\,\mathrm{sech}(\beta\omega)\big)\tanh(\alpha\omega)
+    """
+    return p.f_v * omega + p.f_c * (p.mu_k + (1.0 - p.mu_k) / math.cosh(p.beta * omega)) * math.tanh(p.alpha * omega)
+
+
+def friction_slope(p: PlantParams, omega: float) -> float:
+    r"""dF_m/dω [N m s/rad].
+
+    .. math::
+        \psi'(\omega) = f_v + f_c\mu_k\alpha\,\mathrm{sech}^2(\alpha\omega)
+        + f_c(1-\mu_k)\,\mathrm{sech}(\beta\omega)\big(\alpha\,\mathrm{sech}^2(\alpha\omega)
+        - \beta\tanh(\beta\omega)\tanh(\alpha\omega)\big)
+    """
+    sa = 1.0 / math.cosh(p.alpha * omega)
+    sb = 1.0 / math.cosh(p.beta * omega)
+    ta = math.tanh(p.alpha * omega)
+    tb = math.tanh(p.beta * omega)
+    return p.f_v + p.f_c * p.mu_k * p.alpha * sa * sa + p.f_c * (1.0 - p.mu_k) * sb * (p.alpha * sa * sa - p.beta * tb * ta)
+
+
+def psi(p: PlantParams, omega: float) -> float:
+    """ψ(x4) of (6): the whole motor friction, ψ = F_m (viscous term included, counted once)."""
+    return friction(p, omega)
+
+
+def phi(p: PlantParams, delta: float) -> float:
+    r"""Nonlinear part φ(δ) of the stiffness, δ = θm − θl [N m].
+
+    .. math::
+        \phi(\delta) = \begin{cases}
+            k_2\delta^3 & |\delta| \le \theta_B \\
+            3k_2\theta_B^2\,\delta - 2k_2\theta_B^3\,\mathrm{sign}(\delta) & |\delta| > \theta_B
+        \end{cases}
+    """
+    tb = p.theta_B
+    if delta > tb:
+        return 3.0 * p.k2 * tb * tb * delta - 2.0 * p.k2 * tb**3
+    if delta < -tb:
+        return 3.0 * p.k2 * tb * tb * delta + 2.0 * p.k2 * tb**3
+    return p.k2 * delta**3
+
+
+def phi_slope(p: PlantParams, delta: float) -> float:
+    """dφ/dδ = 3 k2 min(δ², θB²) [N m/rad]."""
+    d = min(abs(delta), p.theta_B)
+    return 3.0 * p.k2 * d * d
+
+
+def stiffness(p: PlantParams, delta: float) -> float:
+    r"""Shaft torque K of (3) as a function of δ = θm − θl: K = k1 δ + φ(δ) [N m]."""
+    return p.k1 * delta + phi(p, delta)
+
+
+def stiffness_slope(p: PlantParams, delta: float) -> float:
+    """dK/dδ = k1 + φ'(δ) [N m/rad]."""
+    return p.k1 + phi_slope(p, delta)
+
+
+def gravity(p: PlantParams, theta_l: float) -> float:
+    """G(θl) = m g l sin θl [N m]."""
+    return p.mgl * math.sin(theta_l)
+
+
+def omega_nl(p: PlantParams, x: FloatArray, with_friction: bool = True) -> FloatArray:
+    r"""Ω(x) of (6), 4-dimensional, only row 4 non-zero.
+
+    .. math:: \Omega_4(x) = -\big(\phi(x_3 - x_1) + \psi(x_4)\big)/J_m
+
+    ``with_friction=False`` gives the conventional observer's Ω (ψ ≡ 0).
+    """
+    f = psi(p, float(x[3])) if with_friction else 0.0
+    out = np.zeros(4)
+    out[3] = -(phi(p, float(x[2] - x[0])) + f) / p.J_m
+    return out
+
+
+def system_matrices(p: PlantParams) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    r"""A, B, C, Y_d of (6)/(14), viscous friction counted once (in ψ, not in A).
+
+    .. math::
+        A = \begin{bmatrix} 0&1&0&0\\ 0&0&0&0\\ 0&0&0&1\\ k_1/J_m & D/J_m & -k_1/J_m & -D/J_m \end{bmatrix},\quad
+        B = \begin{bmatrix}0\\0\\0\\1/J_m\end{bmatrix},\quad
+        C = \begin{bmatrix}0&0&1&0\end{bmatrix},\quad
+        Y_d = \begin{bmatrix}0\\1\\0\\0\end{bmatrix}
+
+    Row 2 of A is zero: the measured link acceleration y2 enters through Y = [0, y2, 0, 0]ᵀ and replaces the
+    whole link-side model (J_l, G, C of (1) are not needed).
+
+    Returns
+    -------
+    A : (4, 4), B : (4, 1), C : (1, 4), Y_d : (4, 1)
+    """
+    a = np.zeros((4, 4))
+    a[0, 1] = 1.0
+    a[2, 3] = 1.0
+    a[3] = [p.k1 / p.J_m, p.D / p.J_m, -p.k1 / p.J_m, -p.D / p.J_m]
+    b = np.array([[0.0], [0.0], [0.0], [1.0 / p.J_m]])
+    c = np.array([[0.0, 0.0, 1.0, 0.0]])
+    yd = np.array([[0.0], [1.0], [0.0], [0.0]])
+    return a, b, c, yd
+
+
+def plant_rhs(p: PlantParams, x: FloatArray, tau_m: float, tau_l: float) -> FloatArray:
+    r"""Right-hand side of the full plant (4) with the load motor's torque on the link side.
+
+    .. math::
+        \dot\omega_l = \big(D(\omega_m-\omega_l) + K(\delta) - G(\theta_l) + \tau_l\big)/J_l,\qquad
+        \dot\omega_m = \big(D(\omega_l-\omega_m) - K(\delta) - F_m(\omega_m) + \tau_m\big)/J_m
+    """
+    th_l, w_l, th_m, w_m = (float(v) for v in x)
+    shaft = p.D * (w_m - w_l) + stiffness(p, th_m - th_l)
+    return np.array(
+        [
+            w_l,
+            (shaft - gravity(p, th_l) + tau_l) / p.J_l,
+            w_m,
+            (-shaft - friction(p, w_m) + tau_m) / p.J_m,
+        ]
+    )
