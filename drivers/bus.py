@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import can
 
-from hil.config import BusConfig
+from drivers.settings import BusConfig
 from observer.errors import BusError
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from drivers.settings import BusConfig, DriveConfig, DrivesConfig
 from drivers.units import parse_quantity
 from observer.errors import ConfigError
 from observer.params import PlantParams
@@ -114,35 +115,6 @@ class ControllerConfig:
 class SafetyConfig:
     following_error: float  # rad
     tpdo_holdover: int  # cycles
-
-
-@dataclass(frozen=True, slots=True)
-class BusConfig:
-    interface: str
-    channel: str
-    bitrate: float  # bit/s
-    port: int  # udp_multicast only; 0 = choose one per run
-
-
-@dataclass(frozen=True, slots=True)
-class DriveConfig:
-    node_id: int
-    rated_torque: float  # N m (object 0x6076)
-    torque_limit: float  # N m (object 0x6072 is set from it)
-    direction: int  # +1 or −1
-    offset: float  # rad
-
-
-@dataclass(frozen=True, slots=True)
-class DrivesConfig:
-    motor: DriveConfig
-    load: DriveConfig
-    heartbeat: float  # s, producer time written to 0x1017
-    heartbeat_timeout: float  # s, consumer: silent longer than this → fault
-    boot_timeout: float  # s
-    sdo_timeout: float  # s
-    state_timeout: float  # s per CiA 402 transition
-    watchdog_cycles: int  # emulator RPDO watchdog
 
 
 @dataclass(frozen=True, slots=True)
