@@ -107,7 +107,7 @@ class AxisScale:
     def torque_to_permille(self, tau: float) -> int:
         limit = min(self.torque_limit, 32.767 * self.rated_torque)
         t = max(-limit, min(limit, tau))
-        return int(round(1000.0 * self.sign * t / self.rated_torque))
+        return round(1000.0 * self.sign * t / self.rated_torque)
 
     def permille_to_torque(self, permille: int) -> float:
         return self.sign * permille * self.rated_torque / 1000.0

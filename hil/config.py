@@ -14,7 +14,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
@@ -149,8 +149,9 @@ class _Section:
         self.data: Mapping[Any, Any] = data
         self.used: set[str] = set()
 
-    def fail(self, key: str, why: str) -> None:
-        raise ConfigError(f"{self.src}: {key}: {why}")
+    def fail(self, key: str, why: str) -> NoReturn:
+        # One line always: a key or value from the file may itself contain newlines.
+        raise ConfigError(f"{self.src}: {key}: {why}".replace("\n", "\\n"))
 
     def key(self, name: str) -> str:
         return f"{self.path}.{name}" if self.path else name
@@ -240,7 +241,8 @@ class _Section:
             if k not in self.used:
                 hint = difflib.get_close_matches(str(k), sorted(self.used), n=1)
                 extra = f" (did you mean {hint[0]!r}?)" if hint else ""
-                self.fail(self.key(str(k)), f"unknown key{extra}")
+                name = k if isinstance(k, str) and k.isidentifier() else repr(k)
+                self.fail(self.key(name), f"unknown key{extra}")
 
 
 def _plant(s: _Section) -> PlantParams:

@@ -113,7 +113,7 @@ def pid_sine_run(p: PlantParams, rate: float = 1000.0, duration: float = 6.0, am
     The PID reads the motor encoder (quantised to ``resolution`` counts/rev, or exact with ``None``).
     """
     dt = 1.0 / rate
-    n = int(round(duration * rate))
+    n = round(duration * rate)
     x = np.zeros((n + 1, 4))
     tau = np.zeros(n)
     pid = Pid()

@@ -1,0 +1,145 @@
+"""Configuration loader: the shipped configs load in SI; every bad input is one ConfigError naming file and key."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil.config import AccelFilter, TrajectoryKind, WaitStrategy, load_config, parse_config
+from observer.errors import ConfigError
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def paper_doc() -> dict:
+    return yaml.safe_load((CONFIGS / "paper.yaml").read_text())
+
+
+def test_paper_config_in_si() -> None:
+    c = load_config(CONFIGS / "paper.yaml")
+    assert c.plant.D == 600.0 and c.plant.k1 == 1.5e6 and c.plant.k2 == 9.85e11
+    assert c.plant.theta_B == pytest.approx(2 / 60 * math.pi / 180, rel=1e-15)  # 2 arcmin
+    assert c.plant.theta_B == pytest.approx(5.8178e-4, rel=1e-4)
+    assert c.plant.J_l == c.plant.J_m == 0.001027
+    assert c.observer.gain == (324.77, 302.86, 160.21, 667.88)
+    assert c.observer.epsilon == 1e-6
+    assert c.observer.acceleration is AccelFilter.SECOND_DIFFERENCE
+    assert c.encoder.resolution == 1 << 23
+    assert c.loop.rate == 1000.0 and c.loop.tpdo_deadline == pytest.approx(5e-4)
+    assert c.loop.wait is WaitStrategy.SLEEP_SPIN
+    assert c.controller.trajectory.kind is TrajectoryKind.SINE
+    assert c.controller.trajectory.amplitudes == (1.0,) and c.controller.trajectory.frequencies == (0.5,)
+    assert c.controller.ki == 50.0 and c.controller.kd == 0.5
+    assert c.drives.heartbeat == pytest.approx(0.1) and c.drives.watchdog_cycles == 5
+    assert c.bus.interface == "udp_multicast" and c.bus.bitrate == 1e6
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "soft_shaft.yaml", "rig.yaml"])
+def test_shipped_configs_load(name: str) -> None:
+    c = load_config(CONFIGS / name)
+    assert c.source.endswith(name)
+
+
+def set_key(doc: dict, dotted: str, value: object) -> dict:
+    parts = dotted.split(".")
+    node = doc
+    for p in parts[:-1]:
+        node = node[p]
+    if value is DELETE:
+        del node[parts[-1]]
+    else:
+        node[parts[-1]] = value
+    return doc
+
+
+DELETE = object()
+
+BAD = [
+    ("plant.J_m", "-0.001 kg*m^2", "plant.J_m", "must be > 0"),
+    ("plant.J_l", "0 kg*m^2", "plant.J_l", "must be > 0"),
+    ("plant.k1", "-5 N*m/rad", "plant.k1", "must be > 0"),
+    ("plant.mu_k", 1.0, "plant.mu_k", "(0, 1)"),
+    ("plant.mu_k", 0.0, "plant.mu_k", "(0, 1)"),
+    ("plant.theta_B", "2 furlongs", "plant.theta_B", "unknown unit 'furlongs'"),
+    ("plant.theta_B", "2 N*m", "plant.theta_B", "expected a angle"),
+    ("plant.theta_B", 2, "plant.theta_B", "with a unit"),
+    ("plant.D", DELETE, "plant.D", "missing key"),
+    ("plant.Jm", "1 kg*m^2", "plant.Jm", "did you mean 'J_m'"),
+    ("encoder.resolution", 0, "encoder.resolution", "must be in"),
+    ("observer.gain", [1, 2, 3], "observer.gain", "expected 4 entries"),
+    ("observer.gain", ["1 1/s", "x 1/s^2", "1 1/s", "1 1/s^2"], "observer.gain[1]", "not a number"),
+    ("observer.run", ["proposed", "magic"], "observer.run", "unknown observer 'magic'"),
+    ("loop.wait", "nap", "loop.wait", "unknown value 'nap'"),
+    ("loop.tpdo_deadline", "2 ms", "loop.tpdo_deadline", "inside the loop period"),
+    ("drives.motor.node_id", 128, "drives.motor.node_id", "[1, 127]"),
+    ("drives.load.node_id", 1, "drives.load.node_id", "duplicates"),
+    ("bus.interface", "pcan", "bus.interface", "unsupported interface"),
+    ("controller.trajectory.kind", "spiral", "controller.trajectory.kind", "unknown value"),
+]
+
+
+@pytest.mark.parametrize(("key", "value", "named", "why"), BAD)
+def test_bad_values_are_one_line_errors(key: str, value: object, named: str, why: str) -> None:
+    doc = paper_doc()
+    if key == "plant.Jm":
+        doc["plant"]["Jm"] = value
+    else:
+        set_key(doc, key, value)
+    with pytest.raises(ConfigError) as info:
+        parse_config(doc, "x.yaml")
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"x.yaml: {named}: "), msg
+    assert why in msg, msg
+
+
+def test_not_yaml_and_not_mapping(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant: [1, 2\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: not valid YAML at line"):
+        load_config(bad)
+    bad.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: <top>: expected a mapping"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match=r"missing\.yaml: cannot read"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_frozen() -> None:
+    c = load_config(CONFIGS / "paper.yaml")
+    with pytest.raises(AttributeError):
+        c.plant.D = 1.0  # type: ignore[misc]
+
+
+yaml_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=12),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(doc=yaml_values)
+def test_random_documents_never_escape_config_error(doc: object) -> None:
+    with contextlib.suppress(ConfigError):
+        parse_config(doc, "r.yaml")
+
+
+@settings(max_examples=200, deadline=None)
+@given(section=st.sampled_from(["plant", "loop", "drives", "observer", "encoder"]), key=st.text(min_size=1, max_size=6),
+       value=yaml_values)
+def test_random_mutations_of_paper_config(section: str, key: str, value: object) -> None:
+    doc = paper_doc()
+    doc[section][key] = value
+    try:
+        c = parse_config(doc, "m.yaml")
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert c.plant.J_m > 0
