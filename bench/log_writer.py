@@ -1,0 +1,139 @@
+"""Run-log cost as the loop sees it: producer-side call cost, loop wake lateness with logging off vs on, and
+the writer thread's chunk-close time for several chunk sizes. Prints figures (ratios for on/off in one run).
+
+    /work/venv/bin/python bench/logging.py [--duration 10] [--frames 5]
+
+A 1 kHz loop sleeps to absolute deadlines (time.sleep, like WaitStrategy.SLEEP) and per cycle makes one
+``cycle()`` and ``--frames`` ``frame()`` calls with realistic values (4 observers). Note: this file is named
+like the standard library's ``logging``; the script removes its own directory from ``sys.path`` first.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)  # so that `import logging` (python-can does) finds the standard library, not this file
+
+import argparse
+import os
+import random
+import statistics
+import tempfile
+import time
+
+import can
+
+from hil.mcaplog import RunLog
+
+OBSERVERS = ("proposed", "conventional", "rigid", "luenberger")
+
+
+def _pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(q * len(s)))]
+
+
+def _run(duration: float, n_frames: int, log: RunLog | None, rate: float = 1000.0) -> dict[str, list[float]]:
+    rng = random.Random(1)
+    period = round(1e9 / rate)
+    n = round(duration * rate)
+    late: list[float] = []
+    c_cost: list[float] = []
+    f_cost: list[float] = []
+    frames = [can.Message(arbitration_id=0x181 + i, data=bytes(rng.randrange(256) for _ in range(8)),
+                          is_extended_id=False, timestamp=time.time()) for i in range(n_frames)]
+    clock, pc = time.monotonic_ns, time.perf_counter_ns
+    t0 = clock() + period
+    for k in range(n):
+        deadline = t0 + k * period
+        rest = deadline - clock()
+        if rest > 0:
+            time.sleep(rest * 1e-9)
+        woke = clock()
+        late.append((woke - deadline) * 1e-3)
+        head = (k, k * 1e-3, rng.randrange(1 << 23), rng.randrange(1 << 23), rng.random(), rng.random(),
+                rng.gauss(0, 100), rng.random(), rng.gauss(0, 3), rng.gauss(0, 3))
+        ests = [(rng.random(), rng.random(), rng.random(), rng.random()) for _ in OBSERVERS]
+        if log is not None:
+            a = pc()
+            log.cycle(woke, head, ests, woke - deadline, 150_000)
+            b = pc()
+            for m in frames:
+                log.frame(woke, m, True)
+            c = pc()
+            c_cost.append((b - a) * 1e-3)
+            f_cost.append((c - b) * 1e-3 / max(1, n_frames))
+    return {"late": late, "cycle": c_cost, "frame": f_cost}
+
+
+def _row(name: str, xs: list[float]) -> str:
+    return (f"  {name:<28} p50 {statistics.median(xs):8.2f}  p99 {_pct(xs, 0.99):8.2f}  "
+            f"p99.9 {_pct(xs, 0.999):8.2f}  max {max(xs):8.2f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
+    ap.add_argument("--frames", type=int, default=5, help="frame() calls per cycle (SYNC + 2 TPDO + 2 RPDO)")
+    ap.add_argument("--chunk-kib", type=int, nargs="+", default=[64, 128, 256, 1024])
+    args = ap.parse_args()
+    print(f"bench/logging.py: 1 kHz, {args.duration:g} s per run, 1 cycle + {args.frames} frames per cycle, "
+          f"{len(OBSERVERS)} observers, Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
+          f"switch interval {sys.getswitchinterval() * 1e3:g} ms")
+    off = _run(args.duration, args.frames, None)
+    p99_off = _pct(off["late"], 0.99)
+    print("loop wake lateness [us], logging off:")
+    print(_row("plain sleep loop", off["late"]))
+    with tempfile.TemporaryDirectory() as tmp:
+        for kib in args.chunk_kib:
+            path = Path(tmp) / f"bench_{kib}.mcap"
+            with RunLog(path, OBSERVERS, {"config": {"yaml": "bench"}}, chunk_size=kib * 1024,
+                        flush_interval=1.0) as log:
+                on = _run(args.duration, args.frames, log)
+                backlog, dropped = log.queued, log.dropped
+                t_close = time.perf_counter()
+            t_close = time.perf_counter() - t_close
+            closes = [c * 1e-6 for c in log.chunk_close_ns]
+            size = path.stat().st_size
+            print(f"chunk_size {kib} KiB: file {size / 1e6:.2f} MB = {size / args.duration / 1e3:.0f} kB/s "
+                  f"compressed, {len(closes)} chunks ({len(closes) / args.duration:.1f}/s), dropped {dropped}, "
+                  f"backlog at the end {backlog} items, close() {t_close * 1e3:.0f} ms")
+            print(_row("wake lateness [us]", on["late"]))
+            print(f"  {'p99 lateness on/off':<28} {_pct(on['late'], 0.99) / p99_off:.2f}   "
+                  f"max on/off {max(on['late']) / max(off['late']):.2f}")
+            print(_row("cycle() call [us]", on["cycle"]))
+            print(_row("frame() call [us] (each)", on["frame"]))
+            if closes:
+                print(f"  {'chunk close [ms]':<28} p50 {statistics.median(closes):8.3f}  "
+                      f"p99 {_pct(closes, 0.99):8.3f}  max {max(closes):8.3f}")
+    _writer_cost(args.frames)
+
+
+def _writer_cost(n_frames: int) -> None:
+    """Writer-thread work per item, and the uncompressed bytes of 1 s at 1 kHz, from one direct pass."""
+    rng = random.Random(2)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = RunLog(Path(tmp) / "w.mcap", OBSERVERS, {}, chunk_size=1 << 30, flush_interval=1e6)
+        log._stop.set()
+        log._thread.join()
+        m = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False, timestamp=time.time())
+        n = 2000
+        head = [(k, k * 1e-3, rng.randrange(1 << 23), rng.randrange(1 << 23), rng.random(), rng.random(),
+                 rng.gauss(0, 100), rng.random(), rng.gauss(0, 3), rng.gauss(0, 3)) for k in range(n)]
+        ests = [[(rng.random(), rng.random(), rng.random(), rng.random()) for _ in OBSERVERS] for _ in range(n)]
+        t = time.perf_counter_ns()
+        cyc_bytes = sum(log._write(0, k, (head[k], ests[k], 1000, 150_000, ())) for k in range(n))
+        t_c = (time.perf_counter_ns() - t) / n * 1e-3
+        t = time.perf_counter_ns()
+        fr_bytes = sum(log._write(1, k, (m, True)) for k in range(n))
+        t_f = (time.perf_counter_ns() - t) / n * 1e-3
+    per_s = (cyc_bytes + n_frames * fr_bytes) / n * 1000
+    print(f"writer thread: {t_c:.1f} us per cycle message ({cyc_bytes / n:.0f} B), {t_f:.1f} us per frame "
+          f"({fr_bytes / n:.0f} B); 1 s at 1 kHz = {per_s / 1e6:.2f} MB uncompressed, "
+          f"{(t_c + n_frames * t_f) / 1e3 * 100:.1f} % of one core")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,278 @@
+"""Streaming reader of run logs written by :class:`hil.mcaplog.RunLog` (never loads a whole file).
+
+Two ways through a file, both through the ``mcap`` library:
+
+- INDEXED: ``mcap.reader.SeekingReader`` — the footer and summary (channels, statistics, chunk and metadata
+  indexes) are read from the end; messages chunk by chunk via the chunk index.
+- STREAMING: ``mcap.stream_reader.StreamReader`` — records front to back. This is the only way into a file
+  cut short by a crash (no footer): it yields every message of the complete chunks, then stops at the cut and
+  sets :attr:`RunLogReader.truncated`.
+
+AUTO picks INDEXED when the file ends in a valid footer and magic, else STREAMING.
+Every problem is a one-line :class:`LogError` naming the file (and the topic where one is missing).
+"""
+
+from __future__ import annotations
+
+import enum
+import io
+import json
+import math
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from hil.schemas import META_LOG, META_SUMMARY, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
+from observer.errors import LogError
+
+_MAGIC = b"\x89MCAP0\r\n"
+# What the mcap library raises on a damaged or cut file (chunks are zstd: a damaged one raises ZstdError).
+_BAD = (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError)
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_FOOTER_OPCODE = 0x02
+
+
+class ReadMode(enum.IntEnum):
+    AUTO = 0
+    INDEXED = 1
+    STREAMING = 2
+
+
+@dataclass(frozen=True, slots=True)
+class FrameRow:
+    """One /can/frames message."""
+
+    t: float
+    t_ns: int
+    bus_timestamp: float
+    id: int
+    dlc: int
+    data: bytes
+    rx: bool
+
+
+@dataclass(frozen=True, slots=True)
+class EventRow:
+    """One /hil/events message."""
+
+    t: float
+    t_ns: int
+    kind: EventKind
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class LogStats:
+    """Message statistics: from the summary section (INDEXED) or counted by a scan (STREAMING)."""
+
+    message_counts: dict[str, int]  # topic → count
+    message_start_time: int  # ns
+    message_end_time: int  # ns
+    chunk_count: int
+    metadata_count: int
+
+
+class RunLogReader:
+    """Reader of one run log.
+
+    Parameters
+    ----------
+    path : Path
+        The MCAP file.
+    mode : ReadMode
+        INDEXED needs a complete file (else LogError); STREAMING always works; AUTO chooses.
+
+    Attributes
+    ----------
+    mode : ReadMode
+        The mode in use (never AUTO).
+    complete : bool
+        The file ends in a valid footer (it was closed).
+    truncated : bool
+        ``not complete``: the file was cut (a crash, a full disk); a streaming pass yields everything up to the
+        last complete chunk and stops there without error.
+    """
+
+    def __init__(self, path: Path, mode: ReadMode = ReadMode.AUTO) -> None:
+        self.path = Path(path)
+        try:
+            with open(self.path, "rb") as fh:
+                head = fh.read(len(_MAGIC))
+                size = fh.seek(0, io.SEEK_END)
+                tail = b""
+                if size >= 2 * len(_MAGIC) + _FOOTER_LEN:
+                    fh.seek(size - len(_MAGIC) - _FOOTER_LEN)
+                    tail = fh.read()
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from None
+        if head != _MAGIC:
+            raise LogError(f"{self.path}: not an MCAP file")
+        self.complete = (len(tail) == _FOOTER_LEN + len(_MAGIC) and tail.endswith(_MAGIC)
+                         and tail[0] == _FOOTER_OPCODE and struct.unpack_from("<Q", tail, 1)[0] == 20)
+        if mode is ReadMode.INDEXED and not self.complete:
+            raise LogError(f"{self.path}: truncated (no footer), cannot be read indexed; read it streaming")
+        self.mode = mode if mode is not ReadMode.AUTO else (
+            ReadMode.INDEXED if self.complete else ReadMode.STREAMING)
+        self.truncated = not self.complete
+        self._topics: dict[str, Channel] | None = None
+
+    # ---------------------------------------------------------------- public helpers
+
+    def topics(self) -> dict[str, Channel]:
+        """Channels by topic (INDEXED: the summary; STREAMING: those written before the first message)."""
+        if self._topics is None:
+            if self.mode is ReadMode.INDEXED:
+                with self._open() as fh:
+                    summary = self._summary(fh)
+                    self._topics = {c.topic: c for c in summary.channels.values()}
+            else:
+                self._topics = {}
+                for rec in self._records():
+                    if isinstance(rec, Channel):
+                        self._topics[rec.topic] = rec
+                    elif isinstance(rec, Message):
+                        break
+        return dict(self._topics)
+
+    def messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
+        """(log_time [ns], decoded JSON) of every message on ``topic``, in the order written."""
+        topics = self.topics()
+        if topic not in topics:
+            raise LogError(f"{self.path}: no topic {topic} in the log")
+        if self.mode is ReadMode.INDEXED:
+            with self._open() as fh:
+                reader = SeekingReader(fh)
+                try:
+                    for _schema, _channel, msg in reader.iter_messages(topics=[topic], log_time_order=False):
+                        yield msg.log_time, self._decode(topic, msg.data)
+                except _BAD as exc:
+                    raise LogError(f"{self.path}: {topic}: corrupt: {exc}") from None
+        else:
+            cid = topics[topic].id
+            for rec in self._records():
+                if isinstance(rec, Message) and rec.channel_id == cid:
+                    yield rec.log_time, self._decode(topic, rec.data)
+
+    def cycles(self) -> Iterator[dict[str, float | int]]:
+        """Every /hil/cycle record as a dict (``t_ns`` plus the fields of :meth:`fields`); null → NaN."""
+        for _t, doc in self.messages(TOPIC_CYCLE):
+            if None in doc.values():
+                doc = {k: math.nan if v is None else v for k, v in doc.items()}
+            yield doc
+
+    def frames(self) -> Iterator[FrameRow]:
+        """Every /can/frames record."""
+        for _t, d in self.messages(TOPIC_FRAMES):
+            yield FrameRow(d["t"], d["t_ns"], d["bus_timestamp"], d["id"], d["dlc"], bytes.fromhex(d["data"]),
+                           d["rx"])
+
+    def events(self) -> Iterator[EventRow]:
+        """Every /hil/events record."""
+        for _t, d in self.messages(TOPIC_EVENTS):
+            yield EventRow(d["t"], d["t_ns"], EventKind(d["code"]), d["message"])
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """All metadata records by name (STREAMING: those before the cut of a truncated file)."""
+        out: dict[str, dict[str, str]] = {}
+        if self.mode is ReadMode.INDEXED:
+            with self._open() as fh:
+                try:
+                    for rec in SeekingReader(fh).iter_metadata():
+                        out[rec.name] = dict(rec.metadata)
+                except _BAD as exc:
+                    raise LogError(f"{self.path}: corrupt metadata: {exc}") from None
+        else:
+            for rec in self._records():
+                if isinstance(rec, Metadata):
+                    out[rec.name] = dict(rec.metadata)
+        return out
+
+    def fields(self) -> tuple[str, ...]:
+        """The /hil/cycle field names in the writer's order (from the ``log`` metadata record)."""
+        log = self.metadata().get(META_LOG)
+        if log is None:
+            raise LogError(f"{self.path}: no {META_LOG!r} metadata record (not a run log?)")
+        return tuple(log["fields"].split(","))
+
+    def summary(self) -> dict[str, int] | None:
+        """The counts written at close (cycles, frames, events, dropped_*), None if the log was never closed."""
+        rec = self.metadata().get(META_SUMMARY)
+        return None if rec is None else {k: int(v) for k, v in rec.items()}
+
+    def statistics(self) -> LogStats:
+        """Message statistics. INDEXED: the file's Statistics record; STREAMING: counted in one pass."""
+        if self.mode is ReadMode.INDEXED:
+            with self._open() as fh:
+                s = self._summary(fh)
+                st = s.statistics
+                if st is None:
+                    raise LogError(f"{self.path}: the summary has no statistics record")
+                return LogStats({s.channels[c].topic: n for c, n in st.channel_message_counts.items()},
+                                st.message_start_time, st.message_end_time, st.chunk_count, st.metadata_count)
+        counts: dict[int, int] = {}
+        names: dict[int, str] = {}
+        start, end, metas = 0, 0, 0
+        chunks = [0]
+        for rec in self._records(chunks):
+            if isinstance(rec, Channel):
+                names[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                start = rec.log_time if not counts else min(start, rec.log_time)
+                end = max(end, rec.log_time)
+                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+            elif isinstance(rec, Metadata):
+                metas += 1
+        return LogStats({names[c]: n for c, n in counts.items()}, start, end, chunks[0], metas)
+
+    # ---------------------------------------------------------------- internals
+
+    def _open(self) -> IO[bytes]:
+        try:
+            return open(self.path, "rb")
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from None
+
+    def _summary(self, fh: IO[bytes]) -> Any:
+        try:
+            summary = SeekingReader(fh).get_summary()
+        except _BAD as exc:
+            raise LogError(f"{self.path}: corrupt summary: {exc}") from None
+        if summary is None:
+            raise LogError(f"{self.path}: no summary section")
+        return summary
+
+    def _records(self, chunk_counter: list[int] | None = None) -> Iterator[Any]:
+        """Records front to back, chunks broken up; stops at a cut (sets :attr:`truncated`)."""
+        with self._open() as fh:
+            try:
+                for rec in StreamReader(fh, emit_chunks=True).records:
+                    if isinstance(rec, Chunk):
+                        inner = breakup_chunk(rec, validate_crc=True)
+                        if chunk_counter is not None:
+                            chunk_counter[0] += 1
+                        yield from inner
+                    else:
+                        yield rec
+                        if isinstance(rec, Footer):
+                            return
+            except _BAD as exc:
+                if self.complete:  # a file with a valid footer never ends early: corruption, not a crash
+                    raise LogError(f"{self.path}: corrupt: {exc}") from None
+                # Cut by a crash: everything before the cut has been yielded; stop quietly.
+
+    def _decode(self, topic: str, data: bytes) -> dict[str, Any]:
+        try:
+            doc = json.loads(data)
+        except ValueError:
+            raise LogError(f"{self.path}: {topic}: a message is not JSON") from None
+        if not isinstance(doc, dict):
+            raise LogError(f"{self.path}: {topic}: a message is not a JSON object")
+        return doc

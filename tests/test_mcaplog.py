@@ -1,0 +1,430 @@
+"""The run log: written through its thread, read back indexed and streaming; truncation, crash, full disk."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import textwrap
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.writer import Writer
+
+from hil.logread import ReadMode, RunLogReader
+from hil.mcaplog import RunLog, config_metadata
+from hil.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
+from observer.errors import LogError
+
+ROOT = Path(__file__).resolve().parents[1]
+OBSERVERS = ("proposed", "conventional", "rigid")
+N_CYCLES = 3000
+FRAMES_PER_CYCLE = 5
+BASE_NS = 1_000_000_000_000
+
+
+@dataclass(frozen=True)
+class Est:
+    theta_l: float
+    omega_l: float
+    theta_m: float
+    omega_m: float
+
+
+@dataclass(frozen=True)
+class Rec:
+    """Shaped like drivers.monitor.FrameRecord (bus_timestamp instead of can.Message.timestamp)."""
+
+    t_ns: int
+    bus_timestamp: float
+    arbitration_id: int
+    dlc: int
+    data: bytes
+    is_rx: bool
+
+
+@dataclass(frozen=True)
+class Written:
+    cycles: list[dict[str, float | int]]
+    frames: list[tuple[int, float, int, bytes, bool]]  # t_ns, bus_timestamp, id, data, rx
+    events: list[tuple[int, EventKind, str]]
+    fields: tuple[str, ...]
+
+
+def _produce(log: RunLog, n: int = N_CYCLES, seed: int = 5) -> Written:
+    """n cycles with 5 frames each and an event every 500 cycles; strictly increasing synthetic log times."""
+    rng = np.random.default_rng(seed)
+    cycles, frames, events = [], [], []
+    for k in range(n):
+        t_ns = BASE_NS + k * 1_000_000
+        vals = [float(v) for v in rng.normal(size=len(CYCLE_HEAD) - 4 + 4 * len(OBSERVERS) + 1)]
+        head = (k, k * 1e-3, int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)), *vals[:6])
+        if k == 1234:
+            head = (*head[:6], math.nan, *head[7:])  # a NaN acc_l survives as null → NaN
+        ests = [Est(*vals[6 + 4 * i: 10 + 4 * i]) if i % 2 else tuple(vals[6 + 4 * i: 10 + 4 * i])
+                for i in range(len(OBSERVERS))]
+        late, compute = int(rng.integers(0, 400_000)), int(rng.integers(0, 300_000))
+        log.cycle(t_ns, head, ests, late, compute, (vals[-1],))
+        flat = [*head]
+        for e in ests:
+            flat += [e.theta_l, e.omega_l, e.theta_m, e.omega_m] if isinstance(e, Est) else list(e)
+        flat += [late * 1e-3, compute * 1e-3, vals[-1]]
+        cycles.append({"t_ns": t_ns, **dict(zip(log.fields, flat, strict=True))})
+        for i in range(FRAMES_PER_CYCLE):
+            f_ns = t_ns + 1000 * (i + 1)
+            data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 9)), dtype=np.uint8))
+            cob = int(rng.integers(0, 0x800))
+            ts = float(rng.uniform(0, 1e5))
+            rx = bool(i % 2)
+            if i == 4:
+                log.frame(f_ns, Rec(f_ns, ts, cob, len(data), data, rx), rx)
+            else:
+                log.frame(f_ns, can.Message(arbitration_id=cob, data=data, is_extended_id=False, timestamp=ts), rx)
+            frames.append((f_ns, ts, cob, data, rx))
+        if k % 500 == 0:
+            e_ns = t_ns + 9000
+            kind = EventKind.STATE if k else EventKind.START
+            log.event(e_ns, kind, f"cycle {k} ✓")
+            events.append((e_ns, kind, f"cycle {k} ✓"))
+        if k % 200 == 0:
+            time.sleep(0.002)  # like a loop: let the writer keep up so nothing is dropped
+    return Written(cycles, frames, events, log.fields)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written]:
+    path = tmp_path_factory.mktemp("log") / "run.mcap"
+    meta = {"config": {"yaml": "plant: {J_m: 1}\n"}, "observer": {"gain": "[1, 2, 3, 4]", "certificate": "ok"}}
+    with RunLog(path, OBSERVERS, meta, extra_fields=("tau_load",), t0_ns=BASE_NS, chunk_size=32 * 1024,
+                flush_interval=10.0) as log:
+        w = _produce(log)
+        assert log.failed is None
+        assert log.dropped == 0
+    log.close()  # idempotent
+    assert len(log.chunk_close_ns) > 10
+    return path, w
+
+
+def _same(a: float | int, b: float | int) -> bool:
+    return (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)) or a == b
+
+
+@pytest.mark.parametrize("mode", [ReadMode.INDEXED, ReadMode.STREAMING], ids=["indexed", "streaming"])
+def test_round_trip_every_message(written: tuple[Path, Written], mode: ReadMode) -> None:
+    path, w = written
+    r = RunLogReader(path, mode)
+    assert r.mode is mode and r.complete and not r.truncated
+    assert r.fields() == w.fields
+    cycles = list(r.cycles())
+    assert len(cycles) == N_CYCLES
+    for got, want in zip(cycles, w.cycles, strict=True):
+        assert got.keys() == want.keys()
+        assert all(_same(got[k], want[k]) for k in want), (got, want)
+    assert math.isnan(cycles[1234]["acc_l"])
+    assert isinstance(cycles[7]["counts_m"], int) and isinstance(cycles[7]["cycle"], int)
+    frames = list(r.frames())
+    assert [(f.t_ns, f.bus_timestamp, f.id, f.data, f.rx) for f in frames] == w.frames
+    assert all(f.dlc == len(f.data) and f.t == pytest.approx((f.t_ns - BASE_NS) * 1e-9) for f in frames)
+    events = list(r.events())
+    assert [(e.t_ns, e.kind, e.message) for e in events[:-1]] == w.events
+    assert events[-1].kind is EventKind.SUMMARY
+    assert events[-1].message == (f"cycles={N_CYCLES} frames={N_CYCLES * FRAMES_PER_CYCLE} "
+                                  f"events={len(w.events) + 1} dropped_cycles=0 dropped_frames=0 dropped_events=0")
+    meta = r.metadata()
+    assert meta["config"] == {"yaml": "plant: {J_m: 1}\n"}
+    assert meta["observer"]["certificate"] == "ok"
+    assert meta["versions"]["mcap"] and meta["versions"]["python"] == sys.version.split()[0]
+    assert meta["host"]["hostname"]
+    assert r.summary() == {"cycles": N_CYCLES, "frames": N_CYCLES * FRAMES_PER_CYCLE, "events": len(w.events) + 1,
+                           "dropped_cycles": 0, "dropped_frames": 0, "dropped_events": 0}
+
+
+def test_statistics_indexed_equal_a_streaming_count(written: tuple[Path, Written]) -> None:
+    path, w = written
+    indexed = RunLogReader(path, ReadMode.INDEXED).statistics()
+    streamed = RunLogReader(path, ReadMode.STREAMING).statistics()
+    assert indexed == streamed
+    assert indexed.message_counts == {TOPIC_CYCLE: N_CYCLES, TOPIC_FRAMES: N_CYCLES * FRAMES_PER_CYCLE,
+                                      TOPIC_EVENTS: len(w.events) + 1}
+    assert indexed.message_start_time == BASE_NS
+    assert indexed.metadata_count == 6  # log, versions, host, config, observer, summary
+    assert indexed.chunk_count > 10
+
+
+def test_mcap_library_summary_and_schemas(written: tuple[Path, Written]) -> None:
+    """The mcap reader's own view: indexed summary complete, JSON Schemas that describe every message."""
+    path, _w = written
+    with open(path, "rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert {c.topic for c in summary.channels.values()} == {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_EVENTS}
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        assert len(summary.chunk_indexes) == summary.statistics.chunk_count
+        assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)  # message indexes present
+        assert sum(summary.statistics.channel_message_counts.values()) == summary.statistics.message_count
+    with open(path, "rb") as fh:
+        seen: dict[str, int] = {}
+        for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+            assert schema is not None
+            doc, sch = json.loads(msg.data), json.loads(schema.data)
+            assert set(doc) == set(sch["required"]) == set(sch["properties"])
+            for key, value in doc.items():
+                want = sch["properties"][key]["type"]
+                want = want if isinstance(want, list) else [want]
+                got = {bool: "boolean", int: "integer", float: "number", str: "string", type(None): "null"}[type(value)]
+                assert got in want or (got == "integer" and "number" in want), (key, value, want)
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert seen[TOPIC_CYCLE] == N_CYCLES
+    cycle_schema = next(json.loads(s.data) for s in summary.schemas.values() if s.name == "hil.Cycle")
+    for obs in OBSERVERS:
+        for part in ("theta_l", "omega_l", "theta_m", "omega_m"):
+            assert f"{obs}_{part}" in cycle_schema["properties"]
+
+
+def _chunk_cut(path: Path, j: int) -> tuple[int, int, int]:
+    with open(path, "rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+    assert summary is not None
+    ci = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[j]
+    return ci.chunk_start_offset, ci.chunk_length, ci.message_start_time
+
+
+@pytest.mark.parametrize("where", ["mid-chunk", "chunk-boundary"])
+def test_truncated_copy_yields_complete_chunks(written: tuple[Path, Written], tmp_path: Path, where: str) -> None:
+    path, w = written
+    start, length, first_ns = _chunk_cut(path, 5)
+    cut = start + length // 2 if where == "mid-chunk" else start
+    bad = tmp_path / "cut.mcap"
+    with open(path, "rb") as src, open(bad, "wb") as dst:
+        dst.write(src.read(cut))
+    with pytest.raises(LogError, match=r"cut\.mcap: truncated"):
+        RunLogReader(bad, ReadMode.INDEXED)
+    r = RunLogReader(bad)
+    assert r.mode is ReadMode.STREAMING and r.truncated and not r.complete
+    cycles = list(r.cycles())
+    want = [c for c in w.cycles if int(c["t_ns"]) < first_ns]  # chunks 0..4 hold exactly the earlier messages
+    assert 0 < len(cycles) == len(want) < N_CYCLES
+    assert all(all(_same(g[k], c[k]) for k in c) for g, c in zip(cycles, want, strict=True))
+    assert [f.t_ns for f in r.frames()] == [f[0] for f in w.frames if f[0] < first_ns]
+    assert r.summary() is None  # never closed
+    assert r.metadata()["config"] == {"yaml": "plant: {J_m: 1}\n"}  # written at open, before the chunks
+    st = r.statistics()
+    assert st.chunk_count == 5 and st.message_counts[TOPIC_CYCLE] == len(want)
+
+
+def test_chunks_reach_the_disk_within_the_flush_interval(tmp_path: Path) -> None:
+    """While the log is still open, a reader sees what was logged more than ~flush_interval ago (crash bound)."""
+    path = tmp_path / "live.mcap"
+    with RunLog(path, OBSERVERS, {}, flush_interval=0.1, chunk_size=1 << 20) as log:
+        est = [(0.0, 0.0, 0.0, 0.0)] * len(OBSERVERS)
+        for k in range(50):
+            log.cycle(time.monotonic_ns(), (k, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+        time.sleep(0.5)
+        live = RunLogReader(path)
+        assert live.truncated
+        assert [c["cycle"] for c in live.cycles()] == list(range(50))
+
+
+CRASH = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from hil.mcaplog import RunLog
+    log = RunLog(Path(sys.argv[1]), ["proposed"], {"config": {"yaml": "x"}}, flush_interval=0.1)
+    est = [(0.1, 0.2, 0.3, 0.4)]
+    for k in range(1500):
+        log.cycle(time.monotonic_ns(), (k, k * 1e-3, k, -k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+        if k % 100 == 0:
+            time.sleep(0.005)
+    time.sleep(0.5)  # > flush_interval: all of the above is in finished chunks
+    for k in range(1500, 1510):
+        log.cycle(time.monotonic_ns(), (k, k * 1e-3, k, -k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+    os._exit(3)  # a crash: no close, no finish
+""")
+
+
+def test_crash_leaves_a_readable_file(tmp_path: Path) -> None:
+    path = tmp_path / "crash.mcap"
+    proc = subprocess.run([sys.executable, "-c", CRASH, str(path)], cwd=ROOT, capture_output=True, timeout=60)
+    assert proc.returncode == 3, proc.stderr.decode()
+    r = RunLogReader(path)
+    assert r.truncated and r.mode is ReadMode.STREAMING
+    ks = [c["cycle"] for c in r.cycles()]
+    assert ks[:1500] == list(range(1500)) and len(ks) <= 1510
+    assert r.metadata()["config"] == {"yaml": "x"} and r.summary() is None
+
+
+FULL_DISK = textwrap.dedent("""
+    import json, resource, signal, sys, time
+    from pathlib import Path
+    from hil.mcaplog import RunLog
+    from observer.errors import LogError
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit then fail with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+    out = {}
+    big = Path(sys.argv[1]) / "open_fails.mcap"
+    try:
+        RunLog(big, ["proposed"], {"config": {"yaml": "x" * 400_000}})
+    except LogError as exc:
+        out["open_error"] = str(exc)
+    out["open_left_file"] = big.exists()
+    path = Path(sys.argv[1]) / "full.mcap"
+    log = RunLog(path, ["proposed"], {}, chunk_size=16 * 1024)
+    est = [(0.1, 0.2, 0.3, 0.4)]
+    k = 0
+    t_end = time.monotonic() + 20
+    while not log.failed and time.monotonic() < t_end:
+        log.cycle(time.monotonic_ns(), (k, k * 1e-3, k, -k, 0.5, 0.25, 0.125, 1.0, 2.0, 3.0), est, 0, 0)
+        k += 1
+        if k % 20 == 0:
+            time.sleep(0.001)
+    out["failed"] = str(log.failed)
+    out["produced"] = k
+    for _ in range(10):
+        log.cycle(time.monotonic_ns(), (k, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+    out["dropped"] = log.dropped
+    try:
+        log.close()
+    except LogError as exc:
+        out["close_error"] = str(exc)
+    log.close()  # idempotent, raises once
+    print(json.dumps(out))
+""")
+
+
+def test_full_disk_is_reported_not_a_crash(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path)], cwd=ROOT, capture_output=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr.decode()
+    out = json.loads(proc.stdout)
+    assert "open_fails.mcap: cannot write: File too large" in out["open_error"]
+    assert out["open_left_file"] is False  # a failed open leaves nothing behind
+    assert "full.mcap: write failed: File too large" in out["failed"]
+    assert out["close_error"] == out["failed"]
+    assert out["dropped"] >= 10
+    r = RunLogReader(tmp_path / "full.mcap")  # what reached the disk is readable
+    assert r.truncated
+    ks = [c["cycle"] for c in r.cycles()]
+    assert len(ks) > 100 and ks == list(range(len(ks))) and len(ks) < out["produced"]
+
+
+def test_dev_full_at_open_is_a_log_error_and_dev_full_survives() -> None:
+    with pytest.raises(LogError, match="/dev/full: cannot write: No space left on device"):
+        RunLog(Path("/dev/full"), OBSERVERS, {}, overwrite=True)
+    assert stat.S_ISCHR(os.stat("/dev/full").st_mode)
+
+
+def test_existing_file_is_refused_unless_overwrite(tmp_path: Path) -> None:
+    path = tmp_path / "old.mcap"
+    path.write_bytes(b"precious")
+    with pytest.raises(LogError, match=r"old\.mcap: exists"):
+        RunLog(path, OBSERVERS, {})
+    assert path.read_bytes() == b"precious"
+    with RunLog(path, OBSERVERS, {}, overwrite=True):
+        pass
+    assert RunLogReader(path).complete
+
+
+def test_bad_arguments_leave_nothing_behind(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    with pytest.raises(LogError, match=r"x\.mcap: metadata 'config': key 'n'"):
+        RunLog(path, OBSERVERS, {"config": {"n": 1}})  # type: ignore[dict-item]
+    with pytest.raises(LogError, match="reserved"):
+        RunLog(path, OBSERVERS, {"summary": {}})
+    with pytest.raises(LogError, match="repeat"):
+        RunLog(path, ("a", "a"), {})
+    assert not path.exists()
+    with pytest.raises(LogError, match="cannot create"):
+        RunLog(tmp_path / "no" / "such" / "dir.mcap", OBSERVERS, {})
+    with RunLog(path, OBSERVERS, {}) as log, pytest.raises(LogError, match="10 head values, 3 estimates"):
+        log.cycle(0, (1.0, 2.0), [], 0, 0)
+
+
+def test_full_queue_drops_and_counts(tmp_path: Path) -> None:
+    path = tmp_path / "drop.mcap"
+    est = [(0.0, 0.0, 0.0, 0.0)] * len(OBSERVERS)
+    with RunLog(path, OBSERVERS, {}, queue_size=50) as log:
+        for k in range(5000):
+            log.cycle(BASE_NS + k, (k, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+        log.event(BASE_NS + 5000, EventKind.FAULT, "still recorded: events have a reserve")
+        dropped = log.dropped
+    assert dropped > 0
+    r = RunLogReader(path)
+    n = sum(1 for _ in r.cycles())
+    assert n + dropped == 5000
+    events = list(r.events())
+    assert any(e.kind is EventKind.DROPPED for e in events)
+    assert any(e.kind is EventKind.FAULT for e in events)
+    assert r.summary()["dropped_cycles"] == dropped  # type: ignore[index]
+
+
+def test_reader_errors(tmp_path: Path, written: tuple[Path, Written]) -> None:
+    text = tmp_path / "notes.txt"
+    text.write_text("hello, not an mcap file at all")
+    with pytest.raises(LogError, match=r"notes\.txt: not an MCAP file"):
+        RunLogReader(text)
+    with pytest.raises(LogError, match="cannot open"):
+        RunLogReader(tmp_path / "missing.mcap")
+    only = tmp_path / "only_cycle.mcap"
+    with open(only, "wb") as fh:
+        wr = Writer(fh)
+        wr.start()
+        sid = wr.register_schema("x", "jsonschema", b"{}")
+        cid = wr.register_channel(TOPIC_CYCLE, "json", sid)
+        wr.add_message(cid, 1, b"{}", 1)
+        wr.finish()
+    for mode in (ReadMode.INDEXED, ReadMode.STREAMING):
+        with pytest.raises(LogError, match=r"only_cycle\.mcap: no topic /can/frames"):
+            list(RunLogReader(only, mode).frames())
+    # a flipped byte inside a chunk of a complete file is corruption, reported (CRC), not a silent stop
+    path, _ = written
+    start, length, _ = _chunk_cut(path, 2)
+    bad = tmp_path / "flipped.mcap"
+    shutil.copy(path, bad)
+    with open(bad, "r+b") as fh:
+        fh.seek(start + length - 100)
+        b = fh.read(1)
+        fh.seek(start + length - 100)
+        fh.write(bytes([b[0] ^ 0xFF]))
+    with pytest.raises(LogError, match=r"flipped\.mcap"):
+        list(RunLogReader(bad, ReadMode.STREAMING).cycles())
+
+
+def test_config_metadata_is_json_of_the_resolved_config() -> None:
+    from hil.config import load_config
+
+    cfg = load_config(ROOT / "configs" / "paper.yaml")
+    rec = config_metadata(cfg)
+    doc = json.loads(rec["json"])
+    assert rec["source"].endswith("paper.yaml")
+    assert doc["plant"]["k1"] == 1.5e6 and doc["loop"]["wait"] == "sleep_spin"
+    assert doc["controller"]["trajectory"]["kind"] == "sine"
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=40))
+def test_any_float_round_trips(tmp_path: Path, values: list[float]) -> None:
+    """Finite floats come back bit-identical (JSON via repr); NaN and ±inf, which JSON lacks, come back as NaN."""
+    path = tmp_path / f"f{abs(hash(tuple(map(repr, values))))}.mcap"
+    with RunLog(path, (), {}, extra_fields=("x",), overwrite=True) as log:
+        for k, v in enumerate(values):
+            log.cycle(BASE_NS + k, (k, v, 0, 0, v, -v, v, v, v, v), [], 0, 0, (v,))
+    got = [c["x"] for c in RunLogReader(path).cycles()]
+    assert len(got) == len(values)
+    for g, v in zip(got, values, strict=True):
+        if math.isfinite(v):
+            assert g == v and math.copysign(1.0, g) == math.copysign(1.0, v)  # -0.0 too
+        else:
+            assert math.isnan(g)
