@@ -1,20 +1,16 @@
 """Run-log cost as the loop sees it: producer-side call cost, loop wake lateness with logging off vs on, and
 the writer thread's chunk-close time for several chunk sizes. Prints figures (ratios for on/off in one run).
 
-    /work/venv/bin/python bench/logging.py [--duration 10] [--frames 5]
+    .venv/bin/python bench/log_writer.py [--duration 10] [--frames 5]
 
 A 1 kHz loop sleeps to absolute deadlines (time.sleep, like WaitStrategy.SLEEP) and per cycle makes one
-``cycle()`` and ``--frames`` ``frame()`` calls with realistic values (4 observers). Note: this file is named
-like the standard library's ``logging``; the script removes its own directory from ``sys.path`` first.
+``cycle()`` and ``--frames`` ``frame()`` calls with realistic values (4 observers).
 """
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
-
-if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    sys.path.pop(0)  # so that `import logging` (python-can does) finds the standard library, not this file
 
 import argparse
 import os

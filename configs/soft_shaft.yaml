@@ -20,7 +20,7 @@ encoder:
 
 observer:
   epsilon: 1.0e-6                  # Table 2
-  gain: [324.77 1/s, 302.86 1/s^2, 160.21 1/s, 667.88 1/s^2]   # Table 2, used by proposed and conventional
+  gain: [332.71 1/s, 3285.0 1/s^2, 735.49 1/s, 5.0081e5 1/s^2]   # hil design --method structured at 1 kHz (Table 2's L is not stable here)
   run: [proposed, conventional, rigid, luenberger]
   acceleration: second_difference
   lowpass_cutoff: 200 Hz

@@ -112,6 +112,10 @@ class AxisScale:
     def permille_to_torque(self, permille: int) -> float:
         return self.sign * permille * self.rated_torque / 1000.0
 
+    def speed_to_counts(self, omega: float) -> int:
+        """Speed [rad/s] → nearest counts/s in the drive's direction (0x606C), offset-free."""
+        return round(omega * self.sign * self.resolution / TWO_PI)
+
 
 class CountUnwrapper:
     """Unwraps an int32 counter into an unbounded integer: a run across the wrap point is seamless.
@@ -136,3 +140,34 @@ class CountUnwrapper:
             self._total += wrap_int32(raw - self._last)
         self._last = raw
         return self._total
+
+
+def newton_metre_to_mnm(tau: float) -> int:
+    """N·m → whole mN·m (object 0x6076, rated torque)."""
+    return round(tau * 1000.0)
+
+
+def mnm_to_newton_metre(mnm: int) -> float:
+    """mN·m (object 0x6076) → N·m."""
+    return mnm / 1000.0
+
+
+def seconds_to_ms(seconds: float) -> int:
+    """s → whole ms (object 0x1017, heartbeat producer time)."""
+    return round(seconds * 1000.0)
+
+
+def ms_to_ns(ms: int) -> int:
+    """ms (object 0x1017) → ns of the monotonic clock."""
+    return ms * 1_000_000
+
+
+def torque_limit_permille(limit: float, rated: float) -> int:
+    """A torque limit [N·m] as per mille of the rated torque (object 0x6072, u16), rounded down, ≤ 32767."""
+    return min(32767, int(1000.0 * limit / rated + 1e-9))
+
+
+
+def seconds_to_ns(t: float) -> int:
+    """A duration in s → integer ns (the master's monotonic clock unit)."""
+    return round(t * 1e9)

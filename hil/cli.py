@@ -20,9 +20,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hil", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    from hil import cmd_design
+    from hil import cmd_design, cmd_run
 
     cmd_design.add_parser(sub)
+    cmd_run.add_parser(sub)
     return parser
 
 

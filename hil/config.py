@@ -9,6 +9,7 @@ nowhere else.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import enum
 from collections.abc import Mapping
@@ -437,3 +438,25 @@ def load_config(path: str | Path) -> Config:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{src}: not valid YAML{where}") from None
     return parse_config(data, src)
+
+
+def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | None = None,
+                   mode: EmulatorMode | None = None, faults: tuple[str, ...] = ()) -> Config:
+    """The configuration with command-line overrides applied (``hil run``; replay applies the recorded ones)."""
+    loop = cfg.loop
+    if rate is not None:
+        if not rate > 0:
+            raise ConfigError(f"--rate: must be > 0, got {rate}")
+        loop = dataclasses.replace(loop, rate=float(rate))
+        if loop.tpdo_deadline >= 1.0 / loop.rate:  # keep the collection window inside the period
+            loop = dataclasses.replace(loop, tpdo_deadline=0.5 / loop.rate)
+    if duration is not None:
+        if not duration > 0:
+            raise ConfigError(f"--duration: must be > 0, got {duration}")
+        loop = dataclasses.replace(loop, duration=float(duration))
+    emulator = cfg.emulator
+    if mode is not None:
+        emulator = dataclasses.replace(emulator, mode=mode)
+    if faults:
+        emulator = dataclasses.replace(emulator, faults=emulator.faults + tuple(faults))
+    return dataclasses.replace(cfg, loop=loop, emulator=emulator)

@@ -42,6 +42,10 @@ class BusError(DriveError, OSError):
     """The CAN interface itself failed (python-can raised, or the interface does not exist)."""
 
 
+class PlantError(HilError, ArithmeticError):
+    """The emulated plant could not be integrated (step size underflow, non-finite state) (exit code 1)."""
+
+
 class LogError(HilError, OSError):
     """An MCAP log could not be written or read."""
 

@@ -87,6 +87,11 @@ def gravity(p: PlantParams, theta_l: float) -> float:
     return p.mgl * math.sin(theta_l)
 
 
+def gravity_slope(p: PlantParams, theta_l: float) -> float:
+    """dG/dθl = m g l cos θl [N m/rad]."""
+    return p.mgl * math.cos(theta_l)
+
+
 def omega_nl(p: PlantParams, x: FloatArray, with_friction: bool = True) -> FloatArray:
     r"""Ω(x) of (6), 4-dimensional, only row 4 non-zero.
 
@@ -143,3 +148,24 @@ def plant_rhs(p: PlantParams, x: FloatArray, tau_m: float, tau_l: float) -> Floa
             (-shaft - friction(p, w_m) + tau_m) / p.J_m,
         ]
     )
+
+
+def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
+    """(F_m(ω), F_m'(ω)) of :func:`friction` and :func:`friction_slope` together, sharing sech/tanh (hot path)."""
+    sa = 1.0 / math.cosh(p.alpha * omega)
+    sb = 1.0 / math.cosh(p.beta * omega)
+    ta = math.tanh(p.alpha * omega)
+    tb = math.tanh(p.beta * omega)
+    c = p.f_c * (p.mu_k + (1.0 - p.mu_k) * sb)
+    slope = p.f_v + p.f_c * p.mu_k * p.alpha * sa * sa + p.f_c * (1.0 - p.mu_k) * sb * (p.alpha * sa * sa - p.beta * tb * ta)
+    return p.f_v * omega + c * ta, slope
+
+
+def phi_and_slope(p: PlantParams, delta: float) -> tuple[float, float]:
+    """(φ(δ), φ'(δ)) of :func:`phi` and :func:`phi_slope` together (hot path)."""
+    tb = p.theta_B
+    if delta > tb:
+        return 3.0 * p.k2 * tb * tb * delta - 2.0 * p.k2 * tb**3, 3.0 * p.k2 * tb * tb
+    if delta < -tb:
+        return 3.0 * p.k2 * tb * tb * delta + 2.0 * p.k2 * tb**3, 3.0 * p.k2 * tb * tb
+    return p.k2 * delta**3, 3.0 * p.k2 * delta * delta
