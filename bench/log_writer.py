@@ -9,15 +9,14 @@ A 1 kHz loop sleeps to absolute deadlines (time.sleep, like WaitStrategy.SLEEP) 
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import argparse
 import os
 import random
 import statistics
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import can
 
