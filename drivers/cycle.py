@@ -1,0 +1,174 @@
+"""One master transaction per control cycle: SYNC out, both TPDO1 in before a deadline, typed samples out.
+
+Per cycle k (all times on the master's monotonic clock, ns)::
+
+    drain   frames already queued (answers to SYNC k−1 that came after its collection ended)
+    t_k     SYNC sent
+    collect until both TPDO1 are in or t_k + tpdo_deadline, whichever is first — never later
+
+Flags of an :class:`AxisSample`: ``missing`` — no valid TPDO1 of this axis in the window (the fields then hold the
+last values received); ``duplicate`` — a second TPDO1 of the same axis for one SYNC (the first one is kept);
+``late`` — a TPDO1 received after its window had closed (discarded; found while draining before SYNC k, it is
+flagged on sample k). Without a SYNC counter a frame for SYNC k−1 that arrives inside window k cannot be told
+from the answer to SYNC k: it is taken as such, and the real answer then counts as a duplicate. Frames from
+unknown nodes and TPDOs with a wrong DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
+(which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from drivers.codec import (
+    TPDO1_FORMAT,
+    Cia402State,
+    FunctionCode,
+    cob_id,
+    decode_statusword,
+    make_sync,
+)
+from drivers.monitor import Monitor, Port
+from drivers.units import CountUnwrapper
+from observer.errors import DriveFault
+
+
+@dataclass(frozen=True, slots=True)
+class AxisSample:
+    counts: int  # raw int32 position actual 0x6064
+    position: int  # unwrapped counts (seamless across the int32 wrap)
+    statusword: int
+    torque_permille: int  # torque actual 0x6077 [‰ of rated]
+    rx_time_ns: int  # master clock when the TPDO1 was received
+    missing: bool
+    late: bool
+    duplicate: bool
+
+
+@dataclass(frozen=True, slots=True)
+class CycleSample:
+    """One transaction. The ``*_count`` fields are totals since bring-up (both axes)."""
+
+    cycle: int
+    sync_time_ns: int
+    motor: AxisSample
+    load: AxisSample
+    missing_count: int
+    late_count: int
+    duplicate_count: int
+    unknown_count: int
+    wrong_dlc_count: int
+
+
+class _Axis:
+    """Receive state of one axis."""
+
+    __slots__ = ("counts", "duplicate", "got", "late", "node", "position", "rx_ns", "statusword", "torque",
+                 "unwrap")
+
+    def __init__(self, node: int) -> None:
+        self.node = node
+        self.unwrap = CountUnwrapper()
+        self.counts = self.position = self.statusword = self.torque = self.rx_ns = 0
+        self.got = self.late = self.duplicate = False
+
+    def sample(self) -> AxisSample:
+        return AxisSample(self.counts, self.position, self.statusword, self.torque, self.rx_ns,
+                          not self.got, self.late, self.duplicate)
+
+
+_SYNC = make_sync()
+_TPDO, _HEARTBEAT, _EMCY = 1, 2, 3
+_ENABLED_MASK, _ENABLED_VALUE = 0x6F, 0x27
+
+
+class CycleCollector:
+    """Runs :meth:`transaction`; holds the unwrappers and the counters."""
+
+    def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int) -> None:
+        self.port = port
+        self.monitor = monitor
+        self.deadline_ns = tpdo_deadline_ns
+        self.motor = _Axis(motor_node)
+        self.load = _Axis(load_node)
+        self.cycle = 0
+        self.missing = self.late = self.duplicate = 0
+        self._route: dict[int, tuple[int, _Axis | None, int]] = {}
+        for ax in (self.motor, self.load):
+            n = ax.node
+            self._route[cob_id(FunctionCode.TPDO1, n)] = (_TPDO, ax, n)
+            self._route[cob_id(FunctionCode.HEARTBEAT, n)] = (_HEARTBEAT, None, n)
+            self._route[cob_id(FunctionCode.EMCY, n)] = (_EMCY, None, n)
+
+    def _handle(self, aid: int, data: bytearray, t: int, open_window: bool) -> None:
+        route = self._route.get(aid)
+        mon = self.monitor
+        if route is None:
+            mon.unknown_frames += 1
+            return
+        kind, ax, node = route
+        if kind == _HEARTBEAT:
+            mon.on_heartbeat(node, data, t)
+            return
+        if kind == _EMCY:
+            mon.on_emcy(node, data)
+            return
+        assert ax is not None
+        if len(data) != TPDO1_FORMAT.size:
+            mon.wrong_dlc += 1
+            return
+        if not open_window:  # arrived after its collection window had closed
+            ax.late = True
+            self.late += 1
+            return
+        if ax.got:
+            ax.duplicate = True
+            self.duplicate += 1
+            return
+        sw, counts, torque = TPDO1_FORMAT.unpack(data)
+        ax.got = True
+        ax.statusword = sw
+        ax.counts = counts
+        ax.position = ax.unwrap(counts)
+        ax.torque = torque
+        ax.rx_ns = t
+
+    def transaction(self, supervise: bool = True) -> CycleSample:
+        """Drain, SYNC, collect until both TPDO1 are in or the deadline passes; see the module docstring.
+
+        ``supervise=False`` (shutdown) skips the heartbeat and statusword checks: a dead drive must not keep
+        the other one from being disabled.
+        """
+        port, motor, load = self.port, self.motor, self.load
+        motor.late = motor.duplicate = load.late = load.duplicate = False
+        while (got := port.recv(0.0)) is not None:
+            self._handle(got[0].arbitration_id, got[0].data, got[1], False)
+        motor.got = load.got = False
+        t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
+        deadline = t_sync + self.deadline_ns
+        clock = port.clock
+        while not (motor.got and load.got):
+            remaining = deadline - clock()
+            if remaining <= 0:
+                break
+            got = port.recv(remaining * 1e-9)
+            if got is None:
+                break
+            msg, t = got
+            self._handle(msg.arbitration_id, msg.data, t, t <= deadline)
+        self.cycle += 1
+        self.missing += (not motor.got) + (not load.got)
+        if supervise:
+            self.monitor.check_heartbeats(clock())
+            for ax in (motor, load):
+                if ax.got and ax.statusword & _ENABLED_MASK != _ENABLED_VALUE:
+                    self._left_enabled(ax)
+        mon = self.monitor
+        return CycleSample(self.cycle, t_sync, motor.sample(), load.sample(), self.missing, self.late,
+                           self.duplicate, mon.unknown_frames, mon.wrong_dlc)
+
+    def _left_enabled(self, ax: _Axis) -> None:
+        state = decode_statusword(ax.statusword)
+        emcy = self.monitor.watch[ax.node].emcy
+        raise DriveFault(f"node {ax.node}: statusword 0x{ax.statusword:04X} ({state.name}) in cycle {self.cycle}, "
+                         f"expected {Cia402State.OPERATION_ENABLED.name}{self.monitor.emcy_note(ax.node)}",
+                         ax.node, emcy.error_code if emcy else 0, emcy.error_register if emcy else 0)

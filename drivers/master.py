@@ -1,0 +1,213 @@
+"""The CANopen master for the two servo drives (motor and load) over python-can.
+
+The same code drives the real rig (SocketCAN) and the emulator (``virtual`` / ``udp_multicast``); only the bus
+differs. Life cycle::
+
+    with Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, cfg.loop.tpdo_deadline) as m:
+        m.bring_up()                      # drivers.bringup: boot-up, NMT, SDO configuration, CiA 402 enable
+        while running:
+            s = m.sync_collect()          # drivers.cycle: SYNC, both TPDO1 until sync + tpdo_deadline
+            m.command(tau_m, tau_l)       # both RPDO1 (enable operation + target torque ‰), once per cycle
+    # shutdown() on every exit path: zero torque, shutdown, disable voltage (by RPDO1 + SYNC), NMT stop
+
+Torque: ‰ = round(1000·sign·sat(τ)/τ_rated), sat at ±torque_limit, τ_rated read from 0x6076 at bring-up.
+Against a lockstep emulator pass ``lockstep=True`` and a long ``tpdo_deadline`` (say 1 s): a healthy transaction
+still returns as soon as both TPDO1 are in, and scheduling stalls of a loaded machine cannot drop frames.
+The master does not own the bus (the caller opens and closes it, see :func:`drivers.bus.open_bus` and
+:func:`master_can_ids`).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from collections.abc import Callable
+from types import TracebackType
+
+import can
+
+from drivers import bringup
+from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_rpdo1
+from drivers.cycle import AxisSample, CycleCollector, CycleSample
+from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
+from drivers.sdo_client import SdoClient
+from drivers.settings import DrivesConfig
+from drivers.units import AxisScale, seconds_to_ns
+from observer.errors import ConfigError, DriveError, HilError
+
+__all__ = ["AxisSample", "CycleSample", "FrameRecord", "Master", "Phase", "master_can_ids"]
+
+log = logging.getLogger(__name__)
+
+# Shutdown over the cyclic channel (an RPDO1 is applied at the SYNC after it): zero torque, shutdown, disable
+# voltage, and one more SYNC to see the final statusword.
+_SHUTDOWN_STEPS = (ControlWord.ENABLE_OPERATION, ControlWord.SHUTDOWN, ControlWord.DISABLE_VOLTAGE,
+                   ControlWord.DISABLE_VOLTAGE)
+
+
+class Phase(enum.IntEnum):
+    CREATED = 0
+    BRINGING_UP = 1
+    CYCLIC = 2
+    SHUT_DOWN = 3
+
+
+def master_can_ids(drives: DrivesConfig) -> tuple[int, ...]:
+    """COB-IDs the master receives (kernel filters): TPDO1, EMCY, SDO answer and heartbeat of both nodes."""
+    return tuple(cob_id(f, d.node_id) for d in (drives.motor, drives.load)
+                 for f in (FunctionCode.TPDO1, FunctionCode.EMCY, FunctionCode.SDO_TX, FunctionCode.HEARTBEAT))
+
+
+class Master:
+    """Two-drive CANopen master; a context manager whose exit always calls :meth:`shutdown`.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open bus (not closed here).
+    drives : DrivesConfig
+        Node IDs, limits, directions, offsets and timeouts.
+    resolution : int
+        Encoder counts per revolution expected from 0x608F.
+    rate : float
+        Cycle rate [Hz].
+    tpdo_deadline : float
+        Collection window after SYNC [s]; must lie inside the period 1/rate unless ``lockstep``.
+    lockstep : bool
+        The peer is a lockstep emulator: the window may be longer than the period (the master then simply waits
+        for the emulator; a healthy run returns as soon as both TPDO1 are in, whatever the deadline).
+    clock : callable
+        Monotonic clock [ns] used for every deadline and timestamp.
+    frame_sink : callable, optional
+        Receives a :class:`FrameRecord` for every frame sent and received; must be cheap.
+    """
+
+    def __init__(self, bus: can.BusABC, drives: DrivesConfig, resolution: int, rate: float, tpdo_deadline: float,
+                 *, clock: Callable[[], int] = time.monotonic_ns, frame_sink: FrameSink | None = None,
+                 lockstep: bool = False) -> None:
+        if not rate > 0:
+            raise ConfigError(f"master: loop rate must be positive, got {rate!r} Hz")
+        if not (tpdo_deadline > 0 and (lockstep or tpdo_deadline < 1.0 / rate)):
+            raise ConfigError(f"master: tpdo_deadline {tpdo_deadline * 1e6:.0f} us must lie inside the period "
+                              f"{1e6 / rate:.0f} us")
+        if drives.motor.node_id == drives.load.node_id:
+            raise ConfigError(f"master: motor and load share node ID {drives.motor.node_id}")
+        if resolution < 1:
+            raise ConfigError(f"master: encoder resolution must be >= 1, got {resolution}")
+        self.drives = drives
+        self.resolution = resolution
+        self.period_ns = seconds_to_ns(1.0 / rate)
+        self.port = Port(bus, clock, frame_sink)
+        nodes = (drives.motor.node_id, drives.load.node_id)
+        self.monitor = Monitor(nodes, seconds_to_ns(drives.heartbeat_timeout))
+        self._sdo = tuple(SdoClient(self.port, n, drives.sdo_timeout, self.monitor.dispatch) for n in nodes)
+        self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline))
+        self.phase = Phase.CREATED
+        self._scales: tuple[AxisScale, AxisScale] | None = None
+        self._await_command = False
+        self.shutdown_statuswords: tuple[int | None, int | None] = (None, None)
+
+    # ---- life cycle ------------------------------------------------------------------------------------------
+
+    def __enter__(self) -> Master:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.shutdown()
+
+    def bring_up(self) -> None:
+        """Boot-up, NMT, SDO configuration and CiA 402 enable of both drives (see :mod:`drivers.bringup`)."""
+        if self.phase is not Phase.CREATED:
+            raise DriveError(f"master: bring_up() in phase {self.phase.name}, expected CREATED")
+        self.phase = Phase.BRINGING_UP
+        d, port, nodes = self.drives, self.port, tuple(self.monitor.watch)
+        bringup.wait_for_nodes(port, self.monitor, d.boot_timeout)
+        bringup.send_nmt(port, NmtCommand.ENTER_PRE_OPERATIONAL, nodes)
+        self._scales = (bringup.configure(self._sdo[0], d.motor, self.resolution, d.heartbeat),
+                        bringup.configure(self._sdo[1], d.load, self.resolution, d.heartbeat))
+        bringup.send_nmt(port, NmtCommand.START, nodes)
+        bringup.enable(self._sdo, self.monitor, d.state_timeout)
+        self.monitor.start_consuming(port.clock())
+        self.phase = Phase.CYCLIC
+
+    @property
+    def scale_motor(self) -> AxisScale:
+        return self._scale(0)
+
+    @property
+    def scale_load(self) -> AxisScale:
+        return self._scale(1)
+
+    def _scale(self, i: int) -> AxisScale:
+        if self._scales is None:
+            raise DriveError("master: axis scales are known only after bring_up() read 0x6076")
+        return self._scales[i]
+
+    # ---- cyclic phase ----------------------------------------------------------------------------------------
+
+    def sync_collect(self) -> CycleSample:
+        """Send SYNC and collect both TPDO1 until ``sync + tpdo_deadline``, never later."""
+        if self.phase is not Phase.CYCLIC:
+            raise DriveError(f"master: sync_collect() in phase {self.phase.name}, expected CYCLIC")
+        if self._await_command:
+            raise DriveError(f"master: cycle {self.collector.cycle} got no command() before the next sync_collect()")
+        sample = self.collector.transaction()
+        self._await_command = True
+        return sample
+
+    def command(self, tau_motor: float, tau_load: float) -> tuple[int, int]:
+        """Send both RPDO1 (enable operation, target torque ‰); return the ‰ actually sent (saturated)."""
+        if not self._await_command:
+            raise DriveError("master: command() must follow sync_collect(), exactly once per cycle")
+        assert self._scales is not None
+        pm = self._scales[0].torque_to_permille(tau_motor)
+        pl = self._scales[1].torque_to_permille(tau_load)
+        self._send_rpdos(ControlWord.ENABLE_OPERATION, pm, pl)
+        self._await_command = False
+        return pm, pl
+
+    def _send_rpdos(self, controlword: ControlWord, permille_motor: int, permille_load: int) -> None:
+        for node, pm in ((self.drives.motor.node_id, permille_motor), (self.drives.load.node_id, permille_load)):
+            f = make_rpdo1(node, controlword, pm)
+            self.port.send(f.arbitration_id, f.data)
+
+    # ---- shutdown --------------------------------------------------------------------------------------------
+
+    def shutdown(self) -> None:
+        """Zero torque, controlword shutdown then disable voltage, NMT stop. Idempotent; raises no project error.
+
+        The controlwords go by RPDO1, each followed by a SYNC (a synchronous RPDO is applied at the next SYNC),
+        paced at the loop period; no SDO, so a dead drive cannot stall it. Errors are logged, not raised, so
+        that they cannot mask the exception that led here.
+        """
+        if self.phase in (Phase.CREATED, Phase.SHUT_DOWN):
+            self.phase = Phase.SHUT_DOWN
+            return
+        self.phase = Phase.SHUT_DOWN
+        self.monitor.strict = False
+        self._await_command = False
+        clock = self.port.clock
+        sample: CycleSample | None = None
+        try:
+            for cw in _SHUTDOWN_STEPS:
+                self._send_rpdos(cw, 0, 0)
+                sample = self.collector.transaction(supervise=False)
+                self._sleep_until(sample.sync_time_ns + self.period_ns, clock)
+        except HilError as exc:
+            log.warning("master shutdown: %s", exc)
+        finally:
+            try:
+                bringup.send_nmt(self.port, NmtCommand.STOP, tuple(self.monitor.watch))
+            except HilError as exc:
+                log.warning("master shutdown: NMT stop: %s", exc)
+        if sample is not None:
+            self.shutdown_statuswords = (None if sample.motor.missing else sample.motor.statusword,
+                                         None if sample.load.missing else sample.load.statusword)
+
+    @staticmethod
+    def _sleep_until(t_ns: int, clock: Callable[[], int]) -> None:
+        dt = t_ns - clock()
+        if dt > 0:
+            time.sleep(dt * 1e-9)
