@@ -1,0 +1,99 @@
+"""``sim-plant``: the emulated two-drive rig on a CAN bus, until SIGINT/SIGTERM.
+
+Prints ``ready`` (flushed) once listening. Exit codes: 0 clean stop, 1 run-time fault, 2 bad input; errors are
+one line. ``udp_multicast`` is opened only through :func:`drivers.bus.open_bus` (``hop_limit=0``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from drivers.bus import open_bus
+from hil.config import EmulatorMode, load_config
+from observer.errors import ConfigError, HilError, LogError, exit_code
+from sim_plant.emulator import Emulator
+from sim_plant.faults import parse_faults
+
+PROG = "sim-plant"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Emulated CiA 402 two-drive elastic-joint rig on a CAN bus.")
+    p.add_argument("--config", required=True, type=Path, help="YAML configuration (plant, drives, encoder, loop)")
+    p.add_argument("--can-interface", choices=("virtual", "udp_multicast", "socketcan"),
+                   help="python-can interface (default: bus.interface of the config)")
+    p.add_argument("--can-channel", help="channel (default: bus.channel of the config)")
+    p.add_argument("--can-port", type=int, help="UDP port for udp_multicast (one per run)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const=EmulatorMode.LOCKSTEP,
+                      help="advance the plant exactly 1/rate per SYNC (deterministic)")
+    mode.add_argument("--wall-clock", dest="mode", action="store_const", const=EmulatorMode.WALL_CLOCK,
+                      help="advance the plant by the real time elapsed between SYNCs")
+    p.add_argument("--rate", type=float, help="SYNC rate [Hz] for lockstep (default: loop.rate of the config)")
+    p.add_argument("--truth-log", type=Path, help="write the true plant state at every SYNC to this MCAP file")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, e.g. drop_tpdo:node=1,fraction=0.1 (repeatable)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    bus_cfg = cfg.bus
+    if args.can_interface is not None:
+        bus_cfg = dataclasses.replace(bus_cfg, interface=args.can_interface)
+    if args.can_channel is not None:
+        bus_cfg = dataclasses.replace(bus_cfg, channel=args.can_channel)
+    port = args.can_port if args.can_port is not None else bus_cfg.port
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--can-port: must be in [0, 65535], got {port}")
+    if bus_cfg.interface == "udp_multicast" and port == 0:
+        raise ConfigError("--can-port: udp_multicast needs a port of its own for every run")
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError(f"--rate: must be > 0 Hz, got {args.rate}")
+    faults = parse_faults(args.fault)
+    if args.truth_log is not None and not args.truth_log.parent.is_dir():
+        raise ConfigError(f"--truth-log: directory {str(args.truth_log.parent)!r} does not exist")
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    bus = open_bus(bus_cfg, port=port or None)
+    try:
+        try:
+            emu = Emulator(cfg, bus, mode=args.mode, truth_log=args.truth_log, faults=faults, rate=args.rate)
+        except LogError as exc:
+            raise ConfigError(str(exc)) from None
+        with emu:
+            print("ready", flush=True)
+            emu.serve(stop)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except HilError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return exit_code(exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""The emulated rig on the bus: two CiA 402 drive nodes around one :class:`~sim_plant.plant.Plant`.
+
+Per SYNC k, in this order: advance the plant from SYNC k−1 to SYNC k with the torques active over that
+interval (lockstep: exactly 1/rate; wall-clock: the real time elapsed between the two SYNCs, from the
+bus timestamps of the frames when they have them, else from the time they were handled); sample both
+encoders and send the TPDOs; activate the RPDO commands received since SYNC k−1 for [k, k+1); log the truth.
+The motor drive measures (θm, ωm) and drives τm; the load drive measures (θl, ωl) and drives τl on the link.
+
+:meth:`Emulator.serve` is a deadline loop on ``bus.recv(timeout)``: it wakes for the next frame, the next
+heartbeat or delayed TPDO, and at least every ``STOP_CHECK`` seconds for the ``stop`` event (no polling of the
+bus, no threads besides the truth-log writer). It may run in a thread of its own for in-process tests.
+"""
+
+from __future__ import annotations
+
+import heapq
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Self
+
+import can
+import numpy as np
+
+from drivers.codec import Frame, FunctionCode
+from drivers.units import AxisScale
+from hil.config import Config, EmulatorMode
+from observer.errors import BusError, ConfigError, PlantError
+from sim_plant.drive import DriveNode
+from sim_plant.encoder import Encoder
+from sim_plant.faults import FaultSpec, NodeFaults, parse_faults
+from sim_plant.plant import Plant
+from sim_plant.truth import TruthLog
+
+STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
+
+
+class Emulator:
+    """The two-drive rig. Context manager; :meth:`close` is idempotent and leaves the truth log readable.
+
+    Parameters
+    ----------
+    cfg : Config
+        Plant, encoder, drives, loop rate, emulator section (mode, faults, seed).
+    bus : can.BusABC
+        Owned by the caller (not closed here).
+    mode : EmulatorMode, optional
+        Overrides ``cfg.emulator.mode``.
+    truth_log : Path, optional
+        MCAP file for the truth log.
+    faults : sequence of FaultSpec
+        Injected in addition to ``cfg.emulator.faults``.
+    rate : float, optional
+        SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
+    """
+
+    def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
+                 truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.mode = cfg.emulator.mode if mode is None else mode
+        rate = cfg.loop.rate if rate is None else rate
+        if not rate > 0:
+            raise ConfigError(f"emulator rate must be > 0 Hz, got {rate!r}")
+        self.period_ns = round(1e9 / rate)
+        specs = parse_faults(cfg.emulator.faults) + tuple(faults)
+        ids = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
+        for s in specs:
+            if s.node not in ids:
+                raise ConfigError(f"fault {s.text!r}: node {s.node} is not a drive (nodes {ids[0]}, {ids[1]})")
+        seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(4)
+        self.drives: list[DriveNode] = []
+        for i, dcfg in enumerate((cfg.drives.motor, cfg.drives.load)):
+            scale = AxisScale(cfg.encoder.resolution, dcfg.rated_torque, dcfg.torque_limit, dcfg.direction,
+                              dcfg.offset)
+            encoder = Encoder(scale, cfg.encoder.noise, np.random.default_rng(seeds[2 * i]))
+            node_faults = NodeFaults([s for s in specs if s.node == dcfg.node_id],
+                                     np.random.default_rng(seeds[2 * i + 1]))
+            self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
+                                         node_faults))
+        self.motor, self.load = self.drives
+        self.plant = Plant(cfg.plant)
+        self.t_ns = 0  # plant time [ns]
+        self.syncs = 0
+        self.tau = (0.0, 0.0)  # (τm, τl) over the current SYNC interval [N m]
+        self._last_sync_ns: int | None = None
+        self._last_sync_stamp = 0.0  # bus timestamp [s] of the last SYNC; 0: none
+        self._delayed: list[tuple[int, int, Frame]] = []
+        self._seq = 0
+        self._started = False
+        self._closed = False
+        self.truth = TruthLog(truth_log) if truth_log is not None else None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop logging (drains and finishes the truth log). Idempotent; the bus stays open."""
+        if self._closed:
+            return
+        self._closed = True
+        self._delayed.clear()
+        if self.truth is not None:
+            self.truth.close()
+
+    # ---- sending -----------------------------------------------------------------------------------------
+
+    def _send(self, frame: Frame) -> None:
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            raise BusError(f"emulator: cannot send 0x{frame.arbitration_id:03X}: {exc}") from exc
+
+    def _send_later(self, frame: Frame, due_ns: int) -> None:
+        self._seq += 1
+        heapq.heappush(self._delayed, (due_ns, self._seq, frame))
+
+    def flush(self, now_ns: int) -> None:
+        """Send the delayed frames and heartbeats that are due at ``now_ns``."""
+        while self._delayed and self._delayed[0][0] <= now_ns:
+            self._send(heapq.heappop(self._delayed)[2])
+        for drive in self.drives:
+            for frame in drive.poll(now_ns):
+                self._send(frame)
+
+    def next_deadline_ns(self) -> int | None:
+        deadlines = [d for d in (drive.next_deadline_ns() for drive in self.drives) if d is not None]
+        if self._delayed:
+            deadlines.append(self._delayed[0][0])
+        return min(deadlines, default=None)
+
+    # ---- frames ------------------------------------------------------------------------------------------
+
+    def start(self, now_ns: int) -> None:
+        """Power on both drives: boot-up messages, pre-operational. Called by the first serve()/handle()."""
+        if self._started:
+            return
+        self._started = True
+        self._last_sync_ns = now_ns
+        for drive in self.drives:
+            for frame in drive.boot(now_ns):
+                self._send(frame)
+
+    def handle(self, msg: can.Message, now_ns: int) -> None:
+        """Process one received frame at monotonic time ``now_ns`` (deterministic in lockstep)."""
+        self.start(now_ns)
+        if self._closed or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return
+        data = bytes(msg.data)
+        if msg.arbitration_id == FunctionCode.SYNC:
+            self._sync(now_ns, msg.timestamp)
+            return
+        for drive in self.drives:
+            for frame in drive.handle(msg.arbitration_id, data, now_ns):
+                self._send(frame)
+
+    def _sync(self, now_ns: int, stamp: float) -> None:
+        if self.mode is EmulatorMode.LOCKSTEP:
+            dt_ns = self.period_ns
+        elif stamp > 0.0 and self._last_sync_stamp > 0.0:
+            # bus timestamps: the real interval between the SYNCs even if this loop handled them late
+            dt_ns = round((stamp - self._last_sync_stamp) * 1e9)
+        else:
+            dt_ns = now_ns - (self._last_sync_ns if self._last_sync_ns is not None else now_ns)
+        self._last_sync_ns = now_ns
+        self._last_sync_stamp = stamp
+        if dt_ns > 0:
+            try:
+                self.plant.advance(dt_ns * 1e-9, self.tau[0], self.tau[1])
+            except PlantError:
+                raise
+            except ArithmeticError as exc:  # e.g. an overflow in the model at a runaway speed
+                raise PlantError(f"plant advance at t={self.t_ns * 1e-9:.6f} s failed: {exc!r} "
+                                 f"(state {self.plant.state}, torques {self.tau})") from exc
+            self.t_ns += dt_ns
+        self.syncs += 1
+        t = self.t_ns * 1e-9
+        th_l, w_l, th_m, w_m = self.plant.state
+        for drive, theta, omega in ((self.motor, th_m, w_m), (self.load, th_l, w_l)):
+            for out in drive.sync(theta, omega, t, now_ns):
+                if out.delay_ns > 0:
+                    self._send_later(out.frame, now_ns + out.delay_ns)
+                else:
+                    self._send(out.frame)
+        self.tau = (self.motor.torque, self.load.torque)
+        if self.truth is not None:
+            self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
+
+    # ---- the loop ----------------------------------------------------------------------------------------
+
+    def serve(self, stop: threading.Event | None = None, duration: float | None = None) -> None:
+        """Run the bus loop until ``stop`` is set or ``duration`` [s] of wall-clock time has passed."""
+        now = time.monotonic_ns()
+        self.start(now)
+        end = None if duration is None else now + round(duration * 1e9)
+        while not (self._closed or (stop is not None and stop.is_set())):
+            now = time.monotonic_ns()
+            if end is not None and now >= end:
+                break
+            self.flush(now)
+            wake = now + round(STOP_CHECK * 1e9)
+            for deadline in (self.next_deadline_ns(), end):
+                if deadline is not None:
+                    wake = min(wake, deadline)
+            try:
+                msg = self.bus.recv(timeout=max(0.0, (wake - now) * 1e-9))
+            except can.CanError as exc:
+                raise BusError(f"emulator: receive failed: {exc}") from exc
+            if msg is not None:
+                self.handle(msg, time.monotonic_ns())
