@@ -318,7 +318,8 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     plant = _plant(top.section("plant"))
 
     s = top.section("encoder")
-    encoder = EncoderConfig(resolution=s.integer("resolution", lo=1), noise=s.quantity("noise", "counts", "0 counts", nonneg=True))
+    encoder = EncoderConfig(resolution=s.integer("resolution", lo=1),
+                            noise=s.quantity("noise", "counts", "0 counts", nonneg=True))
     s.done()
 
     s = top.section("observer")

@@ -1,0 +1,186 @@
+"""``hil run``: bring the drives up, run the fixed-rate loop, shut down safely, print the summary.
+
+Order matters: the bus budget is checked before any bus I/O; the bus is opened before the log file is created
+(so a missing interface leaves nothing behind); on any fault the drives are brought to zero torque and disabled
+before anything else happens (logging the reason comes after).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+from drivers.budget import check_budget
+from drivers.bus import open_bus
+from drivers.master import Master, master_can_ids
+from drivers.monitor import FrameRecord
+from hil.config import Config, EmulatorMode, load_config, with_overrides
+from hil.controller import Pid, make_load_torque
+from hil.emulate import EmulatorProcess, free_udp_port
+from hil.loop import EXIT_CODES, HilLoop, SafeStop, StopReason
+from hil.mcaplog import EventKind, RunLog, config_metadata
+from hil.pipeline import build_observers
+from hil.signals import SignalGuard, StopRequested
+from hil.summary import print_summary, summarise
+from hil.timing import reduce_timer_slack
+from hil.trajectory import make_trajectory
+from observer.design import DesignMethod, design
+from observer.errors import ConfigError, DriveError, DriveFault, HilError, ObserverDesignError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the HIL loop on the rig or on the emulated rig")
+    p.add_argument("--config", required=True, type=Path, help="YAML configuration")
+    p.add_argument("--emulate", action="store_true", help="start the emulated rig (sim-plant) on a private bus")
+    p.add_argument("--duration", type=float, help="seconds to run (default: loop.duration)")
+    p.add_argument("--rate", type=float, help="loop rate in Hz (default: loop.rate)")
+    p.add_argument("--log", type=Path, help="MCAP log path (default: runs/<timestamp>.mcap)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing log")
+    p.add_argument("--fault", action="append", default=None, metavar="SPEC",
+                   help="emulator fault to inject (repeatable; with --emulate)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_const", const=EmulatorMode.LOCKSTEP, dest="mode",
+                      help="emulator advances one period per SYNC; the loop does not wait (deterministic)")
+    mode.add_argument("--wall-clock", action="store_const", const=EmulatorMode.WALL_CLOCK, dest="mode",
+                      help="real-time loop on absolute deadlines; the emulator follows real time")
+    p.set_defaults(func=run)
+
+
+def _resolve(args: argparse.Namespace) -> Config:
+    if args.fault and not args.emulate:
+        raise ConfigError("--fault: only with --emulate")
+    return with_overrides(load_config(args.config), rate=args.rate, duration=args.duration, mode=args.mode,
+                          faults=tuple(args.fault or ()))
+
+
+def _log_path(args: argparse.Namespace) -> Path:
+    if args.log is not None:
+        path = Path(args.log)
+    else:
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        path = Path("runs") / f"{stamp}.mcap"
+        path.parent.mkdir(exist_ok=True)
+    if path.exists() and not args.overwrite:
+        raise ConfigError(f"--log: {path} exists (use --overwrite to replace it)")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise ConfigError(f"--log: cannot write into {parent}")
+    return path
+
+
+def truth_path_for(log: Path) -> Path:
+    """Where the emulator's truth log of a run sits: beside the run log."""
+    return log.with_name(log.stem + ".truth.mcap")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = _resolve(args)
+    budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
+    log_path = _log_path(args)
+    truth_path = truth_path_for(log_path) if args.emulate else None
+    if truth_path is not None and truth_path.exists():
+        if not args.overwrite:
+            raise ConfigError(f"--log: {truth_path} exists (use --overwrite to replace it)")
+        truth_path.unlink()
+    dt = 1.0 / cfg.loop.rate
+    try:
+        cert = design(cfg.plant, DesignMethod.CERTIFY, epsilon=cfg.observer.epsilon, rate=cfg.loop.rate,
+                      gain=cfg.observer.gain)
+        cert_meta = {"certified": "true", "margin": repr(cert.certificate.margin)}
+    except ObserverDesignError as exc:
+        cert_meta = {"certified": "false", "reason": str(exc)}
+    observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
+    lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
+    reduce_timer_slack()
+
+    reason = StopReason.COMPLETED
+    message = ""
+    with SignalGuard() as guard, ExitStack() as stack:
+        port = cfg.bus.port
+        if args.emulate:
+            port = port or free_udp_port()
+            stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate, truth_path,
+                                                cfg.emulator.faults))
+        bus = open_bus(cfg.bus, port if cfg.bus.interface == "udp_multicast" else None, master_can_ids(cfg.drives))
+        stack.callback(bus.shutdown)
+        metadata = {
+            "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
+                       "overrides": json.dumps({"rate": args.rate, "duration": args.duration,
+                                                "mode": None if args.mode is None else args.mode.name.lower()})},
+            "observer": {"gain": ",".join(repr(g) for g in cfg.observer.gain), "run": ",".join(cfg.observer.run),
+                         **cert_meta},
+            "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
+                    "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
+                    "truth_log": truth_path.name if truth_path else ""},
+        }
+        log = RunLog(log_path, cfg.observer.run, metadata, overwrite=args.overwrite)
+        stack.callback(log.close)
+
+        def sink(r: FrameRecord) -> None:
+            log.frame(r.t_ns, r, r.is_rx)
+
+        # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
+        # collection window keeps the run deterministic.
+        master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
+                        1.0 if lockstep else cfg.loop.tpdo_deadline, frame_sink=sink, lockstep=lockstep)
+        stack.callback(master.shutdown)  # the first thing undone: zero torque and disabled before anything else
+        loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
+                       make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
+                       lockstep=lockstep, stop_requested=lambda: _signal_reason(guard.received),
+                       progress=_progress(cfg.loop.duration))
+        log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
+                  f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
+        try:
+            master.bring_up()
+            log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
+            guard.in_loop = True
+            reason = loop.run(cfg.loop.duration)
+        except StopRequested as exc:
+            reason, message = _signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
+        except SafeStop as exc:
+            reason, message = exc.reason, str(exc)
+        except DriveFault as exc:
+            reason, message = StopReason.DRIVE_FAULT, str(exc)
+        except DriveError as exc:
+            reason, message = StopReason.BUS_ERROR, str(exc)
+        finally:
+            guard.in_loop = False
+            master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+        if reason is StopReason.COMPLETED:
+            log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
+        else:
+            if reason in (StopReason.SIGINT, StopReason.SIGTERM):
+                message = message or f"stopped by {reason.name}"
+            log.event(time.monotonic_ns(), EventKind.SAFE_STOP, f"{reason.name}: {message}")
+        sys.stderr.write("\n")
+    # Leaving the block closed the log, the bus and then the emulator (its truth log is complete now).
+    summary = summarise(cfg, loop.stats, budget, log_path, truth_path, reason, message)
+    print_summary(summary)
+    if reason is not StopReason.COMPLETED:
+        print(f"hil run: safe stop: {reason.name}: {message}", file=sys.stderr)
+    return EXIT_CODES[reason]
+
+
+def _signal_reason(signum: int | None) -> StopReason | None:
+    import signal
+
+    if signum is None:
+        return None
+    return StopReason.SIGTERM if signum == signal.SIGTERM else StopReason.SIGINT
+
+
+def _progress(duration: float):  # type: ignore[no-untyped-def]
+    def show(t: float, cycles: int, missed: int) -> None:
+        sys.stderr.write(f"\rhil run: {t:6.1f} / {duration:.1f} s  cycles {cycles}  missed {missed}")
+        sys.stderr.flush()
+
+    return show
+
+
+__all__ = ["HilError", "add_parser", "run", "truth_path_for"]

@@ -1,0 +1,94 @@
+"""``hil run --emulate``: the emulated rig as a child process on a private bus.
+
+The child is ``sim-plant`` on ``udp_multicast`` (``hop_limit=0``: nothing leaves the machine) on a UDP port of its
+own, so parallel runs cannot hear each other.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from hil.config import EmulatorMode
+from observer.errors import DriveError
+
+
+def free_udp_port() -> int:
+    """A UDP port that is free on this machine now (bound on 127.0.0.1, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class EmulatorProcess:
+    """``sim-plant`` as a child process; a context manager whose ``stop()`` is safe to call twice."""
+
+    def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
+                 faults: tuple[str, ...] = (), ready_timeout: float = 20.0) -> None:
+        cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface", "udp_multicast",
+               "--can-port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
+               "--rate", repr(rate)]
+        if truth_log is not None:
+            cmd += ["--truth-log", str(truth_log)]
+        for f in faults:
+            cmd += ["--fault", f]
+        self.truth_log = truth_log
+        # Its own process group: a Ctrl-C at the terminal reaches hil first, which then stops the child in order.
+        # A file, not a pipe: a chatty child can never block on it. Closed with the process object.
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True)
+        self._wait_ready(ready_timeout)
+
+    def _wait_ready(self, timeout: float) -> None:
+        assert self.proc.stdout is not None
+        end = time.monotonic() + timeout
+        fd = self.proc.stdout.fileno()
+        buf = b""
+        while time.monotonic() < end:
+            r, _, _ = select.select([fd], [], [], max(0.0, end - time.monotonic()))
+            if not r:
+                break
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+            if b"ready" in buf:
+                return
+        err = self._stop_and_read_stderr()
+        raise DriveError(f"emulator did not start: {err or 'no ready line within ' + str(timeout) + ' s'}")
+
+    def _stop_and_read_stderr(self) -> str:
+        self.stop()
+        self._stderr.seek(0)
+        text = self._stderr.read().decode(errors="replace").strip().splitlines()
+        return text[-1] if text else ""
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGTERM, wait, then SIGKILL; the child closes its truth log on SIGTERM."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return self.proc.returncode
+
+    def __enter__(self) -> EmulatorProcess:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()

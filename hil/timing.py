@@ -1,0 +1,40 @@
+"""Waiting for absolute deadlines on the monotonic clock, with a configurable strategy.
+
+On this VM (REFERENCE.md §4) plain sleeping wakes up to milliseconds late in the tail; sleeping to
+``deadline − margin`` then spinning trims the typical lateness; spinning alone gives ~10 µs at 100 % of a core.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import time
+
+from hil.config import WaitStrategy
+
+PR_SET_TIMERSLACK = 29
+
+
+def reduce_timer_slack() -> bool:
+    """Ask Linux for 1 ns timer slack (``prctl(PR_SET_TIMERSLACK, 1)``): sleeps end closer to their deadline."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        return int(libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def wait_until(deadline_ns: int, strategy: WaitStrategy, spin_margin_ns: int) -> int:
+    """Block until ``time.monotonic_ns() >= deadline_ns``; return the wake-up time [ns].
+
+    Returns at once when the deadline has passed (the caller counts the lateness).
+    """
+    now = time.monotonic_ns()
+    if strategy is not WaitStrategy.SPIN:
+        target = deadline_ns - (spin_margin_ns if strategy is WaitStrategy.SLEEP_SPIN else 0)
+        if target > now:
+            time.sleep((target - now) * 1e-9)
+            now = time.monotonic_ns()
+    while now < deadline_ns:
+        now = time.monotonic_ns()
+    return now
