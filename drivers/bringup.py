@@ -43,6 +43,7 @@ from drivers.units import (
 from observer.errors import ConfigError, DriveError, DriveTimeoutError
 
 POLL_INTERVAL = 1e-3  # s between statusword reads while a transition is pending
+RESET_AFTER = 0.2  # s of silence at bring-up before an NMT reset communication
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +58,9 @@ def wait_for_nodes(port: Port, monitor: Monitor, boot_timeout: float) -> None:
     """Step 1: return when every node has sent a boot-up or a heartbeat."""
     clock = port.clock
     start = clock()
-    reset_at = start + seconds_to_ns(boot_timeout / 2)
+    # A drive that was powered before the master started sends no boot-up (and no heartbeat until 0x1017 is
+    # set): after a short silence it gets an NMT reset communication, which makes it announce itself again.
+    reset_at = start + seconds_to_ns(min(boot_timeout / 2, RESET_AFTER))
     deadline = start + seconds_to_ns(boot_timeout)
     reset_sent = False
     while True:
