@@ -50,6 +50,10 @@ class LogError(HilError, OSError):
     """An MCAP log could not be written or read."""
 
 
+class BadLogError(LogError):
+    """A log given as input is not a usable run log: not MCAP, empty, missing topics/metadata, other format (exit 2)."""
+
+
 def exit_code(exc: BaseException) -> int:
     """The CLI's exit code for an error: 2 bad input, 1 run-time fault or infeasible design."""
-    return 2 if isinstance(exc, ConfigError) else 1
+    return 2 if isinstance(exc, ConfigError | BadLogError) else 1

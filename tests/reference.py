@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -75,6 +76,52 @@ def radau_step(p: PlantParams, x0: np.ndarray, dt: float, tau_m: float, tau_l: f
     return np.asarray(sol.y[:, -1])
 
 
+def radau_step_deflection(p: PlantParams, x0: np.ndarray, dt: float, tau_m: float, tau_l: float = 0.0,
+                          rtol: float = 1e-11, atol: float = 1e-15) -> tuple[np.ndarray, float]:
+    """Like :func:`radau_step`, but integrated in z = (θl, ωl, δ = θm − θl, ωm).
+
+    Same equations, same Radau tolerances. In (θl, ωl, θm, ωm) the deflection is the difference of two angles of
+    order 1, so k1·δ/J_m carries a rounding noise of k1·ulp(θ)/J_m ≈ 3e-7 rad/s² (Table 1); near a velocity reversal
+    (|ω| → 0, tolerance → atol = 1e-15 rad/s) Radau then cuts its steps to ~1e-9 s and one period costs minutes
+    (176 s measured). With δ a state of its own that rounding is gone.
+
+    Returns
+    -------
+    x : (4,) state (θl, ωl, θm, ωm) after ``dt``
+    delta : the deflection θm − θl after ``dt`` (without the cancellation of ``x[2] - x[0]``)
+    """
+    x0 = np.asarray(x0, float)
+
+    def f(_t: float, z: np.ndarray) -> np.ndarray:
+        th_l, w_l, d, w_m = z
+        k = k_paper(p, 0.0, d)
+        g = p.mgl * math.sin(th_l)
+        return np.array([
+            w_l,
+            (p.D * (w_m - w_l) + k - g + tau_l) / p.J_l,
+            w_m - w_l,
+            (p.D * (w_l - w_m) - k - fm_paper(p, w_m) + tau_m) / p.J_m,
+        ])
+
+    def jac(_t: float, z: np.ndarray) -> np.ndarray:
+        th_l, _w_l, d, w_m = z
+        dk = dk_paper(p, 0.0, d)
+        dg = p.mgl * math.cos(th_l)
+        return np.array([
+            [0, 1, 0, 0],
+            [-dg / p.J_l, -p.D / p.J_l, dk / p.J_l, p.D / p.J_l],
+            [0, -1, 0, 1],
+            [0, p.D / p.J_m, -dk / p.J_m, (-p.D - dfm_paper(p, w_m)) / p.J_m],
+        ])
+
+    z0 = np.array([x0[0], x0[1], x0[2] - x0[0], x0[3]])
+    sol = solve_ivp(f, (0.0, dt), z0, method="Radau", rtol=rtol, atol=atol, jac=jac)
+    if not sol.success:
+        raise RuntimeError(sol.message)
+    z = sol.y[:, -1]
+    return np.array([z[0], z[1], z[0] + z[2], z[3]]), float(z[2])
+
+
 @dataclass
 class Pid:
     """Discrete PID on motor position with clamping anti-windup (reference implementation for tests)."""
@@ -124,4 +171,34 @@ def pid_sine_run(p: PlantParams, rate: float = 1000.0, duration: float = 6.0, am
         ref = amplitude * math.sin(2 * math.pi * frequency * k * dt)
         tau[k] = pid(ref - th_m, dt)
         x[k + 1] = radau_step(p, x[k], dt, tau[k], 0.0, rtol, atol)
+    return Run(np.arange(n + 1) * dt, x, tau)
+
+
+class Steppable(Protocol):
+    """Anything advanced one control period at a time (``sim_plant.plant.Plant``)."""
+
+    @property
+    def state(self) -> tuple[float, float, float, float]: ...
+
+    def advance(self, dt: float, tau_m: float, tau_l: float) -> None: ...
+
+
+def pid_sine_track(plant: Steppable, n: int, rate: float = 1000.0, amplitude: float = 1.0, frequency: float = 0.5,
+                   resolution: int | None = 1 << 23) -> Run:
+    """Close the :class:`Pid` loop of :func:`pid_sine_run` around ``plant`` for ``n`` periods (no load torque).
+
+    The plant integrates itself; this only records its state at every period boundary and the torques it was given.
+    """
+    dt = 1.0 / rate
+    x = np.zeros((n + 1, 4))
+    tau = np.zeros(n)
+    x[0] = plant.state
+    pid = Pid()
+    for k in range(n):
+        th_m = float(x[k, 2])
+        if resolution is not None:
+            th_m = round(th_m * resolution / (2 * math.pi)) * 2 * math.pi / resolution
+        tau[k] = pid(amplitude * math.sin(2 * math.pi * frequency * k * dt) - th_m, dt)
+        plant.advance(dt, float(tau[k]), 0.0)
+        x[k + 1] = plant.state
     return Run(np.arange(n + 1) * dt, x, tau)
