@@ -161,6 +161,59 @@ class RunLogReader:
                 if isinstance(rec, Message) and rec.channel_id == cid:
                     yield rec.log_time, self._decode(topic, rec.data)
 
+    def message_data(self, topic: str) -> Iterator[bytes]:
+        """The raw payload of every message on ``topic``, in the order written (see :meth:`tagged_data`)."""
+        for _i, data in self.tagged_data((topic,)):
+            yield data
+
+    def tagged_data(self, topics: tuple[str, ...]) -> Iterator[tuple[int, bytes]]:
+        """(index into ``topics``, raw payload) of every message on these topics, in file order (replay's fast path).
+
+        INDEXED: reads the chunks that hold them straight from the chunk index, decompresses each once and walks
+        its records with ``struct`` (no record objects, no CRC check); STREAMING as :meth:`messages`.
+        """
+        known = self.topics()
+        for topic in topics:
+            if topic not in known:
+                raise LogError(f"{self.path}: no topic {topic} in the log")
+        ids = {known[t].id: i for i, t in enumerate(topics)}
+        if self.mode is not ReadMode.INDEXED:
+            for rec in self._records():
+                if isinstance(rec, Message) and rec.channel_id in ids:
+                    yield ids[rec.channel_id], rec.data
+            return
+        unpack_q, unpack_h = struct.Struct("<Q").unpack_from, struct.Struct("<H").unpack_from
+        dctx = zstandard.ZstdDecompressor()
+        with self._open() as fh:
+            chunks = sorted((c for c in self._summary(fh).chunk_indexes
+                             if any(cid in c.message_index_offsets for cid in ids)),
+                            key=lambda c: c.chunk_start_offset)
+            for ci in chunks:
+                fh.seek(ci.chunk_start_offset)
+                raw = fh.read(ci.chunk_length)
+                try:
+                    # Chunk: opcode, length, start, end, uncompressed size, crc, compression (str), records (bytes)
+                    size = unpack_q(raw, 25)[0]
+                    n = struct.unpack_from("<I", raw, 37)[0]
+                    compression = raw[41:41 + n].decode()
+                    body = raw[41 + n + 8:]
+                    if compression == "zstd":
+                        buf = dctx.decompress(body, max_output_size=size)
+                    elif compression == "":
+                        buf = body
+                    else:
+                        raise LogError(f"{self.path}: chunk compression {compression!r} not supported")
+                except _BAD as exc:
+                    raise LogError(f"{self.path}: corrupt chunk at {ci.chunk_start_offset}: {exc}") from None
+                pos, end = 0, len(buf)
+                while pos < end:
+                    length = unpack_q(buf, pos + 1)[0]
+                    if buf[pos] == 0x05:
+                        i = ids.get(unpack_h(buf, pos + 9)[0])
+                        if i is not None:
+                            yield i, buf[pos + 31:pos + 9 + length]  # after channel, sequence, log, publish time
+                    pos += 9 + length
+
     def cycles(self) -> Iterator[dict[str, float | int]]:
         """Every /hil/cycle record as a dict (``t_ns`` plus the fields of :meth:`fields`); null → NaN."""
         for _t, doc in self.messages(TOPIC_CYCLE):

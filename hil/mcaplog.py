@@ -66,6 +66,7 @@ class FrameLike(Protocol):
     def bus_timestamp(self) -> float: ...
 
 _CYCLE, _FRAME, _EVENT = 0, 1, 2
+LOG_FORMAT = 1  # the "format" of the "log" metadata record; bump it when the layout of a log changes
 _N_HEAD = len(CYCLE_HEAD)
 _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
 _EVENT_RESERVE = 1024  # extra queue slots only events may use
@@ -261,7 +262,7 @@ class RunLog:
                 sid = writer.register_schema(title, SchemaEncoding.JSONSchema, schema)
                 ids.append(writer.register_channel(topic, MessageEncoding.JSON, sid))
             writer.add_metadata(META_LOG, {
-                "fields": ",".join(self.fields), "observers": ",".join(self.observers),
+                "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(self.observers),
                 "t0_ns": str(self.t0_ns), "chunk_size": str(self.chunk_size),
                 "flush_interval": repr(self.flush_interval), "queue_size": str(self._capacity)})
             writer.add_metadata(META_VERSIONS, vers)

@@ -1,0 +1,383 @@
+"""Offline replay of a run log: the observers re-run from the recorded inputs through the shared pipeline.
+
+Inputs of cycle k, as logged by the loop: the unwrapped encoder counts ``counts_m``, ``counts_l`` and the motor
+torque actually sent ``tau_cmd`` [N m] (after saturation and ‰ quantisation). They go through
+:class:`hil.pipeline.EstimationPipeline` exactly as online — ``estimate(counts_m, counts_l)`` then
+``commanded(tau_cmd)`` — so with the recorded configuration every estimate is bit-identical to the logged one
+(checked here, per observer, on every cycle).
+
+The observers always run from the first cycle (their state at the start of a window depends on everything
+before it); ``window`` only selects which cycles are scored. The errors are those of :func:`hil.scoring.score`:
+
+.. math:: e_k = \\hat\\theta_{l,k} - \\theta_{l,k}, \\qquad
+          \\mathrm{RMSE} = \\sqrt{\\tfrac{1}{N}\\textstyle\\sum_{k \\in W} e_k^2}
+
+against the load encoder (the paper's metric) and, with a truth log, against the true link angle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from array import array
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from drivers.units import AxisScale
+from hil.config import Config, EmulatorMode, parse_config, with_overrides
+from hil.logread import RunLogReader
+from hil.mcaplog import LOG_FORMAT
+from hil.metrics import percentiles_us
+from hil.pipeline import EstimationPipeline, build_observers
+from hil.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
+from hil.scoring import TRUTH_TOPIC, Scores, score
+from observer.errors import BadLogError, ConfigError, HilError, LogError
+
+Gain = tuple[float, float, float, float]
+_NEEDED_FIELDS = ("cycle", "t", "counts_m", "counts_l", "theta_l", "tau_cmd", "late_us", "compute_us")
+_MAX_SERIES = 120_000  # samples kept per plotted series; longer logs are decimated for the plots only
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedRun:
+    """What a run log says about its run: the configuration as run, its observers and their gain."""
+
+    config: Config
+    observers: tuple[str, ...]
+    gain: Gain
+    fields: tuple[str, ...]
+    config_overrides: str  # JSON of the rate/duration/mode given to hil run
+    complete: bool  # the log was closed (footer and "summary" metadata present)
+    expected_cycles: int  # from the "summary" record, else the configured duration
+
+
+@dataclass(frozen=True, slots=True)
+class Identity:
+    """Replayed against logged estimates of one observer: cycles compared, cycles differing, max |difference|."""
+
+    compared: int
+    mismatched: int
+    max_abs_diff: float
+
+    @property
+    def identical(self) -> bool:
+        return self.compared > 0 and self.mismatched == 0
+
+
+@dataclass
+class Series:
+    """Per-cycle traces for the plots (every ``stride``-th cycle): time, encoder, truth, estimates, timing."""
+
+    stride: int
+    names: tuple[str, ...]
+    t: array = field(default_factory=lambda: array("d"))
+    encoder: array = field(default_factory=lambda: array("d"))
+    truth: array = field(default_factory=lambda: array("d"))
+    estimates: dict[str, array] = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {"t": np.frombuffer(self.t), "encoder": np.frombuffer(self.encoder),
+               "truth": np.frombuffer(self.truth)}
+        out.update({n: np.frombuffer(a) for n, a in self.estimates.items()})
+        return out
+
+
+@dataclass
+class ReplayResult:
+    """Everything the report and the plots need."""
+
+    log: Path
+    truth_log: Path | None
+    truncated: bool
+    cycles: int
+    duration: float  # s, t of the last cycle + Δt
+    rate: float
+    counts_per_rad: float
+    observers: tuple[str, ...]
+    gains: dict[str, Gain]
+    recorded_config: bool
+    window: tuple[float, float]
+    scores: Scores
+    identity: dict[str, Identity]
+    loop: dict[str, Any]
+    series: Series
+    wall_s: float
+
+
+def _bad(path: Path, why: str) -> BadLogError:
+    return BadLogError(f"{path}: {why}")
+
+
+def open_log(path: Path) -> tuple[RunLogReader, RecordedRun]:
+    """Open and check a run log; every problem is a one-line :class:`BadLogError` naming the file."""
+    path = Path(path)
+    if path.is_file() and path.stat().st_size == 0:
+        raise _bad(path, "empty file (not an MCAP log)")
+    try:
+        reader = RunLogReader(path)
+        topics = reader.topics()
+        meta = reader.metadata()
+    except BadLogError:
+        raise
+    except LogError as exc:
+        raise BadLogError(str(exc)) from None
+    if TOPIC_CYCLE not in topics:
+        raise _bad(path, f"no topic {TOPIC_CYCLE} (not a run log, or it ends before its first message)")
+    for name in (META_LOG, "config"):
+        if name not in meta:
+            raise _bad(path, f"no {name!r} metadata record (not a run log?)")
+    log_meta = meta[META_LOG]
+    fmt = log_meta.get("format", str(LOG_FORMAT))  # logs written before the key existed are format 1
+    if fmt != str(LOG_FORMAT):
+        raise _bad(path, f"log format {fmt!r}, this replay reads format {LOG_FORMAT}")
+    fields = tuple(log_meta.get("fields", "").split(","))
+    missing = [f for f in _NEEDED_FIELDS if f not in fields]
+    if missing:
+        raise _bad(path, f"/hil/cycle lacks the fields {', '.join(missing)}")
+    cfg_meta = meta["config"]
+    if "yaml" not in cfg_meta:
+        raise _bad(path, "'config' metadata has no 'yaml' (the configuration as loaded)")
+    try:
+        cfg = parse_config(yaml.safe_load(cfg_meta["yaml"]), f"{path}:config")
+        cfg = apply_recorded_overrides(cfg, cfg_meta.get("overrides", "{}"), path)
+    except yaml.YAMLError:
+        raise _bad(path, "'config' metadata: the yaml is not valid YAML") from None
+    except ConfigError as exc:
+        raise _bad(path, f"recorded configuration: {exc}") from None
+    observers = tuple(o for o in log_meta.get("observers", "").split(",") if o)
+    summary = meta.get("summary")
+    complete = reader.complete and summary is not None
+    expected = int(summary["cycles"]) if summary and "cycles" in summary else round(cfg.loop.duration * cfg.loop.rate)
+    return reader, RecordedRun(cfg, observers, cfg.observer.gain, fields, cfg_meta.get("overrides", "{}"), complete,
+                               expected)
+
+
+def apply_recorded_overrides(cfg: Config, overrides: str, path: Path) -> Config:
+    """The configuration with the rate/duration/mode the run was given on its command line (JSON)."""
+    try:
+        ov = json.loads(overrides)
+        mode = ov.get("mode")
+        return with_overrides(cfg, rate=ov.get("rate"), duration=ov.get("duration"),
+                              mode=None if mode is None else EmulatorMode[str(mode).upper()])
+    except (ValueError, KeyError, AttributeError):
+        raise _bad(path, f"'config' metadata: overrides {overrides!r} are not valid") from None
+
+
+def check_config(cfg: Config, rec: RecordedRun) -> None:
+    """A replay configuration must sample at the log's rate (Δt enters every observer step)."""
+    if abs(cfg.loop.rate - rec.config.loop.rate) > 1e-9 * rec.config.loop.rate:
+        raise ConfigError(f"--config: loop.rate {cfg.loop.rate:g} Hz differs from the log's {rec.config.loop.rate:g} Hz")
+
+
+def scales(cfg: Config) -> tuple[AxisScale, AxisScale]:
+    """Motor and load axis scales as the master builds them (counts → rad needs resolution, sign, offset only)."""
+    d, res = cfg.drives, cfg.encoder.resolution
+    return (AxisScale(res, d.motor.rated_torque, d.motor.torque_limit, d.motor.direction, d.motor.offset),
+            AxisScale(res, d.load.rated_torque, d.load.torque_limit, d.load.direction, d.load.offset))
+
+
+def _cycles(reader: RunLogReader, events: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+    """/hil/cycle records (null → NaN) in one pass that also appends every /hil/events record to ``events``."""
+    loads = json.loads
+    topics = (TOPIC_CYCLE, TOPIC_EVENTS) if TOPIC_EVENTS in reader.topics() else (TOPIC_CYCLE,)
+    for i, data in reader.tagged_data(topics):
+        doc = loads(data)
+        if i:
+            events.append(doc)
+            continue
+        if None in doc.values():
+            doc = {k: math.nan if v is None else v for k, v in doc.items()}
+        yield doc
+
+
+def open_truth(path: Path) -> RunLogReader:
+    """Open and check the emulator's truth log (a :class:`BadLogError` naming it otherwise)."""
+    try:
+        reader = RunLogReader(path)
+        if TRUTH_TOPIC not in reader.topics():
+            raise BadLogError(f"truth log {path}: no topic {TRUTH_TOPIC}")
+    except BadLogError:
+        raise
+    except LogError as exc:
+        raise BadLogError(f"truth log: {exc}") from None
+    return reader
+
+
+def _truth(reader: RunLogReader) -> Iterator[Mapping[str, Any]]:
+    try:
+        for data in reader.message_data(TRUTH_TOPIC):
+            yield json.loads(data)
+    except LogError as exc:
+        raise BadLogError(f"truth log: {exc}") from None
+
+
+def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] | None = None,
+           gains: Mapping[str, Gain] | None = None, truth: Path | None = None,
+           window: tuple[float, float | None] = (1.0, None),
+           progress: Callable[[float, float, float], None] | None = None) -> ReplayResult:
+    """Re-run the observers over ``log`` and score them in ``window`` (observers always run from the start).
+
+    Parameters
+    ----------
+    log : Path
+    config : Config, optional
+        Default: the recorded configuration (bit-identical estimates).
+    observers : names, optional
+        Default: the configuration's ``observer.run``.
+    gains : name → (L1, L2, L3, L4), optional
+        Gains replacing the configured one for these observers.
+    truth : Path, optional
+        The emulator's truth log (aligned by cycle index).
+    window : (from, to) [s]
+        Scored interval; ``to`` None: to the end.
+    progress : callable(t, duration, wall_s), optional
+        Called about twice a second.
+    """
+    t_start = time.perf_counter()
+    reader, rec = open_log(log)
+    cfg = config if config is not None else rec.config
+    check_config(cfg, rec)
+    names = tuple(observers) if observers is not None else tuple(cfg.observer.run)
+    gains = dict(gains or {})
+    for n in gains:
+        if n not in names:
+            raise ConfigError(f"--gain: observer {n!r} is not replayed (replayed: {', '.join(names)})")
+    obs = build_observers(cfg, names, gains)
+    used = {n: tuple(gains.get(n, cfg.observer.gain)) for n in names}
+    dt = 1.0 / cfg.loop.rate
+    sm, sl = scales(cfg)
+    pipeline = EstimationPipeline(obs, sm, sl, dt)
+    t_from, t_to = window[0], (math.inf if window[1] is None else window[1])
+    if not t_to > t_from:
+        raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}] s")
+
+    logged = [n for n in names if f"{n}_{OBSERVER_SUFFIXES[0]}" in rec.fields]
+    checks = [(names.index(n), tuple(f"{n}_{s}" for s in OBSERVER_SUFFIXES)) for n in logged]
+    mismatch = dict.fromkeys(logged, 0)
+    max_diff = dict.fromkeys(logged, 0.0)
+    est_keys = [f"{n}_theta_l" for n in names]
+    stride = max(1, -(-rec.expected_cycles // _MAX_SERIES))
+    series = Series(stride, names, estimates={n: array("d") for n in names})
+    late, compute = array("d"), array("d")
+    period_us = 1e6 * dt
+    missed = 0
+    truth_path = truth
+    truth_iter = iter(_truth(open_truth(truth_path))) if truth_path is not None else None
+    replayed: list[dict[str, Any]] = []  # the scored cycles of one chunk of the log, for score()
+    truth_buf: list[Mapping[str, Any]] = []
+    total = Scores(names, {}, {})
+    events: list[dict[str, Any]] = []
+    k = 0  # cycles replayed
+    last_t = 0.0
+    next_progress = time.perf_counter() + 0.5
+    expected_s = rec.expected_cycles * dt
+    estimate, commanded = pipeline.estimate, pipeline.commanded
+    try:
+        for c in _cycles(reader, events):
+            _tm, _tl, _acc, _tau, est = estimate(c["counts_m"], c["counts_l"])
+            commanded(c["tau_cmd"])
+            t = c["t"]
+            last_t = t
+            for i, keys in checks:
+                e = est[i]
+                if (e.theta_l, e.omega_l, e.theta_m, e.omega_m) != (c[keys[0]], c[keys[1]], c[keys[2]], c[keys[3]]):
+                    _mismatch(e, c, keys, mismatch, max_diff)
+            true_l = math.nan
+            if truth_iter is not None:
+                tr = next(truth_iter, None)
+                if tr is not None:
+                    true_l = float(tr["theta_l"])
+                    total.truth_cycles += 1
+            late.append(c["late_us"])
+            compute.append(c["compute_us"])
+            if c["late_us"] > period_us:
+                missed += 1
+            if k % stride == 0:
+                series.t.append(t)
+                series.encoder.append(c["theta_l"])
+                series.truth.append(true_l)
+                for name, e in zip(names, est, strict=True):
+                    series.estimates[name].append(e.theta_l)
+            if t_from <= t <= t_to:
+                row: dict[str, Any] = {"t": t, "theta_l": c["theta_l"]}
+                row.update(zip(est_keys, [e.theta_l for e in est], strict=True))
+                replayed.append(row)
+                truth_buf.append({"theta_l": true_l})
+                if len(replayed) >= 4096:
+                    _merge(total, replayed, truth_buf, names, t_from, truth_iter is not None)
+            k += 1
+            if progress is not None and time.perf_counter() >= next_progress:
+                next_progress += 0.5
+                progress(t, expected_s, time.perf_counter() - t_start)
+    except BadLogError:
+        raise
+    except LogError as exc:
+        raise BadLogError(str(exc)) from None
+    _merge(total, replayed, truth_buf, names, t_from, truth_iter is not None)
+    if k == 0:
+        raise _bad(Path(log), f"no {TOPIC_CYCLE} messages to replay")
+    late_a = np.frombuffer(late) * 1e3  # µs → ns for percentiles_us
+    comp_a = np.frombuffer(compute) * 1e3
+    ends = [e for e in events if e.get("code") in (EventKind.STOP, EventKind.SAFE_STOP)]
+    loop = {"cycles": k, "missed": missed, "overrun_events": sum(e.get("code") == EventKind.OVERRUN for e in events),
+            "end": ends[-1]["message"] if ends else "no stop event (the log ends early)",
+            "safe_stop": bool(ends) and ends[-1]["code"] == EventKind.SAFE_STOP,
+            "late_us": percentiles_us(late_a), "compute_us": percentiles_us(comp_a),
+            "late_us_series": late, "compute_us_series": compute}
+    return ReplayResult(Path(log), truth_path, not rec.complete, k, last_t + dt, cfg.loop.rate,
+                        cfg.encoder.resolution / (2 * math.pi), names,
+                        {name: (g[0], g[1], g[2], g[3]) for name, g in used.items()},
+                        config is None and not gains and observers is None,
+                        (t_from, min(t_to, last_t)), total,
+                        {name: Identity(k, mismatch[name], max_diff[name]) for name in logged}, loop, series,
+                        time.perf_counter() - t_start)
+
+
+def _mismatch(e: Any, c: Mapping[str, Any], keys: tuple[str, ...], mismatch: dict[str, int],
+              max_diff: dict[str, float]) -> None:
+    """Count a replayed estimate that differs from the logged one (``keys[0]`` is ``<name>_theta_l``)."""
+    name = keys[0][: -len("_theta_l")]
+    mismatch[name] += 1
+    d = max(abs(a - c[k]) for a, k in zip((e.theta_l, e.omega_l, e.theta_m, e.omega_m), keys, strict=True))
+    if not d <= max_diff[name]:
+        max_diff[name] = d
+
+
+def _merge(total: Scores, rows: list[dict[str, Any]], truth_rows: list[Mapping[str, Any]], names: Sequence[str],
+           settle: float, with_truth: bool) -> None:
+    """Score a batch with the shared :func:`hil.scoring.score` and add it to the running totals."""
+    if not rows:
+        return
+    part = score(rows, names, settle, truth_rows if with_truth else None)
+    for name in names:
+        for mine, theirs, on in ((total.vs_encoder, part.vs_encoder, True), (total.vs_truth, part.vs_truth, with_truth)):
+            if not on:
+                continue
+            acc = mine.get(name)
+            s = theirs[name]
+            if acc is None:
+                mine[name] = s
+            else:
+                acc.n += s.n
+                acc.sum_sq += s.sum_sq
+                acc.max_abs = max(acc.max_abs, s.max_abs)
+    rows.clear()
+    truth_rows.clear()
+
+
+def progress_line(t: float, duration: float, wall: float) -> None:
+    """One updating stderr line: replayed seconds, of how many, speed as a multiple of real time."""
+    speed = t / wall if wall > 0 else 0.0
+    sys.stderr.write(f"\rhil replay: {t:7.1f} / {duration:.1f} s  ({speed:.0f}x real time)")
+    sys.stderr.flush()
+
+
+__all__ = ["HilError", "Identity", "RecordedRun", "ReplayResult", "Series", "apply_recorded_overrides", "check_config",
+           "open_log", "open_truth", "progress_line", "replay", "scales"]
