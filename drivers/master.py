@@ -28,7 +28,7 @@ from types import TracebackType
 import can
 
 from drivers import bringup
-from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_rpdo1
+from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_rpdo1, make_sync
 from drivers.cycle import AxisSample, CycleCollector, CycleSample
 from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
 from drivers.sdo_client import SdoClient
@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 # voltage, and one more SYNC to see the final statusword.
 _SHUTDOWN_STEPS = (ControlWord.ENABLE_OPERATION, ControlWord.SHUTDOWN, ControlWord.DISABLE_VOLTAGE,
                    ControlWord.DISABLE_VOLTAGE)
+
+
+_SYNC = make_sync()
 
 
 class Phase(enum.IntEnum):
@@ -190,10 +193,16 @@ class Master:
         self._await_command = False
         clock = self.port.clock
         sample: CycleSample | None = None
+        silent = False
         try:
             for cw in _SHUTDOWN_STEPS:
                 self._send_rpdos(cw, 0, 0)
+                if silent:  # nobody answered the last SYNC: do not wait a whole window per step for a dead peer
+                    t_sync = self.port.send(_SYNC.arbitration_id, _SYNC.data)
+                    self._sleep_until(t_sync + self.period_ns, clock)
+                    continue
                 sample = self.collector.transaction(supervise=False)
+                silent = sample.motor.missing and sample.load.missing
                 self._sleep_until(sample.sync_time_ns + self.period_ns, clock)
         except HilError as exc:
             log.warning("master shutdown: %s", exc)

@@ -13,8 +13,12 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable, Mapping
 from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
+
+import can
 
 from drivers.budget import check_budget
 from drivers.bus import open_bus
@@ -23,15 +27,25 @@ from drivers.monitor import FrameRecord
 from hil.config import Config, EmulatorMode, load_config, with_overrides
 from hil.controller import Pid, make_load_torque
 from hil.emulate import EmulatorProcess, free_udp_port
-from hil.loop import EXIT_CODES, HilLoop, SafeStop, StopReason
+from hil.loop import EXIT_CODES, HilLoop, LoopStats, SafeStop, StopReason
 from hil.mcaplog import EventKind, RunLog, config_metadata
 from hil.pipeline import build_observers
 from hil.signals import SignalGuard, StopRequested
 from hil.summary import print_summary, summarise
 from hil.timing import reduce_timer_slack
 from hil.trajectory import make_trajectory
-from observer.design import DesignMethod, design
-from observer.errors import ConfigError, DriveError, DriveFault, HilError, ObserverDesignError
+from observer.errors import (
+    ConfigError,
+    DriveError,
+    DriveFault,
+    DriveTimeoutError,
+    HilError,
+    LogError,
+    ObserverDesignError,
+)
+from sim_plant.faults import parse_faults
+
+LOCKSTEP_DEADLINE = 1.0  # s: TPDO window against a lockstep emulator (it never loses frames, only delays them)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +69,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _resolve(args: argparse.Namespace) -> Config:
     if args.fault and not args.emulate:
         raise ConfigError("--fault: only with --emulate")
-    return with_overrides(load_config(args.config), rate=args.rate, duration=args.duration, mode=args.mode,
+    cfg = load_config(args.config)
+    nodes = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
+    for spec in parse_faults(tuple(cfg.emulator.faults) + tuple(args.fault or ())):  # here, not in the child
+        if spec.node not in nodes:
+            raise ConfigError(f"--fault {spec.text!r}: node {spec.node} is not a drive (nodes {nodes[0]}, {nodes[1]})")
+    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=args.mode,
                           faults=tuple(args.fault or ()))
 
 
@@ -79,6 +98,82 @@ def truth_path_for(log: Path) -> Path:
     return log.with_name(log.stem + ".truth.mcap")
 
 
+@dataclass(frozen=True, slots=True)
+class SessionResult:
+    """How one run ended: the stop reason, its message, the loop's statistics, and a log failure if any."""
+
+    reason: StopReason
+    message: str
+    stats: LoopStats
+    log_error: str = ""
+
+
+def run_session(cfg: Config, bus: can.BusABC, log_path: Path, metadata: Mapping[str, Mapping[str, str]],
+                guard: SignalGuard, *, lockstep: bool, tpdo_deadline: float, overwrite: bool = False,
+                peer_exit: Callable[[], int | None] | None = None,
+                progress: Callable[[float, int, int], None] | None = None,
+                announce: Callable[[str], None] | None = None) -> SessionResult:
+    """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
+
+    On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
+    (:meth:`Master.shutdown`) before the reason is logged; the log is then closed. Signals are polled through
+    ``guard`` (they raise only during bring-up). ``peer_exit`` returns the emulator's exit code once it has died.
+    """
+    dt = 1.0 / cfg.loop.rate
+    observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
+    log = RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite)  # LogError: nothing left behind
+
+    def sink(r: FrameRecord) -> None:
+        log.frame(r.t_ns, r, r.is_rx)
+
+    master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, frame_sink=sink,
+                    lockstep=lockstep)
+    loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
+                   make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
+                   lockstep=lockstep, stop_requested=lambda: _signal_reason(guard.received), progress=progress)
+    reason, message = StopReason.COMPLETED, ""
+    log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
+              f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
+    try:
+        if guard.received is not None:  # a signal during set-up: never start the drives
+            raise StopRequested(guard.received)
+        guard.raising = True
+        if announce is not None:
+            announce("bring-up")
+        master.bring_up()
+        guard.raising = False
+        log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
+        reason = loop.run(cfg.loop.duration)
+    except StopRequested as exc:
+        reason, message = _signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
+    except SafeStop as exc:
+        reason, message = exc.reason, str(exc)
+    except DriveTimeoutError as exc:
+        reason, message = StopReason.DRIVE_LOST, str(exc)
+    except DriveFault as exc:
+        reason, message = StopReason.DRIVE_FAULT, str(exc)
+    except DriveError as exc:  # BusError included: python-can raised
+        reason, message = StopReason.BUS_ERROR, str(exc)
+    finally:
+        guard.raising = False
+        master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+    code = peer_exit() if peer_exit is not None else None
+    if code is not None and reason is not StopReason.COMPLETED:
+        message += f" (the emulator process exited with code {code})"
+    if reason is StopReason.COMPLETED:
+        log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
+    else:
+        message = message or f"stopped by {reason.name}"
+        log.event(time.monotonic_ns(), EventKind.SAFE_STOP,
+                  f"{reason.name}: {message}; shutdown statuswords {_hex(master.shutdown_statuswords)}")
+    log_error = ""
+    try:
+        log.close()
+    except LogError as exc:
+        log_error = str(exc)
+    return SessionResult(reason, message, loop.stats, log_error)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = _resolve(args)
     budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
@@ -88,83 +183,75 @@ def run(args: argparse.Namespace) -> int:
         if not args.overwrite:
             raise ConfigError(f"--log: {truth_path} exists (use --overwrite to replace it)")
         truth_path.unlink()
-    dt = 1.0 / cfg.loop.rate
+    from observer.design import DesignMethod, design  # cvxpy: seconds to import, only once the input is valid
+
     try:
         cert = design(cfg.plant, DesignMethod.CERTIFY, epsilon=cfg.observer.epsilon, rate=cfg.loop.rate,
                       gain=cfg.observer.gain)
         cert_meta = {"certified": "true", "margin": repr(cert.certificate.margin)}
     except ObserverDesignError as exc:
         cert_meta = {"certified": "false", "reason": str(exc)}
-    observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     reduce_timer_slack()
-
-    reason = StopReason.COMPLETED
-    message = ""
-    with SignalGuard() as guard, ExitStack() as stack:
-        port = cfg.bus.port
-        if args.emulate:
-            port = port or free_udp_port()
-            stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate, truth_path,
-                                                cfg.emulator.faults))
-        bus = open_bus(cfg.bus, port if cfg.bus.interface == "udp_multicast" else None, master_can_ids(cfg.drives))
-        stack.callback(bus.shutdown)
-        metadata = {
-            "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
-                       "overrides": json.dumps({"rate": args.rate, "duration": args.duration,
-                                                "mode": None if args.mode is None else args.mode.name.lower()})},
-            "observer": {"gain": ",".join(repr(g) for g in cfg.observer.gain), "run": ",".join(cfg.observer.run),
-                         **cert_meta},
-            "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
-                    "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
-                    "truth_log": truth_path.name if truth_path else ""},
-        }
-        log = RunLog(log_path, cfg.observer.run, metadata, overwrite=args.overwrite)
-        stack.callback(log.close)
-
-        def sink(r: FrameRecord) -> None:
-            log.frame(r.t_ns, r, r.is_rx)
-
-        # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
-        # collection window keeps the run deterministic.
-        master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
-                        1.0 if lockstep else cfg.loop.tpdo_deadline, frame_sink=sink, lockstep=lockstep)
-        stack.callback(master.shutdown)  # the first thing undone: zero torque and disabled before anything else
-        loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
-                       make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
-                       lockstep=lockstep, stop_requested=lambda: _signal_reason(guard.received),
-                       progress=_progress(cfg.loop.duration))
-        log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
-                  f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
+    metadata = {
+        "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
+                   "overrides": json.dumps({"rate": args.rate, "duration": args.duration,
+                                            "mode": None if args.mode is None else args.mode.name.lower()})},
+        "observer": {"gain": ",".join(repr(g) for g in cfg.observer.gain), "run": ",".join(cfg.observer.run),
+                     **cert_meta},
+        "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
+                "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
+                "truth_log": truth_path.name if truth_path else ""},
+    }
+    with SignalGuard() as guard:
         try:
-            master.bring_up()
-            log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
-            guard.in_loop = True
-            reason = loop.run(cfg.loop.duration)
-        except StopRequested as exc:
-            reason, message = _signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
-        except SafeStop as exc:
-            reason, message = exc.reason, str(exc)
-        except DriveFault as exc:
-            reason, message = StopReason.DRIVE_FAULT, str(exc)
-        except DriveError as exc:
-            reason, message = StopReason.BUS_ERROR, str(exc)
-        finally:
-            guard.in_loop = False
-            master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+            result = _run_with_emulator(args, cfg, log_path, truth_path, metadata, guard, lockstep)
+        except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
+            print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
+            return EXIT_CODES[_signal_reason(exc.signum) or StopReason.SIGINT]
+    reason, message = result.reason, result.message
+    if result.log_error:
         if reason is StopReason.COMPLETED:
-            log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
-        else:
-            if reason in (StopReason.SIGINT, StopReason.SIGTERM):
-                message = message or f"stopped by {reason.name}"
-            log.event(time.monotonic_ns(), EventKind.SAFE_STOP, f"{reason.name}: {message}")
-        sys.stderr.write("\n")
-    # Leaving the block closed the log, the bus and then the emulator (its truth log is complete now).
-    summary = summarise(cfg, loop.stats, budget, log_path, truth_path, reason, message)
+            reason, message = StopReason.LOG_ERROR, result.log_error
+        print(f"hil run: log: {result.log_error}", file=sys.stderr)
+    summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message)
     print_summary(summary)
     if reason is not StopReason.COMPLETED:
         print(f"hil run: safe stop: {reason.name}: {message}", file=sys.stderr)
     return EXIT_CODES[reason]
+
+
+def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path, truth_path: Path | None,
+                       metadata: Mapping[str, Mapping[str, str]], guard: SignalGuard, lockstep: bool) -> SessionResult:
+    """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
+    with ExitStack() as stack:
+        port = cfg.bus.port
+        emulator: EmulatorProcess | None = None
+        if args.emulate:
+            port = port or free_udp_port()
+            emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
+                                                           truth_path, cfg.emulator.faults,
+                                                           cancelled=lambda: guard.received))
+        bus = open_bus(cfg.bus, port if cfg.bus.interface == "udp_multicast" else None, master_can_ids(cfg.drives))
+        stack.callback(bus.shutdown)
+        # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
+        # collection window keeps the run deterministic.
+        result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,
+                             tpdo_deadline=LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline,
+                             overwrite=args.overwrite, peer_exit=None if emulator is None else emulator.exit_code,
+                             progress=_progress(cfg.loop.duration), announce=_announce)
+        sys.stderr.write("\n")
+    # Leaving the block closed the bus and then the emulator (its truth log is complete now).
+    return result
+
+
+def _announce(phase: str) -> None:
+    sys.stderr.write(f"hil run: {phase}\n")
+    sys.stderr.flush()
+
+
+def _hex(words: tuple[int | None, int | None]) -> str:
+    return ", ".join("none" if w is None else f"0x{w:04X}" for w in words)
 
 
 def _signal_reason(signum: int | None) -> StopReason | None:
@@ -183,4 +270,4 @@ def _progress(duration: float):  # type: ignore[no-untyped-def]
     return show
 
 
-__all__ = ["HilError", "add_parser", "run", "truth_path_for"]
+__all__ = ["LOCKSTEP_DEADLINE", "HilError", "SessionResult", "add_parser", "run", "run_session", "truth_path_for"]

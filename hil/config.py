@@ -164,6 +164,10 @@ class _Section:
         self.used.add(name)
         if name not in self.data:
             if default is ...:
+                # a misspelt key is reported as what it is (with the key it was meant to be), not as "missing"
+                typo = difflib.get_close_matches(name, [str(k) for k in self.data if k not in self.used], n=1)
+                if typo:
+                    self.fail(self.key(typo[0]), f"unknown key (did you mean {name!r}?)")
                 self.fail(self.key(name), "missing key")
             return default
         return self.data[name]

@@ -6,7 +6,9 @@ own, so parallel runs cannot hear each other.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import resource
 import select
 import signal
 import socket
@@ -14,10 +16,30 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from hil.config import EmulatorMode
+from hil.signals import StopRequested
 from observer.errors import DriveError
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_setup() -> None:
+    """In the child before exec: SIGTERM when hil dies (even by SIGKILL), and none of hil's file-size limit.
+
+    On SIGTERM the emulator lets its drives' RPDO watchdog expire (the master is gone), then closes its truth
+    log. The emulator stands for the rig's hardware, so a size limit put on hil (a full log disk) is not its own.
+    """
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() == 1:  # hil died before the prctl: nobody to serve
+        os._exit(1)
+    _soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))
+
+
+_POLL = 0.05  # s: how often the wait for "ready" looks at the cancel flag
 
 
 def free_udp_port() -> int:
@@ -31,7 +53,8 @@ class EmulatorProcess:
     """``sim-plant`` as a child process; a context manager whose ``stop()`` is safe to call twice."""
 
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
-                 faults: tuple[str, ...] = (), ready_timeout: float = 20.0) -> None:
+                 faults: tuple[str, ...] = (), ready_timeout: float = 20.0,
+                 cancelled: Callable[[], int | None] | None = None) -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface", "udp_multicast",
                "--can-port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
@@ -43,18 +66,22 @@ class EmulatorProcess:
         # Its own process group: a Ctrl-C at the terminal reaches hil first, which then stops the child in order.
         # A file, not a pipe: a chatty child can never block on it. Closed with the process object.
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True)
-        self._wait_ready(ready_timeout)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True,
+                                     preexec_fn=_child_setup)
+        self._wait_ready(ready_timeout, cancelled)
 
-    def _wait_ready(self, timeout: float) -> None:
+    def _wait_ready(self, timeout: float, cancelled: Callable[[], int | None] | None) -> None:
         assert self.proc.stdout is not None
         end = time.monotonic() + timeout
         fd = self.proc.stdout.fileno()
         buf = b""
         while time.monotonic() < end:
-            r, _, _ = select.select([fd], [], [], max(0.0, end - time.monotonic()))
+            if cancelled is not None and (signum := cancelled()) is not None:
+                self.stop()
+                raise StopRequested(signum)
+            r, _, _ = select.select([fd], [], [], min(_POLL, max(0.0, end - time.monotonic())))
             if not r:
-                break
+                continue
             chunk = os.read(fd, 4096)
             if not chunk:
                 break
@@ -73,6 +100,10 @@ class EmulatorProcess:
     @property
     def alive(self) -> bool:
         return self.proc.poll() is None
+
+    def exit_code(self) -> int | None:
+        """The child's exit code (negative: killed by that signal) once it has ended, else None."""
+        return self.proc.poll()
 
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGTERM, wait, then SIGKILL; the child closes its truth log on SIGTERM."""

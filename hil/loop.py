@@ -36,6 +36,7 @@ class StopReason(enum.IntEnum):
     FOLLOWING_ERROR = 5
     BUS_ERROR = 6
     LOG_ERROR = 7
+    DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
 
 
 # Exit codes of `hil run` per stop reason (documented in the README).
@@ -48,6 +49,7 @@ EXIT_CODES = {
     StopReason.FOLLOWING_ERROR: 1,
     StopReason.BUS_ERROR: 1,
     StopReason.LOG_ERROR: 1,
+    StopReason.DRIVE_LOST: 1,
 }
 
 
@@ -66,6 +68,10 @@ class LoopStats:
     cycles: int = 0
     missed: int = 0
     held_over: int = 0
+    late: int = 0  # TPDOs that came after their window (discarded)
+    duplicate: int = 0
+    wrong_dlc: int = 0
+    unknown: int = 0  # frames from nodes that are not ours
     late_ns: list[int] = field(default_factory=list)
     compute_ns: list[int] = field(default_factory=list)
     vs_encoder: dict[str, ErrorStats] = field(default_factory=dict)
@@ -152,11 +158,15 @@ class HilLoop:
             sample: CycleSample = self.master.sync_collect()
             got = clock()  # compute time runs from here: waiting for the drives is not computation
             m, ld = sample.motor, sample.load
+            if (sample.late_count != stats.late or sample.duplicate_count != stats.duplicate
+                    or sample.wrong_dlc_count != stats.wrong_dlc or sample.unknown_count != stats.unknown):
+                self._anomaly(sample, k)
             if m.missing:
                 miss_run_m += 1
                 stats.held_over += 1
                 if miss_run_m > holdover or last_motor is None:
                     raise SafeStop(StopReason.TPDO_LOST, f"motor TPDO missing for {miss_run_m} cycles (hold-over {holdover})")
+                self.log.event(got, EventKind.FAULT, f"cycle {k}: motor TPDO missing, held over ({miss_run_m}/{holdover})")
                 m = last_motor
             else:
                 miss_run_m = 0
@@ -166,6 +176,7 @@ class HilLoop:
                 stats.held_over += 1
                 if miss_run_l > holdover or last_load is None:
                     raise SafeStop(StopReason.TPDO_LOST, f"load TPDO missing for {miss_run_l} cycles (hold-over {holdover})")
+                self.log.event(got, EventKind.FAULT, f"cycle {k}: load TPDO missing, held over ({miss_run_l}/{holdover})")
                 ld = last_load
             else:
                 miss_run_l = 0
@@ -193,3 +204,14 @@ class HilLoop:
             log_cycle(sample.sync_time_ns, (k, t, m.position, ld.position, theta_m, theta_l, acc_l, ref, tau_sent,
                                             sm.permille_to_torque(m.torque_permille)), estimates, late, compute)
         return StopReason.COMPLETED
+
+    def _anomaly(self, sample: CycleSample, k: int) -> None:
+        """Count and log TPDOs that were late, duplicated, of a wrong DLC, or frames from unknown nodes."""
+        st = self.stats
+        new = (("late TPDO", sample.late_count - st.late), ("duplicate TPDO", sample.duplicate_count - st.duplicate),
+               ("TPDO of wrong DLC", sample.wrong_dlc_count - st.wrong_dlc),
+               ("frame from an unknown node", sample.unknown_count - st.unknown))
+        st.late, st.duplicate = sample.late_count, sample.duplicate_count
+        st.wrong_dlc, st.unknown = sample.wrong_dlc_count, sample.unknown_count
+        text = ", ".join(f"{n} {what}" for what, n in new if n)
+        self.log.event(sample.sync_time_ns, EventKind.FAULT, f"cycle {k}: ignored {text}")

@@ -1,7 +1,10 @@
 """SIGINT / SIGTERM → a safe stop, never an abrupt exit.
 
-During the loop a signal only sets a flag that the next cycle sees (so the stop goes through zero torque and a
-clean shutdown); outside the loop (bring-up) it raises :class:`StopRequested` at once.
+A signal always sets :attr:`SignalGuard.received` (the first one wins; later ones are only counted). Only while
+``raising`` is set — during bring-up, whose waits on the bus are long — does the handler also raise
+:class:`StopRequested`, and only once: a second Ctrl-C can never interrupt the shutdown that the first one started.
+Everywhere else (set-up, the loop, the shutdown) the flag is polled, so the stop always goes through zero torque
+and a clean shutdown.
 """
 
 from __future__ import annotations
@@ -19,17 +22,21 @@ class StopRequested(HilError):
 
 
 class SignalGuard:
-    """Context manager installing the handlers; ``in_loop`` switches from raising to flagging."""
+    """Context manager installing the handlers of SIGINT and SIGTERM (restored on exit)."""
 
     def __init__(self) -> None:
         self.received: int | None = None
-        self.in_loop = False
+        self.count = 0
+        self.raising = False
+        self._raised = False
         self._old: dict[int, object] = {}
 
     def _handler(self, signum: int, _frame: FrameType | None) -> None:
+        self.count += 1
         if self.received is None:
             self.received = signum
-        if not self.in_loop:
+        if self.raising and not self._raised:
+            self._raised = True
             raise StopRequested(signum)
 
     def __enter__(self) -> SignalGuard:

@@ -11,6 +11,7 @@ import dataclasses
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
@@ -81,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
         with emu:
             print("ready", flush=True)
             emu.serve(stop)
+            # Stopped while a drive is still enabled (hil died without shutting down: SIGTERM by
+            # PR_SET_PDEATHSIG): the master is gone, so the RPDO watchdog expires before the rig powers off.
+            emu.expire_watchdog(time.monotonic_ns())
     finally:
         bus.shutdown()
     return 0

@@ -310,6 +310,25 @@ class DriveNode:
         out += [Outgoing(f) for f in self._emit if f is not None]
         return out
 
+    def tick_without_sync(self) -> list[Frame]:
+        """A period passed without SYNC (the master is gone): the RPDO watchdog counts it; no TPDO is sent.
+
+        After ``watchdog_cycles`` such periods (or SYNCs without RPDO) the drive faults with EMCY 0x8250 and
+        the torque is zero from then on.
+        """
+        if self.faults.silent:
+            return []
+        self._emit = []
+        self._activate(self.scale())
+        if self.state is S.FAULT_REACTION_ACTIVE:
+            self._set_state(S.FAULT)
+        return [f for f in self._emit if f is not None]
+
+    @property
+    def applying_torque(self) -> bool:
+        """Enabled in CST: the drive would apply a target torque (the watchdog has something to guard)."""
+        return self.state is S.OPERATION_ENABLED and self.nmt is NmtState.OPERATIONAL
+
     def _tpdo(self, t: float) -> list[Outgoing]:
         frame = codec.make_tpdo1(self.node, self.values[K_STATUSWORD], self.values[K_POSITION],
                                  self.values[K_TORQUE])

@@ -34,6 +34,15 @@ from sim_plant.plant import Plant
 from sim_plant.truth import TruthLog
 
 STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
+# Without SYNC the plant does not advance, so a SYNC-counting RPDO watchdog would never fire once the master is
+# gone. The emulator therefore also watches for silence on its own (wall) clock: after this long without a SYNC
+# while a drive is enabled, it lets the watchdog expire in plant time — watchdog_cycles periods with the last
+# torque held, then zero (see :meth:`Emulator.expire_watchdog`). Lockstep tolerates long stalls of a loaded
+# master (the plant waits for it by design); wall-clock mode uses the configured periods, with a floor for the
+# scheduling outliers of this VM (REFERENCE.md §4: ~6 ms; 100s of ms under load). The silent gap itself is
+# not integrated: the plant advances only the watchdog periods, and a later SYNC measures from the expiry.
+SILENCE_LOCKSTEP = 1.0  # s
+SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
 class Emulator:
@@ -85,6 +94,11 @@ class Emulator:
         self.syncs = 0
         self.tau = (0.0, 0.0)  # (τm, τl) over the current SYNC interval [N m]
         self._last_sync_ns: int | None = None
+        self._last_sync_wall_ns: int | None = None  # monotonic ns of the last SYNC (or watchdog expiry)
+        silence = (SILENCE_LOCKSTEP if self.mode is EmulatorMode.LOCKSTEP
+                   else max(SILENCE_WALL_CLOCK_FLOOR, cfg.drives.watchdog_cycles * self.period_ns * 1e-9))
+        self.silence_ns = round(silence * 1e9)
+        self.watchdog_expiries = 0
         self._last_sync_stamp = 0.0  # bus timestamp [s] of the last SYNC; 0: none
         self._delayed: list[tuple[int, int, Frame]] = []
         self._seq = 0
@@ -168,6 +182,7 @@ class Emulator:
         else:
             dt_ns = now_ns - (self._last_sync_ns if self._last_sync_ns is not None else now_ns)
         self._last_sync_ns = now_ns
+        self._last_sync_wall_ns = now_ns
         self._last_sync_stamp = stamp
         if dt_ns > 0:
             try:
@@ -191,6 +206,39 @@ class Emulator:
         if self.truth is not None:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
 
+    def expire_watchdog(self, now_ns: int) -> bool:
+        """The master went silent with a drive enabled: run SYNC-less periods until no drive applies torque.
+
+        Each period advances the plant by 1/rate with the torques in force (as the real rig would move on) and
+        counts on each drive's RPDO watchdog (:meth:`DriveNode.tick_without_sync`); the truth log gets one
+        record per period, so it shows the torque held for ``watchdog_cycles`` periods, then zero. Returns
+        whether anything was done.
+        """
+        if self._closed or not any(d.applying_torque for d in self.drives):
+            return False
+        self.watchdog_expiries += 1
+        for _ in range(self.cfg.drives.watchdog_cycles + 1):
+            if not any(d.applying_torque for d in self.drives) and self.tau == (0.0, 0.0):
+                break
+            self.plant.advance(self.period_ns * 1e-9, self.tau[0], self.tau[1])
+            self.t_ns += self.period_ns
+            for drive in self.drives:
+                for frame in drive.tick_without_sync():
+                    self._send(frame)
+            self.tau = (self.motor.torque, self.load.torque)
+            if self.truth is not None:
+                th_l, w_l, th_m, w_m = self.plant.state
+                self.truth.write(self.t_ns, now_ns, (self.t_ns * 1e-9, th_l, w_l, th_m, w_m, *self.tau))
+        self._last_sync_wall_ns = now_ns
+        self._last_sync_stamp = 0.0  # the next SYNC (if any) measures its interval from now
+        self._last_sync_ns = now_ns
+        return True
+
+    def _check_silence(self, now_ns: int) -> None:
+        last = self._last_sync_wall_ns
+        if last is not None and now_ns - last >= self.silence_ns:
+            self.expire_watchdog(now_ns)
+
     # ---- the loop ----------------------------------------------------------------------------------------
 
     def serve(self, stop: threading.Event | None = None, duration: float | None = None) -> None:
@@ -203,6 +251,7 @@ class Emulator:
             if end is not None and now >= end:
                 break
             self.flush(now)
+            self._check_silence(now)
             wake = now + round(STOP_CHECK * 1e9)
             for deadline in (self.next_deadline_ns(), end):
                 if deadline is not None:
