@@ -24,11 +24,12 @@ from drivers.budget import check_budget
 from drivers.bus import open_bus
 from drivers.master import Master, master_can_ids
 from drivers.monitor import FrameRecord
+from hil.candump import export_candump
 from hil.config import Config, EmulatorMode, load_config, with_overrides
 from hil.controller import Pid, make_load_torque
 from hil.emulate import EmulatorProcess, free_udp_port
 from hil.loop import EXIT_CODES, HilLoop, LoopStats, SafeStop, StopReason
-from hil.mcaplog import EventKind, RunLog, config_metadata
+from hil.mcaplog import EventKind, NullLog, RunLog, config_metadata
 from hil.pipeline import build_observers
 from hil.signals import SignalGuard, StopRequested
 from hil.summary import print_summary, summarise
@@ -56,6 +57,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, help="loop rate in Hz (default: loop.rate)")
     p.add_argument("--log", type=Path, help="MCAP log path (default: runs/<timestamp>.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing log")
+    p.add_argument("--no-log", action="store_true", help="no MCAP log (to measure what logging costs the loop)")
+    p.add_argument("--candump", type=Path, metavar="PATH",
+                   help="also write the run's frames as a candump log (python-can .log format) after the run")
+    p.add_argument("--summary-json", type=Path, metavar="PATH", help="also write the summary as JSON")
     p.add_argument("--fault", action="append", default=None, metavar="SPEC",
                    help="emulator fault to inject (repeatable; with --emulate)")
     mode = p.add_mutually_exclusive_group()
@@ -108,7 +113,7 @@ class SessionResult:
     log_error: str = ""
 
 
-def run_session(cfg: Config, bus: can.BusABC, log_path: Path, metadata: Mapping[str, Mapping[str, str]],
+def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
                 guard: SignalGuard, *, lockstep: bool, tpdo_deadline: float, overwrite: bool = False,
                 peer_exit: Callable[[], int | None] | None = None,
                 progress: Callable[[float, int, int], None] | None = None,
@@ -121,7 +126,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path, metadata: Mapping[
     """
     dt = 1.0 / cfg.loop.rate
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
-    log = RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite)  # LogError: nothing left behind
+    log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
+                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite))
 
     def sink(r: FrameRecord) -> None:
         log.frame(r.t_ns, r, r.is_rx)
@@ -177,8 +183,10 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path, metadata: Mapping[
 def run(args: argparse.Namespace) -> int:
     cfg = _resolve(args)
     budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
-    log_path = _log_path(args)
-    truth_path = truth_path_for(log_path) if args.emulate else None
+    if args.no_log and args.candump:
+        raise ConfigError("--candump: needs the run log (not with --no-log)")
+    log_path = None if args.no_log else _log_path(args)
+    truth_path = truth_path_for(log_path) if args.emulate and log_path is not None else None
     if truth_path is not None and truth_path.exists():
         if not args.overwrite:
             raise ConfigError(f"--log: {truth_path} exists (use --overwrite to replace it)")
@@ -216,12 +224,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"hil run: log: {result.log_error}", file=sys.stderr)
     summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message)
     print_summary(summary)
+    if args.candump is not None and log_path is not None:
+        n = export_candump(log_path, args.candump)
+        print(f"candump trace: {args.candump} ({n} frames)")
+    if args.summary_json is not None:
+        args.summary_json.write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     if reason is not StopReason.COMPLETED:
         print(f"hil run: safe stop: {reason.name}: {message}", file=sys.stderr)
     return EXIT_CODES[reason]
 
 
-def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path, truth_path: Path | None,
+def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | None, truth_path: Path | None,
                        metadata: Mapping[str, Mapping[str, str]], guard: SignalGuard, lockstep: bool) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
     with ExitStack() as stack:

@@ -16,7 +16,7 @@ import numpy as np
 from drivers.master import CycleSample, Master
 from hil.config import Config
 from hil.controller import Pid
-from hil.mcaplog import EventKind, RunLog
+from hil.mcaplog import EventKind, NullLog, RunLog
 from hil.metrics import ErrorStats
 from hil.pipeline import EstimationPipeline
 from hil.timing import wait_until
@@ -101,7 +101,7 @@ class HilLoop:
     """
 
     def __init__(self, cfg: Config, master: Master, observers: Sequence[tuple[str, Observer]], pid: Pid,
-                 reference: Trajectory, load_torque: Trajectory, log: RunLog, *, lockstep: bool,
+                 reference: Trajectory, load_torque: Trajectory, log: RunLog | NullLog, *, lockstep: bool,
                  stop_requested: Callable[[], StopReason | None], settle: float = 1.0,
                  progress: Callable[[float, int, int], None] | None = None) -> None:
         self.cfg = cfg

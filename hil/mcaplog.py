@@ -388,3 +388,24 @@ def _discard(fh: IO[bytes], path: Path) -> None:
         fh.close()
     if path.is_file():
         path.unlink(missing_ok=True)
+
+
+class NullLog:
+    """The run log switched off (``hil run --no-log``, to measure what logging costs the loop): accepts and drops."""
+
+    failed: LogError | None = None
+    error: LogError | None = None
+    dropped = 0
+
+    def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
+              extra: Sequence[float] = ()) -> None:
+        pass
+
+    def frame(self, t_ns: int, msg: Any, rx: bool) -> None:
+        pass
+
+    def event(self, t_ns: int, kind: EventKind, message: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -15,16 +15,19 @@ from hil.scoring import TRUTH_TOPIC, score
 from observer.errors import LogError
 
 
-def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path, truth_path: Path | None,
+def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
               reason: StopReason, message: str) -> dict[str, Any]:
     late, compute = stats.arrays()
     counts_per_rad = cfg.encoder.resolution / (2 * math.pi)
     out: dict[str, Any] = {
         "stop": reason.name, "message": message, "cycles": stats.cycles, "missed": stats.missed,
         "held_over": stats.held_over, "rate_hz": cfg.loop.rate, "bus_load": budget.load,
-        "late_us": percentiles_us(late), "compute_us": percentiles_us(compute), "log": str(log_path),
+        "late_us": percentiles_us(late), "compute_us": percentiles_us(compute), "log": str(log_path) if log_path else "None",
     }
     truth_ok = truth_path is not None and truth_path.exists()
+    if log_path is None:  # --no-log: only the loop's own running errors against the encoder
+        out["errors"] = {"vs_load_encoder": {n: e.as_dict(counts_per_rad) for n, e in stats.vs_encoder.items()}}
+        return out
     try:
         reader = RunLogReader(log_path)
         truth = RunLogReader(truth_path).messages(TRUTH_TOPIC) if truth_ok and truth_path else None
@@ -59,4 +62,5 @@ def print_summary(s: dict[str, Any]) -> None:
                   "  (paper: 124.84 / 7.8889 = 15.8, units not given)")
     if "log_error" in s:
         print(f"log: {s['log_error']}")
-    print(f"log: {s['log']}" + (f"  truth: {s['truth_log']}" if s.get("truth_log") else ""))
+    if s["log"] != "None":
+        print(f"log: {s['log']}" + (f"  truth: {s['truth_log']}" if s.get("truth_log") else ""))

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import pytest
 
 from drivers.codec import ControlWord, parse_rpdo1, parse_tpdo1
@@ -29,7 +30,8 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     out = tmp_path_factory.mktemp("e2e")
     log = out / "run.mcap"
     proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", str(ROOT / "configs/paper.yaml"),
-                           "--emulate", "--lockstep", "--duration", str(DURATION), "--log", str(log)],
+                           "--emulate", "--lockstep", "--duration", str(DURATION), "--log", str(log),
+                           "--candump", str(out / "run.log")],
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     return log, out / "run.truth.mcap", proc.stdout
@@ -112,3 +114,17 @@ def test_observer_errors_against_truth(run: tuple[Path, Path, str]) -> None:
     assert tru["proposed"] <= 1.05 * tru["rigid"]
     assert tru["conventional"] / tru["proposed"] >= 3
     assert all(math.isfinite(v) for v in (*enc.values(), *tru.values()))
+
+
+def test_candump_trace_matches_frames(run: tuple[Path, Path, str]) -> None:
+    """The candump trace written by --candump, read back by python-can, equals /can/frames frame for frame."""
+    log, _truth, stdout = run
+    trace = log.with_suffix(".log")
+    frames = list(RunLogReader(log).frames())
+    read = list(can.CanutilsLogReader(trace))
+    assert f"({len(frames)} frames)" in stdout
+    assert len(read) == len(frames) > CYCLES * 5
+    for f, m in zip(frames, read, strict=True):
+        assert (m.arbitration_id, bytes(m.data), m.dlc) == (f.id, f.data, f.dlc)
+        if f.rx:
+            assert m.timestamp == pytest.approx(f.bus_timestamp, abs=1e-6)

@@ -1,0 +1,109 @@
+"""Loop timing against the emulated rig in wall-clock mode, as ratios against a plain ``time.sleep`` loop
+measured in the same run.
+
+    .venv/bin/python bench/loop.py [--duration 60] [--sweep-duration 20] [--rates 1000,1500,1900]
+
+Prints, for each waiting strategy (sleep, sleep_spin, spin) at 1 kHz: missed cycles (target ≤ 0.1 %), p99 wake
+lateness and its ratio to the plain loop's (target ≤ 1/5); logging on vs off (p99 ratio, target ≤ 1.2); and the
+highest rate of the sweep that keeps ≤ 0.1 % misses, against the CAN limit (≈ 1.94 kHz at 1 Mbit/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from drivers.budget import budget
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def plain_sleep_loop(rate: float, duration: float) -> np.ndarray:
+    """Lateness [ns] of a bare absolute-deadline loop that only sleeps."""
+    period = round(1e9 / rate)
+    n = round(duration * rate)
+    late = np.empty(n, dtype=np.int64)
+    t0 = time.monotonic_ns() + period
+    for k in range(n):
+        deadline = t0 + k * period
+        now = time.monotonic_ns()
+        if deadline > now:
+            time.sleep((deadline - now) * 1e-9)
+        late[k] = time.monotonic_ns() - deadline
+    return late
+
+
+def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool) -> dict:
+    doc = yaml.safe_load((ROOT / "configs/paper.yaml").read_text())
+    doc["loop"]["wait"] = wait
+    cfg = tmp / f"{wait}_{rate:.0f}.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    summary = tmp / f"{wait}_{rate:.0f}_{log}.json"
+    cmd = [sys.executable, "-m", "hil.cli", "run", "--config", str(cfg), "--emulate", "--wall-clock",
+           "--duration", str(duration), "--rate", str(rate), "--summary-json", str(summary), "--overwrite"]
+    cmd += ["--log", str(tmp / f"{wait}_{rate:.0f}.mcap")] if log else ["--no-log"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if not summary.exists():
+        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
+    out: dict = json.loads(summary.read_text())
+    out["exit"] = proc.returncode
+    return out
+
+
+def row(name: str, s: dict, plain_p99: float) -> str:
+    if "error" in s:
+        return f"{name:<22} failed: {s['error']}"
+    miss = 100.0 * s["missed"] / max(1, s["cycles"])
+    p99 = s["late_us"]["p99"]
+    return (f"{name:<22} cycles {s['cycles']:>6}  missed {s['missed']:>4} ({miss:.3f} %)  late p50 "
+            f"{s['late_us']['p50']:7.1f}  p99 {p99:8.1f}  max {s['late_us']['max']:8.1f} us  p99/plain {p99 / plain_p99:5.2f}"
+            f"  compute p99 {s['compute_us']['p99']:6.1f} us  stop {s['stop'].lower()}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--sweep-duration", type=float, default=20.0)
+    ap.add_argument("--rates", default="1000,1500,1900")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        plain = plain_sleep_loop(1000.0, args.duration)
+        plain_p99 = float(np.percentile(plain, 99)) * 1e-3
+        print(f"plain time.sleep loop 1 kHz, {args.duration:.0f} s: late p50 {np.percentile(plain, 50) * 1e-3:.1f}  "
+              f"p99 {plain_p99:.1f}  max {plain.max() * 1e-3:.1f} us  missed {(plain > 1_000_000).sum()}")
+        results = {}
+        for wait in ("sleep", "sleep_spin", "spin"):
+            results[wait] = hil_run(tmp, wait, 1000.0, args.duration, log=True)
+            print(row(f"hil 1 kHz {wait}", results[wait], plain_p99), flush=True)
+        best = min((w for w in results if "error" not in results[w]),
+                   key=lambda w: results[w]["late_us"]["p99"], default=None)
+        if best is None:
+            return 1
+        off = hil_run(tmp, best, 1000.0, args.duration, log=False)
+        print(row(f"hil 1 kHz {best} no log", off, plain_p99))
+        if "error" not in off:
+            print(f"logging on/off p99 lateness ratio ({best}): "
+                  f"{results[best]['late_us']['p99'] / off['late_us']['p99']:.2f}  (target <= 1.2)")
+        sustained = 0.0
+        for rate in (float(r) for r in args.rates.split(",")):
+            s = hil_run(tmp, best, rate, args.sweep_duration, log=True)
+            print(row(f"hil {rate:.0f} Hz {best}", s, plain_p99), flush=True)
+            if "error" not in s and s["missed"] <= 0.001 * s["cycles"] and s["stop"] == "COMPLETED":
+                sustained = max(sustained, rate)
+        limit = budget(1.0, 1e6).max_rate
+        print(f"highest rate with <= 0.1 % misses: {sustained:.0f} Hz; CAN limit at 1 Mbit/s {limit:.0f} Hz "
+              f"(ratio {sustained / limit:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
