@@ -152,8 +152,10 @@ def plant_rhs(p: PlantParams, x: FloatArray, tau_m: float, tau_l: float) -> Floa
 
 def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
     """(F_m(ω), F_m'(ω)) of :func:`friction` and :func:`friction_slope` together, sharing sech/tanh (hot path)."""
-    sa = 1.0 / math.cosh(p.alpha * omega)
-    sb = 1.0 / math.cosh(p.beta * omega)
+    ea = math.exp(-abs(p.alpha * omega))  # sech x = 2e^{-|x|}/(1 + e^{-2|x|}): no overflow at large |x|
+    eb = math.exp(-abs(p.beta * omega))
+    sa = 2.0 * ea / (1.0 + ea * ea)
+    sb = 2.0 * eb / (1.0 + eb * eb)
     ta = math.tanh(p.alpha * omega)
     tb = math.tanh(p.beta * omega)
     c = p.f_c * (p.mu_k + (1.0 - p.mu_k) * sb)
