@@ -26,7 +26,7 @@ def friction(p: PlantParams, omega: float) -> float:
 
     .. math:: F_m(\omega) = f_v\,\omega + f_c\,\big(\mu_k + (1-\mu_k)\,\mathrm{sech}(\beta\omega)\big)\tanh(\alpha\omega)
     """
-    return p.f_v * omega + p.f_c * (p.mu_k + (1.0 - p.mu_k) / math.cosh(p.beta * omega)) * math.tanh(p.alpha * omega)
+    return friction_and_slope(p, omega)[0]
 
 
 def friction_slope(p: PlantParams, omega: float) -> float:
@@ -37,11 +37,7 @@ def friction_slope(p: PlantParams, omega: float) -> float:
         + f_c(1-\mu_k)\,\mathrm{sech}(\beta\omega)\big(\alpha\,\mathrm{sech}^2(\alpha\omega)
         - \beta\tanh(\beta\omega)\tanh(\alpha\omega)\big)
     """
-    sa = 1.0 / math.cosh(p.alpha * omega)
-    sb = 1.0 / math.cosh(p.beta * omega)
-    ta = math.tanh(p.alpha * omega)
-    tb = math.tanh(p.beta * omega)
-    return p.f_v + p.f_c * p.mu_k * p.alpha * sa * sa + p.f_c * (1.0 - p.mu_k) * sb * (p.alpha * sa * sa - p.beta * tb * ta)
+    return friction_and_slope(p, omega)[1]
 
 
 def psi(p: PlantParams, omega: float) -> float:
@@ -58,18 +54,12 @@ def phi(p: PlantParams, delta: float) -> float:
             3k_2\theta_B^2\,\delta - 2k_2\theta_B^3\,\mathrm{sign}(\delta) & |\delta| > \theta_B
         \end{cases}
     """
-    tb = p.theta_B
-    if delta > tb:
-        return 3.0 * p.k2 * tb * tb * delta - 2.0 * p.k2 * tb**3
-    if delta < -tb:
-        return 3.0 * p.k2 * tb * tb * delta + 2.0 * p.k2 * tb**3
-    return p.k2 * delta**3
+    return phi_and_slope(p, delta)[0]
 
 
 def phi_slope(p: PlantParams, delta: float) -> float:
     """dφ/dδ = 3 k2 min(δ², θB²) [N m/rad]."""
-    d = min(abs(delta), p.theta_B)
-    return 3.0 * p.k2 * d * d
+    return phi_and_slope(p, delta)[1]
 
 
 def stiffness(p: PlantParams, delta: float) -> float:
@@ -151,7 +141,8 @@ def plant_rhs(p: PlantParams, x: FloatArray, tau_m: float, tau_l: float) -> Floa
 
 
 def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
-    """(F_m(ω), F_m'(ω)) of :func:`friction` and :func:`friction_slope` together, sharing sech/tanh (hot path)."""
+    """(F_m(ω), F_m'(ω)) of (2), sharing sech/tanh: the one implementation behind :func:`friction` and
+    :func:`friction_slope` (the observers call it directly on their hot path). Finite for every finite ω."""
     ea = math.exp(-abs(p.alpha * omega))  # sech x = 2e^{-|x|}/(1 + e^{-2|x|}): no overflow at large |x|
     eb = math.exp(-abs(p.beta * omega))
     sa = 2.0 * ea / (1.0 + ea * ea)
@@ -164,7 +155,7 @@ def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
 
 
 def phi_and_slope(p: PlantParams, delta: float) -> tuple[float, float]:
-    """(φ(δ), φ'(δ)) of :func:`phi` and :func:`phi_slope` together (hot path)."""
+    """(φ(δ), φ'(δ)): the one implementation behind :func:`phi` and :func:`phi_slope` (hot path)."""
     tb = p.theta_B
     if delta > tb:
         return 3.0 * p.k2 * tb * tb * delta - 2.0 * p.k2 * tb**3, 3.0 * p.k2 * tb * tb

@@ -94,9 +94,11 @@ def test_sim_plant_child_process_over_udp_multicast(tmp_path: Path) -> None:
         bus.shutdown()
     assert proc.returncode == 0, err.decode()
     records = read_truth(truth)
-    assert len(records) == syncs
-    assert records[-1]["t"] == pytest.approx(syncs * 1e-3, abs=1e-12)
-    assert records[-1]["tau_m"] == 0.2 and records[0]["tau_m"] == 0.0
+    # SIGTERM with the drives still enabled: the emulator runs its RPDO watchdog out without SYNC (6 periods)
+    assert len(records) == syncs + 6
+    assert records[syncs - 1]["t"] == pytest.approx(syncs * 1e-3, abs=1e-12)
+    assert records[syncs - 1]["tau_m"] == 0.2 and records[0]["tau_m"] == 0.0
+    assert records[-1]["tau_m"] == 0.0 and records[-1]["tau_l"] == 0.0
 
 
 @pytest.mark.parametrize(("args", "message"), [
