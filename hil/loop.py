@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.cycle import AxisSample
 from drivers.master import CycleSample, Master
 from hil.config import Config
 from hil.controller import Pid
@@ -133,8 +134,7 @@ class HilLoop:
         stats = self.stats
         vs_enc = [stats.vs_encoder[n] for n in names]
         settle_k = round(self.settle * cfg.loop.rate)
-        last_motor = last_load = None
-        miss_run_m = miss_run_l = 0
+        hold_m, hold_l = _HoldOver("motor", holdover), _HoldOver("load", holdover)
         log_cycle = self.log.cycle
         progress = self.progress
         progress_every = max(1, round(cfg.loop.rate))
@@ -162,25 +162,15 @@ class HilLoop:
                     or sample.wrong_dlc_count != stats.wrong_dlc or sample.unknown_count != stats.unknown):
                 self._anomaly(sample, k)
             if m.missing:
-                miss_run_m += 1
                 stats.held_over += 1
-                if miss_run_m > holdover or last_motor is None:
-                    raise SafeStop(StopReason.TPDO_LOST, f"motor TPDO missing for {miss_run_m} cycles (hold-over {holdover})")
-                self.log.event(got, EventKind.FAULT, f"cycle {k}: motor TPDO missing, held over ({miss_run_m}/{holdover})")
-                m = last_motor
+                m = hold_m.held(k, got, self.log)
             else:
-                miss_run_m = 0
-                last_motor = m
+                hold_m.fresh(m)
             if ld.missing:
-                miss_run_l += 1
                 stats.held_over += 1
-                if miss_run_l > holdover or last_load is None:
-                    raise SafeStop(StopReason.TPDO_LOST, f"load TPDO missing for {miss_run_l} cycles (hold-over {holdover})")
-                self.log.event(got, EventKind.FAULT, f"cycle {k}: load TPDO missing, held over ({miss_run_l}/{holdover})")
-                ld = last_load
+                ld = hold_l.held(k, got, self.log)
             else:
-                miss_run_l = 0
-                last_load = ld
+                hold_l.fresh(ld)
 
             t = k * self.dt
             theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position)
@@ -215,3 +205,28 @@ class HilLoop:
         st.wrong_dlc, st.unknown = sample.wrong_dlc_count, sample.unknown_count
         text = ", ".join(f"{n} {what}" for what, n in new if n)
         self.log.event(sample.sync_time_ns, EventKind.FAULT, f"cycle {k}: ignored {text}")
+
+
+class _HoldOver:
+    """A missing TPDO is replaced by the axis' last sample for at most ``limit`` cycles in a row, then a safe stop."""
+
+    __slots__ = ("last", "limit", "name", "run")
+
+    def __init__(self, name: str, limit: int) -> None:
+        self.name = name
+        self.limit = limit
+        self.run = 0
+        self.last: AxisSample | None = None
+
+    def fresh(self, sample: AxisSample) -> None:
+        self.run = 0
+        self.last = sample
+
+    def held(self, k: int, t_ns: int, log: RunLog | NullLog) -> AxisSample:
+        self.run += 1
+        if self.run > self.limit or self.last is None:
+            raise SafeStop(StopReason.TPDO_LOST,
+                           f"{self.name} TPDO missing for {self.run} cycles (hold-over {self.limit})")
+        log.event(t_ns, EventKind.FAULT, f"cycle {k}: {self.name} TPDO missing, held over ({self.run}/{self.limit})")
+        return self.last
+

@@ -121,6 +121,9 @@ main() {
     {
         echo '#!/bin/bash'
         echo 'export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin HOME=/tmp HIL_VCAN=1'
+        # The guest's /tmp is a tmpfs over the host's, so the repo (and its .venv) may be hidden: mount it again
+        # from a 9p share of its own, read-only, at the same path.
+        printf 'mkdir -p %q && mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,ro,cache=loose repo %q || exit 2\n' "$repo" "$repo"
         printf 'cd %q || exit 2\n' "$repo"
         # The hypothesis plugin alone costs ~20 s of imports in the guest; @given still works without it.
         printf '{ %q -m pytest -p no:hypothesispytest -p no:cacheprovider' "$py"
@@ -136,6 +139,7 @@ main() {
         -append "console=ttyS0 quiet loglevel=3 panic=-1" \
         -virtfs local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap \
         -virtfs "local,path=$res,mount_tag=results,security_model=none,multidevs=remap" \
+        -virtfs "local,path=$repo,mount_tag=repo,security_model=none,readonly=on,multidevs=remap" \
         < /dev/null | sed -u -e 's/\r$//' -e 's/\x1b\[[0-9;?]*[a-zA-Z]//g' -e 's/\x1bc//g' || qrc=$?
     if [ "$qrc" -eq 124 ] || [ "$qrc" -eq 137 ]; then
         log "guest timed out after ${timeout_s}s (kernel $kver, vcan0)"
