@@ -112,8 +112,11 @@ def main() -> None:
     print(f"  ratio unrolled/numpy      {fast[0] / slow[0]:14.3f}{fast[1] / slow[1]:14.3f}   "
           "(target <= 0.333; <= 10 us)")
     for kind in (ObserverKind.CONVENTIONAL, ObserverKind.LUENBERGER, ObserverKind.RIGID):
-        c = step_cost(make_observer(kind, cfg.plant, cfg.observer.gain, dt), inputs, dt)
-        print(f"  {kind.name.lower():<26}{c[0]:14.2f}{c[1]:14.2f}")
+        obs = make_observer(kind, cfg.plant, cfg.observer.gain, dt)
+        c = step_cost(obs, inputs, dt)
+        note = (f"   ({obs.newton_iterations / (REPEATS * STEPS):.2f} Newton iterations/step)"
+                if isinstance(obs, ImplicitObserver) else "")
+        print(f"  {kind.name.lower():<26}{c[0]:14.2f}{c[1]:14.2f}{note}")
     design_times(args.config)
     if args.table:
         from tests.data.make_reference import format_table, load, observer_table

@@ -140,25 +140,62 @@ def plant_rhs(p: PlantParams, x: FloatArray, tau_m: float, tau_l: float) -> Floa
     )
 
 
-def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
-    """(F_m(ω), F_m'(ω)) of (2), sharing sech/tanh: the one implementation behind :func:`friction` and
-    :func:`friction_slope` (the observers call it directly on their hot path). Finite for every finite ω."""
-    ea = math.exp(-abs(p.alpha * omega))  # sech x = 2e^{-|x|}/(1 + e^{-2|x|}): no overflow at large |x|
-    eb = math.exp(-abs(p.beta * omega))
+def friction_coefficients(p: PlantParams) -> tuple[float, float, float, float, float, float, float, float]:
+    """Parameter constants of :func:`friction_and_slope_c`, computed once per parameter set:
+    (α, β, f_v, f_c, μk, 1 − μk, f_c μk α, f_c (1 − μk))."""
+    one_minus = 1.0 - p.mu_k
+    return (p.alpha, p.beta, p.f_v, p.f_c, p.mu_k, one_minus, p.f_c * p.mu_k * p.alpha, p.f_c * one_minus)
+
+
+def friction_and_slope_c(k: tuple[float, ...], omega: float) -> tuple[float, float]:
+    r"""(F_m(ω), F_m'(ω)) of (2) from the constants ``k = friction_coefficients(p)``: the one implementation.
+
+    .. math::
+        F_m = f_v\omega + f_c\big(\mu_k + (1-\mu_k)\,\mathrm{sech}\,\beta\omega\big)\tanh\alpha\omega,\quad
+        F_m' = f_v + f_c\mu_k\alpha\,\mathrm{sech}^2\alpha\omega + f_c(1-\mu_k)\,\mathrm{sech}\,\beta\omega
+               \big(\alpha\,\mathrm{sech}^2\alpha\omega - \beta\tanh\beta\omega\tanh\alpha\omega\big)
+
+    sech and tanh are shared between value and slope; sech x = 2e^{-|x|}/(1 + e^{-2|x|}) does not overflow, so
+    the result is finite for every finite ω. The operation order is that of the former single-function version
+    (bit-identical results).
+    """
+    alpha, beta, f_v, f_c, mu_k, one_minus, fc_mu_alpha, fc_one_minus = k
+    xa = alpha * omega
+    xb = beta * omega
+    ea = math.exp(-abs(xa))
+    eb = math.exp(-abs(xb))
     sa = 2.0 * ea / (1.0 + ea * ea)
     sb = 2.0 * eb / (1.0 + eb * eb)
-    ta = math.tanh(p.alpha * omega)
-    tb = math.tanh(p.beta * omega)
-    c = p.f_c * (p.mu_k + (1.0 - p.mu_k) * sb)
-    slope = p.f_v + p.f_c * p.mu_k * p.alpha * sa * sa + p.f_c * (1.0 - p.mu_k) * sb * (p.alpha * sa * sa - p.beta * tb * ta)
-    return p.f_v * omega + c * ta, slope
+    ta = math.tanh(xa)
+    tb = math.tanh(xb)
+    c = f_c * (mu_k + one_minus * sb)
+    slope = f_v + fc_mu_alpha * sa * sa + fc_one_minus * sb * (alpha * sa * sa - beta * tb * ta)
+    return f_v * omega + c * ta, slope
+
+
+def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
+    """(F_m(ω), F_m'(ω)) of (2): :func:`friction_and_slope_c` with the constants of ``p`` (behind
+    :func:`friction` and :func:`friction_slope`). Finite for every finite ω."""
+    return friction_and_slope_c(friction_coefficients(p), omega)
+
+
+def phi_coefficients(p: PlantParams) -> tuple[float, float, float, float, float]:
+    """Parameter constants of :func:`phi_and_slope_c`: (θB, k2, 3k2, 3k2θB², 2k2θB³)."""
+    tb = p.theta_B
+    return (tb, p.k2, 3.0 * p.k2, 3.0 * p.k2 * tb * tb, 2.0 * p.k2 * tb**3)
+
+
+def phi_and_slope_c(k: tuple[float, ...], delta: float) -> tuple[float, float]:
+    """(φ(δ), φ'(δ)) of (3) from the constants ``k = phi_coefficients(p)``: the one implementation (see
+    :func:`phi` for the formula). Operation order as in the former single-function version (bit-identical)."""
+    tb, k2, k3, k3tb2, k2tb3 = k
+    if delta > tb:
+        return k3tb2 * delta - k2tb3, k3tb2
+    if delta < -tb:
+        return k3tb2 * delta + k2tb3, k3tb2
+    return k2 * delta**3, k3 * delta * delta
 
 
 def phi_and_slope(p: PlantParams, delta: float) -> tuple[float, float]:
-    """(φ(δ), φ'(δ)): the one implementation behind :func:`phi` and :func:`phi_slope` (hot path)."""
-    tb = p.theta_B
-    if delta > tb:
-        return 3.0 * p.k2 * tb * tb * delta - 2.0 * p.k2 * tb**3, 3.0 * p.k2 * tb * tb
-    if delta < -tb:
-        return 3.0 * p.k2 * tb * tb * delta + 2.0 * p.k2 * tb**3, 3.0 * p.k2 * tb * tb
-    return p.k2 * delta**3, 3.0 * p.k2 * delta * delta
+    """(φ(δ), φ'(δ)): :func:`phi_and_slope_c` with the constants of ``p`` (behind :func:`phi`, :func:`phi_slope`)."""
+    return phi_and_slope_c(phi_coefficients(p), delta)

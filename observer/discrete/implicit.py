@@ -45,6 +45,7 @@ from collections.abc import Sequence
 
 from observer import model
 from observer.discrete.base import Estimate
+from observer.model import friction_and_slope_c, phi_and_slope_c
 from observer.params import PlantParams
 
 # Radau IIA, 2 stages.
@@ -52,6 +53,13 @@ _C1 = 1.0 / 3.0
 _A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
 _NEWTON_MAX = 8
 _NEWTON_RTOL = 1e-12  # on |Δz| relative to 1 + |ωm|: the float floor of the residual is ~1e-13
+_REFRESH_RATE = 1e-3  # simplified Newton: a new Jacobian when |Δz| shrinks by less than this factor
+# Slot writers of the (frozen, slotted) Estimate, for the hot path; see the end of ImplicitObserver.step.
+_new = object.__new__
+_set_theta_l = Estimate.__dict__["theta_l"].__set__
+_set_omega_l = Estimate.__dict__["omega_l"].__set__
+_set_theta_m = Estimate.__dict__["theta_m"].__set__
+_set_omega_m = Estimate.__dict__["omega_m"].__set__
 
 
 class Nonlinearity(enum.IntEnum):
@@ -79,17 +87,24 @@ class ImplicitObserver:
         Terms of Ω kept in the model.
     """
 
-    __slots__ = ("_h", "_l1", "_l2", "_l3", "_l4", "_mode", "_p", "_x", "name", "newton_iterations")
+    __slots__ = ("_k", "_mode", "_p", "_x", "name", "newton_iterations")
 
     def __init__(self, name: str, params: PlantParams, gain: Sequence[float], dt: float,
                  nonlinearity: Nonlinearity) -> None:
         self.name = name
         self._p = params
-        self._h = float(dt)
-        self._l1, self._l2, self._l3, self._l4 = (float(g) for g in gain)
         self._mode = nonlinearity
         self._x = (0.0, 0.0, 0.0, 0.0)  # θl, v (backward-difference link velocity), θm, ωm
         self.newton_iterations = 0  # total, for diagnostics and the bench
+        # Everything parameter-derived, computed once: the step unpacks this tuple into locals.
+        h = float(dt)
+        l1, l2, l3, l4 = (float(g) for g in gain)
+        inv_j = 1.0 / params.J_m
+        self._k = (nonlinearity == Nonlinearity.FULL, nonlinearity == Nonlinearity.LINEAR,
+                   model.friction_coefficients(params), model.phi_coefficients(params),
+                   h, _C1 * h, h * _A11, h * _A12, h * _A21, h * _A22, h * _A11 * inv_j, h * _A12 * inv_j,
+                   h * _A21 * inv_j, h * _A22 * inv_j, params.D, params.k1, params.f_v, h * l1, h * l2, h * l3,
+                   h * l4, 1.0 / (1.0 + h * l3))
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -104,82 +119,107 @@ class ImplicitObserver:
         """Start from x0 = [θl, ωl, θm, ωm] at t_0 (v_0 = ωl_0, exact from rest)."""
         self.set_state(x0)
 
-    def _forces(self, delta: float, w: float) -> tuple[float, float, float, float]:
-        """φ(δ), φ'(δ), ψ(ω), ψ'(ω) of the configured variant."""
-        p = self._p
-        mode = self._mode
-        if mode == Nonlinearity.LINEAR:
-            return 0.0, 0.0, p.f_v * w, p.f_v
-        f, df = model.phi_and_slope(p, delta)
-        if mode == Nonlinearity.STIFFNESS_ONLY:
-            return f, df, 0.0, 0.0
-        s, ds = model.friction_and_slope(p, w)
-        return f, df, s, ds
-
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
-        """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring."""
-        p = self._p
-        h = self._h
+        """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring.
+
+        Newton: the first iteration with the Jacobian at the initial guess, the next ones reuse it (simplified
+        Newton, the slopes hardly change over one correction) unless |Δz| shrank by less than 10⁻³ (then the
+        Jacobian is re-evaluated). It stops when |Δz|₁ ≤ tol = 10⁻¹²(1 + |ωm|), or,
+        from the second iteration on, when the observed contraction rate θ = |Δz|/|Δz_prev| < 1 bounds the
+        remaining error: θ/(1 − θ)·|Δz| ≤ tol (Hairer & Wanner's test, as in RADAU5).
+        """
+        full, linear, fk, pk, h, s1, b11, b12, b21, b22, c11, c12, c21, c22, d, k1, f_v, hl1, hl2, hl3, hl4, c3 = \
+            self._k
+        fs = friction_and_slope_c
+        ps = phi_and_slope_c
         tl0, v0, tm0, wm0 = self._x
         # 1. link side: exact inverse of the second difference, and the parabola inside the interval
-        v = v0 + h * acc_l
+        ha = h * acc_l
+        v = v0 + ha
         tl = tl0 + h * v
-        w_start = v - 0.5 * h * acc_l
-        s1 = _C1 * h
+        w_start = v - 0.5 * ha
         tl1 = tl0 + s1 * (w_start + 0.5 * acc_l * s1)
         wl1 = w_start + acc_l * s1
-        wl2 = v + 0.5 * h * acc_l
-        # 2. motor side: Radau IIA, Newton on the stage increments z1, z2 of ωm
-        inv_j = 1.0 / p.J_m
-        k1 = p.k1
-        d = p.D
+        wl2 = v + 0.5 * ha
+        # 2. motor side: Radau IIA on the stage increments z1, z2 of ωm. With δ_j = θm_j − θl_j and
+        #    G_j = J_m g_j, the residual is r = z − (hA/J_m) G; c_jm = h a_jm / J_m.
+        e1 = tm0 - tl1 + s1 * wm0
+        e2 = tm0 - tl + h * wm0
+        u1 = d * (wl1 - wm0) + tau  # the parts of G_j that do not depend on z
+        u2 = d * (wl2 - wm0) + tau
         z1 = acc_l * s1  # initial guess: the motor accelerates with the link
-        z2 = acc_l * h
-        tm2 = tm0
-        for it in range(_NEWTON_MAX):
-            tm1 = tm0 + h * (_C1 * wm0 + _A11 * z1 + _A12 * z2)
-            tm2 = tm0 + h * (wm0 + _A21 * z1 + _A22 * z2)
-            wm1 = wm0 + z1
-            wm2 = wm0 + z2
-            f1, df1, s_1, ds1 = self._forces(tm1 - tl1, wm1)
-            f2, df2, s_2, ds2 = self._forces(tm2 - tl, wm2)
-            g1 = (d * (wl1 - wm1) + k1 * (tl1 - tm1) - f1 - s_1 + tau) * inv_j
-            g2 = (d * (wl2 - wm2) + k1 * (tl - tm2) - f2 - s_2 + tau) * inv_j
-            r1 = z1 - h * (_A11 * g1 + _A12 * g2)
-            r2 = z2 - h * (_A21 * g1 + _A22 * g2)
-            # dg_j/dz_m = gθ_j h a_jm + gω_j δ_jm with gθ = −(k1 + φ')/J_m, gω = −(D + ψ')/J_m
-            p1 = -(k1 + df1) * inv_j * h
-            p2 = -(k1 + df2) * inv_j * h
-            q1 = -(d + ds1) * inv_j
-            q2 = -(d + ds2) * inv_j
-            m11 = p1 * _A11 + q1
-            m12 = p1 * _A12
-            m21 = p2 * _A21
-            m22 = p2 * _A22 + q2
-            j11 = 1.0 - h * (_A11 * m11 + _A12 * m21)
-            j12 = -h * (_A11 * m12 + _A12 * m22)
-            j21 = -h * (_A21 * m11 + _A22 * m21)
-            j22 = 1.0 - h * (_A21 * m12 + _A22 * m22)
-            det = j11 * j22 - j12 * j21
-            dz1 = (j22 * r1 - j12 * r2) / det
-            dz2 = (j11 * r2 - j21 * r1) / det
+        z2 = ha
+        tol = _NEWTON_RTOL * (1.0 + abs(wm0))
+        i11 = i12 = i21 = i22 = 0.0
+        jacobian = True
+        last = 0.0
+        it = 0
+        while it < _NEWTON_MAX:
+            it += 1
+            dl1 = e1 + b11 * z1 + b12 * z2
+            dl2 = e2 + b21 * z1 + b22 * z2
+            if full:
+                f1, df1 = ps(pk, dl1)
+                f2, df2 = ps(pk, dl2)
+                s_1, ds1 = fs(fk, wm0 + z1)
+                s_2, ds2 = fs(fk, wm0 + z2)
+            elif linear:
+                f1 = df1 = f2 = df2 = 0.0
+                s_1 = f_v * (wm0 + z1)
+                s_2 = f_v * (wm0 + z2)
+                ds1 = ds2 = f_v
+            else:
+                f1, df1 = ps(pk, dl1)
+                f2, df2 = ps(pk, dl2)
+                s_1 = ds1 = s_2 = ds2 = 0.0
+            g1 = u1 - d * z1 - k1 * dl1 - f1 - s_1
+            g2 = u2 - d * z2 - k1 * dl2 - f2 - s_2
+            r1 = z1 - (c11 * g1 + c12 * g2)
+            r2 = z2 - (c21 * g1 + c22 * g2)
+            if jacobian:
+                # J = I + (hA/J_m) M, M_jm = (k1 + φ'_j) h a_jm + (D + ψ'_j) δ_jm; kept while Newton contracts fast
+                jacobian = False
+                p1 = k1 + df1
+                p2 = k1 + df2
+                m11 = p1 * b11 + d + ds1
+                m12 = p1 * b12
+                m21 = p2 * b21
+                m22 = p2 * b22 + d + ds2
+                j11 = 1.0 + (c11 * m11 + c12 * m21)
+                j12 = c11 * m12 + c12 * m22
+                j21 = c21 * m11 + c22 * m21
+                j22 = 1.0 + (c21 * m12 + c22 * m22)
+                idet = 1.0 / (j11 * j22 - j12 * j21)
+                i11 = j22 * idet
+                i12 = -j12 * idet
+                i21 = -j21 * idet
+                i22 = j11 * idet
+            dz1 = i11 * r1 + i12 * r2
+            dz2 = i21 * r1 + i22 * r2
             z1 -= dz1
             z2 -= dz2
-            if abs(dz1) + abs(dz2) <= _NEWTON_RTOL * (1.0 + abs(wm0)):
-                self.newton_iterations += it + 1
+            dz = abs(dz1) + abs(dz2)
+            if dz <= tol or (dz < last and dz * dz <= tol * (last - dz)):  # θ/(1−θ)·|Δz| ≤ tol
                 break
-        else:
-            self.newton_iterations += _NEWTON_MAX
-        tm = tm0 + h * (wm0 + _A21 * z1 + _A22 * z2)
-        wm = wm0 + z2
+            jacobian = dz > _REFRESH_RATE * last > 0.0  # slow contraction (start-up): refresh the Jacobian
+            last = dz
+        self.newton_iterations += it
+        tm = tm0 + h * wm0 + b21 * z1 + b22 * z2
         # 3. correction with the innovation of the same instant (implicit in θm_k)
-        he = h * (theta_m - tm) / (1.0 + h * self._l3)
-        tl += self._l1 * he
-        v += self._l2 * he
-        tm += self._l3 * he
-        wm += self._l4 * he
+        e = (theta_m - tm) * c3
+        tl += hl1 * e
+        v += hl2 * e
+        tm += hl3 * e
+        wm = wm0 + z2 + hl4 * e
         self._x = (tl, v, tm, wm)
-        return Estimate(tl, v + 0.5 * h * acc_l, tm, wm)
+        # Estimate(tl, v + h a/2, tm, wm), filling the slots directly: the generated __init__ of a frozen
+        # dataclass (object.__setattr__ per field) costs about twice as much. Same object, same equality.
+        est = _new(Estimate)
+        _set_theta_l(est, tl)
+        _set_omega_l(est, v + 0.5 * ha)
+        _set_theta_m(est, tm)
+        _set_omega_m(est, wm)
+        return est
 
 
 class RigidObserver:
@@ -200,4 +240,9 @@ class RigidObserver:
         """θ̂l = θm; the velocities are the backward difference of θm (acc_l and tau are not used)."""
         w = (theta_m - self._prev) / self._h
         self._prev = theta_m
-        return Estimate(theta_m, w, theta_m, w)
+        est = _new(Estimate)  # Estimate(theta_m, w, theta_m, w), slots filled directly as in ImplicitObserver.step
+        _set_theta_l(est, theta_m)
+        _set_omega_l(est, w)
+        _set_theta_m(est, theta_m)
+        _set_omega_m(est, w)
+        return est
