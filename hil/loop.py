@@ -163,14 +163,21 @@ class HilLoop:
                 self._anomaly(sample, k)
             if m.missing:
                 stats.held_over += 1
-                m = hold_m.held(k, got, self.log)
+                held_m = hold_m.held(k, got, self.log)
             else:
-                hold_m.fresh(m)
+                held_m = hold_m.fresh(m)
             if ld.missing:
                 stats.held_over += 1
-                ld = hold_l.held(k, got, self.log)
+                held_l = hold_l.held(k, got, self.log)
             else:
-                hold_l.fresh(ld)
+                held_l = hold_l.fresh(ld)
+            if held_m is None or held_l is None:
+                # The drives' first answers are still on the way (the first period after bring-up is the
+                # slowest): no sample, no estimate, no cycle record; hold the rig at zero torque.
+                self.master.command(0.0, 0.0)
+                pipeline.commanded(0.0)
+                continue
+            m, ld = held_m, held_l
 
             t = k * self.dt
             theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position)
@@ -218,15 +225,20 @@ class _HoldOver:
         self.run = 0
         self.last: AxisSample | None = None
 
-    def fresh(self, sample: AxisSample) -> None:
+    def fresh(self, sample: AxisSample) -> AxisSample:
         self.run = 0
         self.last = sample
+        return sample
 
-    def held(self, k: int, t_ns: int, log: RunLog | NullLog) -> AxisSample:
+    def held(self, k: int, t_ns: int, log: RunLog | NullLog) -> AxisSample | None:
+        """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
         self.run += 1
-        if self.run > self.limit or self.last is None:
+        if self.run > self.limit:
             raise SafeStop(StopReason.TPDO_LOST,
                            f"{self.name} TPDO missing for {self.run} cycles (hold-over {self.limit})")
+        if self.last is None:
+            log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({self.run}/{self.limit})")
+            return None
         log.event(t_ns, EventKind.FAULT, f"cycle {k}: {self.name} TPDO missing, held over ({self.run}/{self.limit})")
         return self.last
 

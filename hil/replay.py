@@ -37,7 +37,7 @@ from hil.mcaplog import LOG_FORMAT
 from hil.metrics import percentiles_us
 from hil.pipeline import EstimationPipeline, build_observers
 from hil.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.scoring import TRUTH_TOPIC, Scores, score
+from hil.scoring import TRUTH_TOPIC, Scores, TruthAligner, score
 from observer.errors import BadLogError, ConfigError, HilError, LogError
 
 Gain = tuple[float, float, float, float]
@@ -269,7 +269,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     period_us = 1e6 * dt
     missed = 0
     truth_path = truth
-    truth_iter = iter(_truth(open_truth(truth_path))) if truth_path is not None else None
+    aligner = TruthAligner(_truth(open_truth(truth_path))) if truth_path is not None else None
     replayed: list[dict[str, Any]] = []  # the scored cycles of one chunk of the log, for score()
     truth_buf: list[Mapping[str, Any]] = []
     total = Scores(names, {}, {})
@@ -290,11 +290,9 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                 if (e.theta_l, e.omega_l, e.theta_m, e.omega_m) != (c[keys[0]], c[keys[1]], c[keys[2]], c[keys[3]]):
                     _mismatch(e, c, keys, mismatch, max_diff)
             true_l = math.nan
-            if truth_iter is not None:
-                tr = next(truth_iter, None)
-                if tr is not None:
-                    true_l = float(tr["theta_l"])
-                    total.truth_cycles += 1
+            if aligner is not None:
+                true_l = aligner.theta_l(int(c["cycle"]))
+                total.truth_cycles += not math.isnan(true_l)
             late.append(c["late_us"])
             compute.append(c["compute_us"])
             if c["late_us"] > period_us:
@@ -311,7 +309,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                 replayed.append(row)
                 truth_buf.append({"theta_l": true_l})
                 if len(replayed) >= 4096:
-                    _merge(total, replayed, truth_buf, names, t_from, truth_iter is not None)
+                    _merge(total, replayed, truth_buf, names, t_from, aligner is not None)
             k += 1
             if progress is not None and time.perf_counter() >= next_progress:
                 next_progress += 0.5
@@ -320,7 +318,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
         raise
     except LogError as exc:
         raise BadLogError(str(exc)) from None
-    _merge(total, replayed, truth_buf, names, t_from, truth_iter is not None)
+    _merge(total, replayed, truth_buf, names, t_from, aligner is not None)
     if k == 0:
         raise _bad(Path(log), f"no {TOPIC_CYCLE} messages to replay")
     late_a = np.frombuffer(late) * 1e3  # µs → ns for percentiles_us
@@ -355,7 +353,7 @@ def _merge(total: Scores, rows: list[dict[str, Any]], truth_rows: list[Mapping[s
     """Score a batch with the shared :func:`hil.scoring.score` and add it to the running totals."""
     if not rows:
         return
-    part = score(rows, names, settle, truth_rows if with_truth else None)
+    part = score(rows, names, settle, truth_rows if with_truth else None, truth_by_row=True)
     for name in names:
         for mine, theirs, on in ((total.vs_encoder, part.vs_encoder, True), (total.vs_truth, part.vs_truth, with_truth)):
             if not on:

@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         with emu:
             print("ready", flush=True)
             emu.serve(stop)
+            emu.drain()  # frames that came before the stop still count (an RPDO is a command received)
             # Stopped while a drive is still enabled (hil died without shutting down: SIGTERM by
             # PR_SET_PDEATHSIG): the master is gone, so the RPDO watchdog expires before the rig powers off.
             emu.expire_watchdog(time.monotonic_ns())

@@ -91,6 +91,8 @@ class Emulator:
         self.motor, self.load = self.drives
         self.plant = Plant(cfg.plant)
         self.t_ns = 0  # plant time [ns]
+        self._ahead: tuple[tuple[float, float, float, float], float, float, int, int] | None = None
+        self._sync_state = self.plant.state
         self.syncs = 0
         self.tau = (0.0, 0.0)  # (τm, τl) over the current SYNC interval [N m]
         self._last_sync_ns: int | None = None
@@ -184,18 +186,12 @@ class Emulator:
         self._last_sync_ns = now_ns
         self._last_sync_wall_ns = now_ns
         self._last_sync_stamp = stamp
+        self._catch_up(dt_ns)
         if dt_ns > 0:
-            try:
-                self.plant.advance(dt_ns * 1e-9, self.tau[0], self.tau[1])
-            except PlantError:
-                raise
-            except ArithmeticError as exc:  # e.g. an overflow in the model at a runaway speed
-                raise PlantError(f"plant advance at t={self.t_ns * 1e-9:.6f} s failed: {exc!r} "
-                                 f"(state {self.plant.state}, torques {self.tau})") from exc
             self.t_ns += dt_ns
         self.syncs += 1
         t = self.t_ns * 1e-9
-        th_l, w_l, th_m, w_m = self.plant.state
+        th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         for drive, theta, omega in ((self.motor, th_m, w_m), (self.load, th_l, w_l)):
             for out in drive.sync(theta, omega, t, now_ns):
                 if out.delay_ns > 0:
@@ -205,6 +201,50 @@ class Emulator:
         self.tau = (self.motor.torque, self.load.torque)
         if self.truth is not None:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
+        self._look_ahead()
+
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """The plant state (θl, ωl, θm, ωm) at the last SYNC — what the TPDOs reported; the plant itself is
+        already integrated one period further (see :meth:`_look_ahead`)."""
+        return self._sync_state
+
+    def _advance(self, dt_ns: int) -> None:
+        try:
+            self.plant.advance(dt_ns * 1e-9, self.tau[0], self.tau[1])
+        except PlantError:
+            raise
+        except ArithmeticError as exc:  # e.g. an overflow in the model at a runaway speed
+            raise PlantError(f"plant advance at t={self.t_ns * 1e-9:.6f} s failed: {exc!r} "
+                             f"(state {self.plant.state}, torques {self.tau})") from exc
+
+    def _look_ahead(self) -> None:
+        """Integrate the period that has just begun right away, with the torques now in force.
+
+        The torques of [t_k, t_k+1) are fixed at SYNC k (an RPDO received later acts from SYNC k+1), so the
+        state at SYNC k+1 can be computed while the master works: its TPDOs then go out without waiting for the
+        plant. In lockstep this is the same computation in the same order, only earlier.
+        """
+        self._ahead = self.plant.snapshot()
+        self._advance(self.period_ns)
+
+    def _catch_up(self, dt_ns: int) -> None:
+        """Bring the plant to the SYNC that came ``dt_ns`` after the previous one."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            if dt_ns > 0:
+                self._advance(dt_ns)
+        elif dt_ns > self.period_ns:  # wall-clock: this SYNC came late; go on from the pre-computed state
+            self._advance(dt_ns - self.period_ns)
+        elif dt_ns < self.period_ns:  # it came early: redo the period with its true length
+            self.plant.restore(ahead)
+            if dt_ns > 0:
+                self._advance(dt_ns)
+
+    def drain(self) -> None:
+        """Handle every frame already received (without waiting): called once the serve loop has stopped."""
+        while not self._closed and (msg := self.bus.recv(timeout=0.0)) is not None:
+            self.handle(msg, time.monotonic_ns())
 
     def expire_watchdog(self, now_ns: int) -> bool:
         """The master went silent with a drive enabled: run SYNC-less periods until no drive applies torque.
@@ -220,7 +260,7 @@ class Emulator:
         for _ in range(self.cfg.drives.watchdog_cycles + 1):
             if not any(d.applying_torque for d in self.drives) and self.tau == (0.0, 0.0):
                 break
-            self.plant.advance(self.period_ns * 1e-9, self.tau[0], self.tau[1])
+            self._catch_up(self.period_ns)
             self.t_ns += self.period_ns
             for drive in self.drives:
                 for frame in drive.tick_without_sync():

@@ -233,6 +233,14 @@ class Plant:
     def params(self) -> PlantParams:
         return self._p
 
+    def snapshot(self) -> tuple[State, float, float, int, int]:
+        """Everything :meth:`advance` changes, for :meth:`restore` (the emulator integrates one period ahead)."""
+        return self._x, self._h_next, self.t, self.steps, self.rejected
+
+    def restore(self, snap: tuple[State, float, float, int, int]) -> None:
+        """Return to a :meth:`snapshot`: the next :meth:`advance` computes exactly what it would have then."""
+        self._x, self._h_next, self.t, self.steps, self.rejected = snap
+
     @property
     def state(self) -> State:
         """(θl, ωl, θm, ωm) [rad, rad/s, rad, rad/s] at :attr:`t`."""

@@ -25,12 +25,12 @@ def test_one_period_actuation_delay_and_torque_actual() -> None:
         frames = rig.sync()  # SYNC k+1: activated now, for [k+1, k+2)
         assert [t.torque for t in tpdos(frames, 1) + tpdos(frames, 2)] == [0, 0]  # actual over [k, k+1)
         assert rig.emu.tau == (0.5, -0.2)  # 250 permille and -100 permille of 2 N m
-        state = rig.emu.plant.state
+        state = rig.emu.state
         assert state == (0.0, 0.0, 0.0, 0.0)  # nothing has moved yet
         rig.send(codec.make_rpdo1(1, 0x0F, 250), codec.make_rpdo1(2, 0x0F, -100))
         frames = rig.sync()
         assert [t.torque for t in tpdos(frames, 1) + tpdos(frames, 2)] == [250, -100]
-        assert rig.emu.plant.state[3] > 0.0  # the motor accelerates over [k+1, k+2)
+        assert rig.emu.state[3] > 0.0  # the motor accelerates over [k+1, k+2)
 
 
 def test_torque_only_in_operation_enabled_and_cst() -> None:
@@ -77,10 +77,10 @@ def test_direction_sign_applies_to_torque_and_position() -> None:
             rig.send(codec.make_rpdo1(1, 0x0F, 0), codec.make_rpdo1(2, 0x0F, 100))
             frames = rig.sync()
         assert rig.emu.tau == (0.0, -0.2)
-        th_l = rig.emu.plant.state[0]
+        th_l = rig.emu.state[0]
         assert th_l < 0
         assert tpdos(frames, 2)[0].position == round(-th_l * 2**23 / (2 * math.pi))
-        assert tpdos(frames, 1)[0].position == round(rig.emu.plant.state[2] * 2**23 / (2 * math.pi))
+        assert tpdos(frames, 1)[0].position == round(rig.emu.state[2] * 2**23 / (2 * math.pi))
 
 
 def test_rpdo_watchdog_faults_with_emcy_and_zero_torque() -> None:

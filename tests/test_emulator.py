@@ -89,7 +89,7 @@ def test_velocity_actual_in_counts_per_second() -> None:
         for _ in range(5):
             rig.send(codec.make_rpdo1(1, 0x0F, 1000), codec.make_rpdo1(2, 0x0F, 0))
             rig.sync()
-        w_m = rig.emu.plant.state[3]
+        w_m = rig.emu.state[3]
         assert w_m > 0.1
         assert int.from_bytes(rig.read(1, 0x606C).data[4:8], "little", signed=True) == round(w_m * COUNTS)
 
@@ -115,7 +115,7 @@ def test_wall_clock_mode_advances_by_elapsed_time() -> None:
         for step in (1_500_000, 700_000, 2_000_000):  # no bus timestamps: the handling times count
             now += step
             emu.handle(can.Message(arbitration_id=0x080, is_extended_id=False), now)
-        assert emu.t_ns == 4_200_000 and emu.plant.t == pytest.approx(4.2e-3, abs=1e-15)
+        assert emu.t_ns == 4_200_000 and emu.plant.t == pytest.approx(4.2e-3 + 1e-3, abs=1e-15)  # one period ahead
         for stamp in (100.0, 100.0025, 100.0035):  # bus timestamps win over late handling
             emu.handle(can.Message(timestamp=stamp, arbitration_id=0x080, is_extended_id=False), now)
         assert emu.t_ns == 4_200_000 + 3_500_000
