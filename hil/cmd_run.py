@@ -33,7 +33,7 @@ from hil.mcaplog import EventKind, NullLog, RunLog, config_metadata
 from hil.pipeline import build_observers
 from hil.signals import SignalGuard, StopRequested
 from hil.summary import print_summary, summarise
-from hil.timing import reduce_timer_slack
+from hil.timing import prefer_the_loop_thread
 from hil.trajectory import make_trajectory
 from observer.errors import (
     ConfigError,
@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     except ObserverDesignError as exc:
         cert_meta = {"certified": "false", "reason": str(exc)}
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
-    reduce_timer_slack()
+    prefer_the_loop_thread()
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
                    "overrides": json.dumps({"rate": args.rate, "duration": args.duration,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import sys
 import time
 
 from hil.config import WaitStrategy
@@ -38,3 +39,17 @@ def wait_until(deadline_ns: int, strategy: WaitStrategy, spin_margin_ns: int) ->
     while now < deadline_ns:
         now = time.monotonic_ns()
     return now
+
+
+GIL_SWITCH_INTERVAL = 1e-4  # s
+
+
+def prefer_the_loop_thread() -> None:
+    """Real-time tuning of a process whose deadline loop shares the GIL with a log-writer thread.
+
+    CPython hands the GIL to a waiting thread only every ``sys.getswitchinterval()`` (5 ms by default): a loop
+    thread woken from its sleep would wait for the writer's burst up to that long. 100 µs bounds it; the timer
+    slack of 1 ns lets sleeps end close to their deadline.
+    """
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
+    reduce_timer_slack()

@@ -30,7 +30,7 @@ from observer.errors import BusError, ConfigError, PlantError
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
 from sim_plant.faults import FaultSpec, NodeFaults, parse_faults
-from sim_plant.plant import Plant
+from sim_plant.plant import Plant, Tolerance
 from sim_plant.truth import TruthLog
 
 STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
@@ -42,6 +42,7 @@ STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen prompt
 # scheduling outliers of this VM (REFERENCE.md §4: ~6 ms; 100s of ms under load). The silent gap itself is
 # not integrated: the plant advances only the watchdog periods, and a later SYNC measures from the expiry.
 SILENCE_LOCKSTEP = 1.0  # s
+WALL_CLOCK_TOLERANCE = Tolerance(theta=1e-8, deflection=1e-9, omega=1e-5)
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
@@ -89,9 +90,13 @@ class Emulator:
             self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
                                          node_faults))
         self.motor, self.load = self.drives
-        self.plant = Plant(cfg.plant)
+        # Wall-clock: the sampling instants jitter by ~100 µs (≈ 3e-4 rad at 3 rad/s), so 1e-9 rad per period buys
+        # nothing there, and from rest it costs up to 1.6 ms per 1 ms period — more than real time allows.
+        self.plant = Plant(cfg.plant, tolerance=WALL_CLOCK_TOLERANCE if self.mode is EmulatorMode.WALL_CLOCK
+                           else Tolerance())
         self.t_ns = 0  # plant time [ns]
-        self._ahead: tuple[tuple[float, float, float, float], float, float, int, int] | None = None
+        self._ahead: tuple[tuple[tuple[float, float, float, float], float, float, int, int], int] | None = None
+        self._lag_ns = 0  # wall-clock: SYNC time minus plant time, under half a period
         self._sync_state = self.plant.state
         self.syncs = 0
         self.tau = (0.0, 0.0)  # (τm, τl) over the current SYNC interval [N m]
@@ -223,23 +228,38 @@ class Emulator:
 
         The torques of [t_k, t_k+1) are fixed at SYNC k (an RPDO received later acts from SYNC k+1), so the
         state at SYNC k+1 can be computed while the master works: its TPDOs then go out without waiting for the
-        plant. In lockstep this is the same computation in the same order, only earlier.
+        plant. In lockstep this is the same computation in the same order, only earlier. In wall-clock mode the
+        next SYNC comes a little early or late; :meth:`_catch_up` keeps the difference (under half a period) and
+        this period's length takes it back, so plant time follows SYNC time without drift.
         """
-        self._ahead = self.plant.snapshot()
-        self._advance(self.period_ns)
+        length = self.period_ns + self._lag_ns
+        self._ahead = (self.plant.snapshot(), length)
+        self._advance(length)
 
     def _catch_up(self, dt_ns: int) -> None:
-        """Bring the plant to the SYNC that came ``dt_ns`` after the previous one."""
+        """Bring the plant to the SYNC that came ``dt_ns`` after the previous one (see :meth:`_look_ahead`).
+
+        After the look-ahead the plant stands one period past the previous SYNC, so this SYNC finds it
+        ``lag = dt − period`` behind (ahead when negative). Wall-clock keeps a lag under half a period for the
+        next look-ahead to take back; a larger one (a SYNC missing, or far too early) is integrated exactly.
+        """
         ahead, self._ahead = self._ahead, None
+        lag = 0
         if ahead is None:
             if dt_ns > 0:
                 self._advance(dt_ns)
-        elif dt_ns > self.period_ns:  # wall-clock: this SYNC came late; go on from the pre-computed state
-            self._advance(dt_ns - self.period_ns)
-        elif dt_ns < self.period_ns:  # it came early: redo the period with its true length
-            self.plant.restore(ahead)
-            if dt_ns > 0:
-                self._advance(dt_ns)
+        else:
+            snap, length = ahead
+            lag = dt_ns - self.period_ns
+            if lag > self.period_ns // 2:
+                self._advance(lag)
+                lag = 0
+            elif lag < -(self.period_ns // 2):
+                self.plant.restore(snap)  # back to the previous SYNC (less its lag) and the true interval
+                if dt_ns + length - self.period_ns > 0:
+                    self._advance(dt_ns + length - self.period_ns)
+                lag = 0
+        self._lag_ns = lag
 
     def drain(self) -> None:
         """Handle every frame already received (without waiting): called once the serve loop has stopped."""

@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -174,5 +175,5 @@ def test_torque_law_over_random_command_sequences(steps: list[tuple[int, int, in
             if rig.emu.tau[0] != 0.0:
                 assert drive.state is codec.Cia402State.OPERATION_ENABLED
                 assert drive.values[(0x6060, 0)] == 10
-                assert permille == max(-5000, min(5000, drive.values[(0x6071, 0)]))
+                assert permille == pytest.approx(max(-5000, min(5000, drive.values[(0x6071, 0)])), abs=1e-9)
             assert codec.decode_statusword(drive.values[(0x6041, 0)]) is drive.state

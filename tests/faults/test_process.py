@@ -28,7 +28,8 @@ def test_sigint_during_the_loop_is_a_safe_stop_with_exit_130(tmp_path: Path) -> 
     assert "Traceback" not in o.stderr and "safe stop: SIGINT" in o.stderr
     ev = safe_stop_event(o, StopReason.SIGINT)
     assert any(e.kind.name == "STATE" and "loop starts" in e.message for e in o.events())
-    assert ev.t > 1.0
+    assert ev.t > 0.0
+    assert sum(1 for _ in RunLogReader(o.log).cycles()) >= 1000  # it came during the loop, after 1 s of plant time
     assert assert_safe_state(o) <= 2
     assert replay_ok(o, tmp_path / "replay") == 0
 
