@@ -83,6 +83,12 @@ class TimedPlant:
         self.inner.advance(dt, tau_m, tau_l)
         self.ns += time.perf_counter_ns() - t0
 
+    def snapshot(self) -> tuple[tuple[float, float, float, float], float, float, int, int]:
+        return self.inner.snapshot()
+
+    def restore(self, snap: tuple[tuple[float, float, float, float], float, float, int, int]) -> None:
+        self.inner.restore(snap)
+
 
 def lockstep_in_process(cfg: Config, seconds: float) -> None:
     emu_bus = can.Bus(interface="virtual", channel="bench", receive_own_messages=False)
