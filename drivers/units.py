@@ -53,6 +53,14 @@ UNITS: dict[str, tuple[str, float]] = {
 }
 
 
+ARCSEC_PER_RAD = 1.0 / UNITS["arcsec"][1]
+
+
+def counts_per_rad(resolution: int) -> float:
+    """Encoder counts per radian for ``resolution`` counts per revolution (to report errors in counts)."""
+    return resolution / TWO_PI
+
+
 def parse_quantity(text: object) -> tuple[float, str]:
     """Split ``"600 N*m*s/rad"`` into (value in SI, dimension).
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ARCSEC_PER_RAD = 180.0 * 3600.0 / math.pi
+from drivers.units import ARCSEC_PER_RAD
 
 
 @dataclass

@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hil.metrics import ARCSEC_PER_RAD
+from drivers.units import ARCSEC_PER_RAD
 from hil.replay import ReplayResult
 
 _COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple"}

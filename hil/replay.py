@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from drivers.units import AxisScale
+from drivers.units import AxisScale, counts_per_rad
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
 from hil.logread import RunLogReader
 from hil.mcaplog import LOG_FORMAT
@@ -330,7 +330,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
             "late_us": percentiles_us(late_a), "compute_us": percentiles_us(comp_a),
             "late_us_series": late, "compute_us_series": compute}
     return ReplayResult(Path(log), truth_path, not rec.complete, k, last_t + dt, cfg.loop.rate,
-                        cfg.encoder.resolution / (2 * math.pi), names,
+                        counts_per_rad(cfg.encoder.resolution), names,
                         {name: (g[0], g[1], g[2], g[3]) for name, g in used.items()},
                         config is None and not gains and observers is None,
                         (t_from, min(t_to, last_t)), total,

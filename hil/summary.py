@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 from drivers.budget import Budget
+from drivers.units import counts_per_rad
 from hil.config import Config
 from hil.logread import RunLogReader
 from hil.loop import LoopStats, StopReason
@@ -18,7 +18,7 @@ from observer.errors import LogError
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
               reason: StopReason, message: str) -> dict[str, Any]:
     late, compute = stats.arrays()
-    counts_per_rad = cfg.encoder.resolution / (2 * math.pi)
+    per_rad = counts_per_rad(cfg.encoder.resolution)
     out: dict[str, Any] = {
         "stop": reason.name, "message": message, "cycles": stats.cycles, "missed": stats.missed,
         "held_over": stats.held_over, "rate_hz": cfg.loop.rate, "bus_load": budget.load,
@@ -26,13 +26,13 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
     }
     truth_ok = truth_path is not None and truth_path.exists()
     if log_path is None:  # --no-log: only the loop's own running errors against the encoder
-        out["errors"] = {"vs_load_encoder": {n: e.as_dict(counts_per_rad) for n, e in stats.vs_encoder.items()}}
+        out["errors"] = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
         return out
     try:
         reader = RunLogReader(log_path)
         truth = RunLogReader(truth_path).messages(TRUTH_TOPIC) if truth_ok and truth_path else None
         scores = score(reader.cycles(), cfg.observer.run, 1.0, (rec for _t, rec in truth) if truth else None)
-        out["errors"] = scores.table(counts_per_rad)
+        out["errors"] = scores.table(per_rad)
         out["truth_log"] = str(truth_path) if truth_ok else None
     except LogError as exc:
         out["errors"] = {}
