@@ -107,7 +107,7 @@ def main() -> None:
     slow = step_cost(NumpyObserver(cfg.plant, cfg.observer.gain, dt), inputs, dt)
     iters = proposed.newton_iterations / (REPEATS * STEPS) if isinstance(proposed, ImplicitObserver) else 0.0
     print(f"{'':28}{'wall us/step':>14}{'CPU us/step':>14}")
-    print(f"  proposed, unrolled floats {fast[0]:14.2f}{fast[1]:14.2f}   ({iters:.2f} Newton iterations/step)")
+    print(f"  proposed, compiled (numba) {fast[0]:14.2f}{fast[1]:14.2f}   ({iters:.2f} Newton iterations/step)")
     print(f"  proposed, numpy           {slow[0]:14.2f}{slow[1]:14.2f}")
     print(f"  ratio unrolled/numpy      {fast[0] / slow[0]:14.3f}{fast[1] / slow[1]:14.3f}   "
           "(target <= 0.333; <= 10 us)")

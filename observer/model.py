@@ -12,9 +12,11 @@ here ψ holds the whole friction F_m of (2) (viscous term included) and row 4 of
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from observer.params import PlantParams
 
@@ -144,10 +146,12 @@ def friction_coefficients(p: PlantParams) -> tuple[float, float, float, float, f
     """Parameter constants of :func:`friction_and_slope_c`, computed once per parameter set:
     (α, β, f_v, f_c, μk, 1 − μk, f_c μk α, f_c (1 − μk))."""
     one_minus = 1.0 - p.mu_k
-    return (p.alpha, p.beta, p.f_v, p.f_c, p.mu_k, one_minus, p.f_c * p.mu_k * p.alpha, p.f_c * one_minus)
+    return (float(p.alpha), float(p.beta), float(p.f_v), float(p.f_c), float(p.mu_k), float(one_minus),
+            float(p.f_c * p.mu_k * p.alpha), float(p.f_c * one_minus))
 
 
-def friction_and_slope_c(k: tuple[float, ...], omega: float) -> tuple[float, float]:
+@njit(cache=True)
+def friction_and_slope_c(k: Sequence[float], omega: float) -> tuple[float, float]:
     r"""(F_m(ω), F_m'(ω)) of (2) from the constants ``k = friction_coefficients(p)``: the one implementation.
 
     .. math::
@@ -156,10 +160,10 @@ def friction_and_slope_c(k: tuple[float, ...], omega: float) -> tuple[float, flo
                \big(\alpha\,\mathrm{sech}^2\alpha\omega - \beta\tanh\beta\omega\tanh\alpha\omega\big)
 
     sech and tanh are shared between value and slope; sech x = 2e^{-|x|}/(1 + e^{-2|x|}) does not overflow, so
-    the result is finite for every finite ω. The operation order is that of the former single-function version
-    (bit-identical results).
+    the result is finite for every finite ω. ``k`` is a tuple or a float64 array (the compiled observer and plant
+    kernels pass arrays); compiled with numba, so the kernels call it without Python overhead.
     """
-    alpha, beta, f_v, f_c, mu_k, one_minus, fc_mu_alpha, fc_one_minus = k
+    alpha, beta, f_v, f_c, mu_k, one_minus, fc_mu_alpha, fc_one_minus = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7]
     xa = alpha * omega
     xb = beta * omega
     ea = math.exp(-abs(xa))
@@ -181,14 +185,16 @@ def friction_and_slope(p: PlantParams, omega: float) -> tuple[float, float]:
 
 def phi_coefficients(p: PlantParams) -> tuple[float, float, float, float, float]:
     """Parameter constants of :func:`phi_and_slope_c`: (θB, k2, 3k2, 3k2θB², 2k2θB³)."""
-    tb = p.theta_B
-    return (tb, p.k2, 3.0 * p.k2, 3.0 * p.k2 * tb * tb, 2.0 * p.k2 * tb**3)
+    tb = float(p.theta_B)
+    k2 = float(p.k2)
+    return (tb, k2, 3.0 * k2, 3.0 * k2 * tb * tb, 2.0 * k2 * tb**3)
 
 
-def phi_and_slope_c(k: tuple[float, ...], delta: float) -> tuple[float, float]:
-    """(φ(δ), φ'(δ)) of (3) from the constants ``k = phi_coefficients(p)``: the one implementation (see
-    :func:`phi` for the formula). Operation order as in the former single-function version (bit-identical)."""
-    tb, k2, k3, k3tb2, k2tb3 = k
+@njit(cache=True)
+def phi_and_slope_c(k: Sequence[float], delta: float) -> tuple[float, float]:
+    """(φ(δ), φ'(δ)) of (3) from the constants ``k = phi_coefficients(p)`` (a tuple or a float64 array): the one
+    implementation (see :func:`phi` for the formula); compiled with numba like :func:`friction_and_slope_c`."""
+    tb, k2, k3, k3tb2, k2tb3 = k[0], k[1], k[2], k[3], k[4]
     if delta > tb:
         return k3tb2 * delta - k2tb3, k3tb2
     if delta < -tb:

@@ -11,8 +11,9 @@ k = 1, 2, ..., :meth:`Observer.step` is called once with
 * ``tau``     = the motor torque that was applied over [t_{k−1}, t_k) [N m] (the one commanded one period
   earlier, not the one about to be sent).
 
-It returns the estimate at t_k. The step is deterministic pure-Python float arithmetic: the same sequence of
-inputs gives bit-identical estimates online and in replay.
+It returns the estimate at t_k. The step is deterministic IEEE float64 arithmetic (compiled without fastmath, see
+:mod:`observer.discrete.kernel`): the same sequence of inputs gives bit-identical estimates online, one
+:meth:`Observer.step` per cycle, and in replay, one :meth:`Observer.run` per block of cycles.
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
 
 
 class ObserverKind(enum.IntEnum):
@@ -53,4 +59,9 @@ class Observer(Protocol):
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance from t_{k−1} to t_k and return the estimate at t_k."""
+        ...
+
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
+        """:meth:`step` over n samples at once (replay): an (n, 4) array of (θl, ωl, θm, ωm), bit-identical to
+        n calls of :meth:`step`."""
         ...

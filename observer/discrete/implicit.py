@@ -43,17 +43,13 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 
+import numpy as np
+
 from observer import model
-from observer.discrete.base import Estimate
-from observer.model import friction_and_slope_c, phi_and_slope_c
+from observer.discrete import kernel
+from observer.discrete.base import Estimate, FloatArray
 from observer.params import PlantParams
 
-# Radau IIA, 2 stages.
-_C1 = 1.0 / 3.0
-_A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
-_NEWTON_MAX = 8
-_NEWTON_RTOL = 1e-12  # on |Δz| relative to 1 + |ωm|: the float floor of the residual is ~1e-13
-_REFRESH_RATE = 1e-3  # simplified Newton: a new Jacobian when |Δz| shrinks by less than this factor
 # Slot writers of the (frozen, slotted) Estimate, for the hot path; see the end of ImplicitObserver.step.
 _new = object.__new__
 _set_theta_l = Estimate.__dict__["theta_l"].__set__
@@ -65,13 +61,14 @@ _set_omega_m = Estimate.__dict__["omega_m"].__set__
 class Nonlinearity(enum.IntEnum):
     """Which nonlinear terms of Ω the motor-side model contains."""
 
-    FULL = 0  # φ and ψ = F_m: the proposed observer (7)
-    STIFFNESS_ONLY = 1  # φ, ψ ≡ 0: the conventional observer
-    LINEAR = 2  # φ ≡ 0, ψ = f_v ω: the linear part only (Luenberger)
+    FULL = kernel.FULL  # φ and ψ = F_m: the proposed observer (7)
+    STIFFNESS_ONLY = kernel.STIFFNESS_ONLY  # φ, ψ ≡ 0: the conventional observer
+    LINEAR = kernel.LINEAR  # φ ≡ 0, ψ = f_v ω: the linear part only (Luenberger)
 
 
 class ImplicitObserver:
-    """Observer (7) discretised as described in the module docstring (pure Python floats).
+    """Observer (7) discretised as described in the module docstring; the arithmetic is the compiled
+    :func:`observer.discrete.kernel.implicit_step`.
 
     Parameters
     ----------
@@ -87,24 +84,18 @@ class ImplicitObserver:
         Terms of Ω kept in the model.
     """
 
-    __slots__ = ("_k", "_mode", "_p", "_x", "name", "newton_iterations")
+    __slots__ = ("_fk", "_k", "_mode", "_pk", "_x", "name", "newton_iterations")
 
     def __init__(self, name: str, params: PlantParams, gain: Sequence[float], dt: float,
                  nonlinearity: Nonlinearity) -> None:
         self.name = name
-        self._p = params
-        self._mode = nonlinearity
+        self._mode = int(nonlinearity)
         self._x = (0.0, 0.0, 0.0, 0.0)  # θl, v (backward-difference link velocity), θm, ωm
         self.newton_iterations = 0  # total, for diagnostics and the bench
-        # Everything parameter-derived, computed once: the step unpacks this tuple into locals.
-        h = float(dt)
-        l1, l2, l3, l4 = (float(g) for g in gain)
-        inv_j = 1.0 / params.J_m
-        self._k = (nonlinearity == Nonlinearity.FULL, nonlinearity == Nonlinearity.LINEAR,
-                   model.friction_coefficients(params), model.phi_coefficients(params),
-                   h, _C1 * h, h * _A11, h * _A12, h * _A21, h * _A22, h * _A11 * inv_j, h * _A12 * inv_j,
-                   h * _A21 * inv_j, h * _A22 * inv_j, params.D, params.k1, params.f_v, h * l1, h * l2, h * l3,
-                   h * l4, 1.0 / (1.0 + h * l3))
+        g = (float(gain[0]), float(gain[1]), float(gain[2]), float(gain[3]))
+        self._k = kernel.step_constants(float(dt), params.J_m, params.D, params.k1, params.f_v, g)
+        self._fk = np.array(model.friction_coefficients(params), dtype=np.float64)
+        self._pk = np.array(model.phi_coefficients(params), dtype=np.float64)
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -120,106 +111,32 @@ class ImplicitObserver:
         self.set_state(x0)
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
-        """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring.
-
-        Newton: the first iteration with the Jacobian at the initial guess, the next ones reuse it (simplified
-        Newton, the slopes hardly change over one correction) unless |Δz| shrank by less than 10⁻³ (then the
-        Jacobian is re-evaluated). It stops when |Δz|₁ ≤ tol = 10⁻¹²(1 + |ωm|), or,
-        from the second iteration on, when the observed contraction rate θ = |Δz|/|Δz_prev| < 1 bounds the
-        remaining error: θ/(1 − θ)·|Δz| ≤ tol (Hairer & Wanner's test, as in RADAU5).
-        """
-        full, linear, fk, pk, h, s1, b11, b12, b21, b22, c11, c12, c21, c22, d, k1, f_v, hl1, hl2, hl3, hl4, c3 = \
-            self._k
-        fs = friction_and_slope_c
-        ps = phi_and_slope_c
+        """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring."""
         tl0, v0, tm0, wm0 = self._x
-        # 1. link side: exact inverse of the second difference, and the parabola inside the interval
-        ha = h * acc_l
-        v = v0 + ha
-        tl = tl0 + h * v
-        w_start = v - 0.5 * ha
-        tl1 = tl0 + s1 * (w_start + 0.5 * acc_l * s1)
-        wl1 = w_start + acc_l * s1
-        wl2 = v + 0.5 * ha
-        # 2. motor side: Radau IIA on the stage increments z1, z2 of ωm. With δ_j = θm_j − θl_j and
-        #    G_j = J_m g_j, the residual is r = z − (hA/J_m) G; c_jm = h a_jm / J_m.
-        e1 = tm0 - tl1 + s1 * wm0
-        e2 = tm0 - tl + h * wm0
-        u1 = d * (wl1 - wm0) + tau  # the parts of G_j that do not depend on z
-        u2 = d * (wl2 - wm0) + tau
-        z1 = acc_l * s1  # initial guess: the motor accelerates with the link
-        z2 = ha
-        tol = _NEWTON_RTOL * (1.0 + abs(wm0))
-        i11 = i12 = i21 = i22 = 0.0
-        jacobian = True
-        last = 0.0
-        it = 0
-        while it < _NEWTON_MAX:
-            it += 1
-            dl1 = e1 + b11 * z1 + b12 * z2
-            dl2 = e2 + b21 * z1 + b22 * z2
-            if full:
-                f1, df1 = ps(pk, dl1)
-                f2, df2 = ps(pk, dl2)
-                s_1, ds1 = fs(fk, wm0 + z1)
-                s_2, ds2 = fs(fk, wm0 + z2)
-            elif linear:
-                f1 = df1 = f2 = df2 = 0.0
-                s_1 = f_v * (wm0 + z1)
-                s_2 = f_v * (wm0 + z2)
-                ds1 = ds2 = f_v
-            else:
-                f1, df1 = ps(pk, dl1)
-                f2, df2 = ps(pk, dl2)
-                s_1 = ds1 = s_2 = ds2 = 0.0
-            g1 = u1 - d * z1 - k1 * dl1 - f1 - s_1
-            g2 = u2 - d * z2 - k1 * dl2 - f2 - s_2
-            r1 = z1 - (c11 * g1 + c12 * g2)
-            r2 = z2 - (c21 * g1 + c22 * g2)
-            if jacobian:
-                # J = I + (hA/J_m) M, M_jm = (k1 + φ'_j) h a_jm + (D + ψ'_j) δ_jm; kept while Newton contracts fast
-                jacobian = False
-                p1 = k1 + df1
-                p2 = k1 + df2
-                m11 = p1 * b11 + d + ds1
-                m12 = p1 * b12
-                m21 = p2 * b21
-                m22 = p2 * b22 + d + ds2
-                j11 = 1.0 + (c11 * m11 + c12 * m21)
-                j12 = c11 * m12 + c12 * m22
-                j21 = c21 * m11 + c22 * m21
-                j22 = 1.0 + (c21 * m12 + c22 * m22)
-                idet = 1.0 / (j11 * j22 - j12 * j21)
-                i11 = j22 * idet
-                i12 = -j12 * idet
-                i21 = -j21 * idet
-                i22 = j11 * idet
-            dz1 = i11 * r1 + i12 * r2
-            dz2 = i21 * r1 + i22 * r2
-            z1 -= dz1
-            z2 -= dz2
-            dz = abs(dz1) + abs(dz2)
-            if dz <= tol or (dz < last and dz * dz <= tol * (last - dz)):  # θ/(1−θ)·|Δz| ≤ tol
-                break
-            jacobian = dz > _REFRESH_RATE * last > 0.0  # slow contraction (start-up): refresh the Jacobian
-            last = dz
+        tl, v, tm, wm, wl, it = kernel.implicit_step(self._mode, self._k, self._fk, self._pk, tl0, v0, tm0, wm0,
+                                                     theta_m, acc_l, tau)
         self.newton_iterations += it
-        tm = tm0 + h * wm0 + b21 * z1 + b22 * z2
-        # 3. correction with the innovation of the same instant (implicit in θm_k)
-        e = (theta_m - tm) * c3
-        tl += hl1 * e
-        v += hl2 * e
-        tm += hl3 * e
-        wm = wm0 + z2 + hl4 * e
         self._x = (tl, v, tm, wm)
-        # Estimate(tl, v + h a/2, tm, wm), filling the slots directly: the generated __init__ of a frozen
-        # dataclass (object.__setattr__ per field) costs about twice as much. Same object, same equality.
+        # Estimate(tl, wl, tm, wm), filling the slots directly: the generated __init__ of a frozen dataclass
+        # (object.__setattr__ per field) costs about twice as much. Same object, same equality.
         est = _new(Estimate)
         _set_theta_l(est, tl)
-        _set_omega_l(est, v + 0.5 * ha)
+        _set_omega_l(est, wl)
         _set_theta_m(est, tm)
         _set_omega_m(est, wm)
         return est
+
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
+        """:meth:`step` over arrays of inputs (samples k+1..k+n): an (n, 4) array of (θl, ωl, θm, ωm), the same
+        bits as n calls of :meth:`step`."""
+        out = np.empty((theta_m.shape[0], 4))
+        x = np.array(self._x)
+        self.newton_iterations += kernel.implicit_run(self._mode, self._k, self._fk, self._pk, x,
+                                                      np.ascontiguousarray(theta_m, dtype=np.float64),
+                                                      np.ascontiguousarray(acc_l, dtype=np.float64),
+                                                      np.ascontiguousarray(tau, dtype=np.float64), out)
+        self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+        return out
 
 
 class RigidObserver:
@@ -246,3 +163,19 @@ class RigidObserver:
         _set_theta_m(est, theta_m)
         _set_omega_m(est, w)
         return est
+
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
+        """:meth:`step` over an array of samples: (n, 4), bit-identical (IEEE subtraction and division)."""
+        tm = np.asarray(theta_m, dtype=np.float64)
+        out = np.empty((tm.shape[0], 4))
+        if tm.shape[0]:
+            prev = np.empty_like(tm)
+            prev[0] = self._prev
+            prev[1:] = tm[:-1]
+            w = (tm - prev) / self._h
+            out[:, 0] = tm
+            out[:, 1] = w
+            out[:, 2] = tm
+            out[:, 3] = w
+            self._prev = float(tm[-1])
+        return out
