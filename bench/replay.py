@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # bench/*.py must not shadow the standard library
 
+from hil.columns import TOPIC_COLUMNS, decode_columns  # noqa: E402
 from hil.config import load_config  # noqa: E402
 from hil.controller import Pid  # noqa: E402
 from hil.logread import RunLogReader  # noqa: E402
@@ -103,28 +104,29 @@ def main() -> int:
             synthesise(log, args.duration)
             print(f"synthesised {log} in {time.perf_counter() - t:.1f} s")
     reader = RunLogReader(log)
+    fields = reader.fields()
     print(f"log: {log}  {log.stat().st_size / 1e6:.1f} MB  cycles {reader.statistics().message_counts[TOPIC_CYCLE]}")
 
     t = time.perf_counter()
     n_lib = sum(1 for _ in reader.cycles())
     lib = time.perf_counter() - t
     t = time.perf_counter()
-    n_fast = sum(1 for _ in map(json.loads, reader.message_data(TOPIC_CYCLE)))
-    fast = time.perf_counter() - t
-    assert n_lib == n_fast
-    print(f"read+decode /hil/cycle: mcap library path {1e6 * lib / n_lib:.1f} us/cycle, "
-          f"fast path (chunk index + struct walk) {1e6 * fast / n_fast:.1f} us/cycle, ratio {lib / fast:.2f}")
+    n_cols = sum(len(decode_columns(d, fields)["t_ns"]) for d in reader.message_data(TOPIC_COLUMNS))
+    cols = time.perf_counter() - t
+    assert n_lib == n_cols
+    print(f"read+decode every cycle: /hil/cycle through the mcap library {1e6 * lib / n_lib:.1f} us/cycle, "
+          f"/hil/columns through the message index {1e6 * cols / n_cols:.2f} us/cycle, ratio {lib / cols:.0f}")
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    cpu = time.process_time()
-    res = replay(log)
-    cpu = time.process_time() - cpu
-    sim = res.cycles / res.rate
-    print(f"replay (4 observers, recorded configuration): {res.cycles} cycles = {sim:.1f} s of log in "
-          f"{res.wall_s:.2f} s wall: {sim / res.wall_s:.1f}x real time (target 100x, goal 200x), "
-          f"{1e6 * res.wall_s / res.cycles:.1f} us/cycle; on CPU time (less sensitive to a loaded machine) "
-          f"{sim / cpu:.1f}x, {1e6 * cpu / res.cycles:.1f} us/cycle; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} CPUs")
+    for label in ("cold: first replay in this process, numba's start-up (~0.5 s) included", "warm"):
+        cpu = time.process_time()
+        res = replay(log)
+        cpu = time.process_time() - cpu
+        sim = res.cycles / res.rate
+        print(f"replay (4 observers, recorded configuration), {label}: {res.cycles} cycles = {sim:.1f} s of log in "
+              f"{res.wall_s:.3f} s wall: {sim / res.wall_s:.1f}x real time (target 100x, goal 200x), "
+              f"{1e6 * res.wall_s / res.cycles:.2f} us/cycle; on CPU time {sim / cpu:.1f}x; "
+              f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"bit-identical: {all(i.identical for i in res.identity.values())} "
           f"({', '.join(f'{k} {v.mismatched}/{v.compared}' for k, v in res.identity.items())} mismatched)")
     res1 = replay(log, observers=["rigid"])

@@ -8,6 +8,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 TWO_PI = 2.0 * math.pi
 INT32_SPAN = 1 << 32
 INT32_MIN = -(1 << 31)
@@ -107,6 +110,10 @@ class AxisScale:
 
     def counts_to_rad(self, counts: int) -> float:
         return self.sign * TWO_PI * counts / self.resolution + self.offset
+
+    def counts_to_rad_array(self, counts: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        """:meth:`counts_to_rad` of every element, the same operations in the same order (bit-identical)."""
+        return self.sign * TWO_PI * counts.astype(np.float64) / self.resolution + self.offset
 
     def rad_to_counts(self, theta: float) -> int:
         """Nearest count of θ, *not* wrapped (see :func:`wrap_int32`)."""

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+import numpy.typing as npt
+
 
 class SecondDifference:
     r"""a_k = (θ_k − 2 θ_{k−1} + θ_{k−2}) / Δt².
@@ -27,4 +30,17 @@ class SecondDifference:
             self._p1 = self._p2 = theta
         a = (theta - 2.0 * self._p1 + self._p2) * self._inv_dt2
         self._p2, self._p1 = self._p1, theta
+        return a
+
+    def block(self, theta: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """:meth:`__call__` over an array of samples: the same operations in the same order (bit-identical)."""
+        n = theta.shape[0]
+        if n == 0:
+            return np.empty(0)
+        if not self._started:
+            self._started = True
+            self._p1 = self._p2 = float(theta[0])
+        ext = np.concatenate(([self._p2, self._p1], theta))
+        a = (theta - 2.0 * ext[1:n + 1] + ext[:n]) * self._inv_dt2
+        self._p2, self._p1 = float(ext[-2]), float(ext[-1])
         return a

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -123,6 +124,7 @@ class RunLogReader:
             ReadMode.INDEXED if self.complete else ReadMode.STREAMING)
         self.truncated = not self.complete
         self._topics: dict[str, Channel] | None = None
+        self._summary_cache: Any = None
 
     # ---------------------------------------------------------------- public helpers
 
@@ -169,8 +171,9 @@ class RunLogReader:
     def tagged_data(self, topics: tuple[str, ...]) -> Iterator[tuple[int, bytes]]:
         """(index into ``topics``, raw payload) of every message on these topics, in file order (replay's fast path).
 
-        INDEXED: reads the chunks that hold them straight from the chunk index, decompresses each once and walks
-        its records with ``struct`` (no record objects, no CRC check); STREAMING as :meth:`messages`.
+        INDEXED: reads the chunks that hold them straight from the chunk index, decompresses each once and picks
+        the messages at the offsets of the chunk's message indexes (no record objects, no walk over other topics,
+        no CRC check); STREAMING as :meth:`messages`.
         """
         known = self.topics()
         for topic in topics:
@@ -182,7 +185,7 @@ class RunLogReader:
                 if isinstance(rec, Message) and rec.channel_id in ids:
                     yield ids[rec.channel_id], rec.data
             return
-        unpack_q, unpack_h = struct.Struct("<Q").unpack_from, struct.Struct("<H").unpack_from
+        unpack_q = struct.Struct("<Q").unpack_from
         dctx = zstandard.ZstdDecompressor()
         with self._open() as fh:
             chunks = sorted((c for c in self._summary(fh).chunk_indexes
@@ -190,29 +193,40 @@ class RunLogReader:
                             key=lambda c: c.chunk_start_offset)
             for ci in chunks:
                 fh.seek(ci.chunk_start_offset)
-                raw = fh.read(ci.chunk_length)
+                raw = fh.read(ci.chunk_length + ci.message_index_length)
                 try:
-                    # Chunk: opcode, length, start, end, uncompressed size, crc, compression (str), records (bytes)
-                    size = unpack_q(raw, 25)[0]
-                    n = struct.unpack_from("<I", raw, 37)[0]
-                    compression = raw[41:41 + n].decode()
-                    body = raw[41 + n + 8:]
-                    if compression == "zstd":
-                        buf = dctx.decompress(body, max_output_size=size)
-                    elif compression == "":
-                        buf = body
-                    else:
-                        raise LogError(f"{self.path}: chunk compression {compression!r} not supported")
+                    buf = self._chunk_records(raw, dctx)
+                    # The chunk's message index records (opcode, length, channel id, u32 byte count, then
+                    # (log_time, offset) u64 pairs) say where each wanted message sits: no walk over the others.
+                    found: list[tuple[int, int]] = []
+                    for cid, tag in ids.items():
+                        at = ci.message_index_offsets.get(cid)
+                        if at is None:
+                            continue
+                        rel = at - ci.chunk_start_offset
+                        n = struct.unpack_from("<I", raw, rel + 11)[0]
+                        pairs = np.frombuffer(raw, dtype="<u8", count=n // 8, offset=rel + 15)
+                        found.extend((int(o), tag) for o in pairs[1::2])
+                    found.sort()
                 except _BAD as exc:
                     raise LogError(f"{self.path}: corrupt chunk at {ci.chunk_start_offset}: {exc}") from None
-                pos, end = 0, len(buf)
-                while pos < end:
+                for pos, tag in found:
                     length = unpack_q(buf, pos + 1)[0]
-                    if buf[pos] == 0x05:
-                        i = ids.get(unpack_h(buf, pos + 9)[0])
-                        if i is not None:
-                            yield i, buf[pos + 31:pos + 9 + length]  # after channel, sequence, log, publish time
-                    pos += 9 + length
+                    yield tag, buf[pos + 31:pos + 9 + length]  # after channel, sequence, log and publish time
+
+    def _chunk_records(self, raw: bytes, dctx: zstandard.ZstdDecompressor) -> bytes:
+        """The (decompressed) records of the Chunk record at the start of ``raw``."""
+        # Chunk: opcode, length, start, end, uncompressed size, crc, compression (str), records (length-prefixed)
+        size = struct.unpack_from("<Q", raw, 25)[0]
+        n = struct.unpack_from("<I", raw, 37)[0]
+        compression = raw[41:41 + n].decode()
+        body_len = struct.unpack_from("<Q", raw, 41 + n)[0]
+        body = raw[41 + n + 8:41 + n + 8 + body_len]
+        if compression == "zstd":
+            return dctx.decompress(body, max_output_size=size)
+        if compression == "":
+            return body
+        raise LogError(f"{self.path}: chunk compression {compression!r} not supported")
 
     def cycles(self) -> Iterator[dict[str, float | int]]:
         """Every /hil/cycle record as a dict (``t_ns`` plus the fields of :meth:`fields`); null → NaN."""
@@ -238,7 +252,11 @@ class RunLogReader:
         if self.mode is ReadMode.INDEXED:
             with self._open() as fh:
                 try:
-                    for rec in SeekingReader(fh).iter_metadata():
+                    for index in self._summary(fh).metadata_indexes:  # as SeekingReader.iter_metadata, parsed once
+                        fh.seek(index.offset)
+                        rec = next(StreamReader(fh, skip_magic=True).records)
+                        if not isinstance(rec, Metadata):
+                            raise McapError(f"expected a metadata record at {index.offset}, got {type(rec).__name__}")
                         out[rec.name] = dict(rec.metadata)
                 except _BAD as exc:
                     raise LogError(f"{self.path}: corrupt metadata: {exc}") from None
@@ -294,12 +312,16 @@ class RunLogReader:
             raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from None
 
     def _summary(self, fh: IO[bytes]) -> Any:
+        """The summary section, parsed once (the mcap library takes ≈ 0.1 s per 1,000 chunk indexes)."""
+        if self._summary_cache is not None:
+            return self._summary_cache
         try:
             summary = SeekingReader(fh).get_summary()
         except _BAD as exc:
             raise LogError(f"{self.path}: corrupt summary: {exc}") from None
         if summary is None:
             raise LogError(f"{self.path}: no summary section")
+        self._summary_cache = summary
         return summary
 
     def _records(self, chunk_counter: list[int] | None = None) -> Iterator[Any]:

@@ -30,6 +30,7 @@ import can
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
+from hil.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
 from hil.schemas import (
     CYCLE_HEAD,
     EVENT_SCHEMA,
@@ -65,8 +66,8 @@ class FrameLike(Protocol):
     @property
     def bus_timestamp(self) -> float: ...
 
-_CYCLE, _FRAME, _EVENT = 0, 1, 2
-LOG_FORMAT = 1  # the "format" of the "log" metadata record; bump it when the layout of a log changes
+_CYCLE, _FRAME, _EVENT, _COLUMNS = 0, 1, 2, 3
+LOG_FORMAT = 2  # the "format" of the "log" metadata record; bump it when the layout of a log changes (2: /hil/columns)
 _N_HEAD = len(CYCLE_HEAD)
 _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
 _EVENT_RESERVE = 1024  # extra queue slots only events may use
@@ -127,7 +128,9 @@ class RunLog:
         self._n_extra = len(tuple(extra_fields))
         self._queue: collections.deque[tuple[int, int, Any]] = collections.deque()
         self._dropped = [0, 0, 0]
-        self._written = [0, 0, 0]
+        self._written = [0, 0, 0, 0]
+        self._columns = ColumnBuffer(self.fields)
+        self._last_cycle_ns = 0
         self._chunk_closes: collections.deque[int] = collections.deque(maxlen=1 << 16)  # ns per chunk close
         self.error: LogError | None = None
         self._closed = False
@@ -237,7 +240,7 @@ class RunLog:
     # ---------------------------------------------------------------- opening (caller's thread)
 
     def _open(self, path: Path, metadata: Mapping[str, Mapping[str, str]],
-              overwrite: bool) -> tuple[IO[bytes], Writer, tuple[int, int, int]]:
+              overwrite: bool) -> tuple[IO[bytes], Writer, tuple[int, int, int, int]]:
         for name, record in metadata.items():
             if name in (META_LOG, META_VERSIONS, META_HOST, META_SUMMARY):
                 raise LogError(f"{path}: metadata record name {name!r} is reserved")
@@ -258,11 +261,13 @@ class RunLog:
             ids = []
             for topic, title, schema in ((TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields)),
                                          (TOPIC_FRAMES, "hil.CanFrame", FRAME_SCHEMA),
-                                         (TOPIC_EVENTS, "hil.Event", EVENT_SCHEMA)):
+                                         (TOPIC_EVENTS, "hil.Event", EVENT_SCHEMA),
+                                         (TOPIC_COLUMNS, "hil.CycleColumns", columns_schema(self.fields))):
                 sid = writer.register_schema(title, SchemaEncoding.JSONSchema, schema)
                 ids.append(writer.register_channel(topic, MessageEncoding.JSON, sid))
             writer.add_metadata(META_LOG, {
                 "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(self.observers),
+                "column_block": str(BLOCK),
                 "t0_ns": str(self.t0_ns), "chunk_size": str(self.chunk_size),
                 "flush_interval": repr(self.flush_interval), "queue_size": str(self._capacity)})
             writer.add_metadata(META_VERSIONS, vers)
@@ -273,7 +278,7 @@ class RunLog:
         except OSError as exc:
             _discard(fh, path)
             raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from None
-        return fh, writer, (ids[0], ids[1], ids[2])
+        return fh, writer, (ids[0], ids[1], ids[2], ids[3])
 
     # ---------------------------------------------------------------- writer thread
 
@@ -323,9 +328,13 @@ class RunLog:
     def _write(self, tag: int, t_ns: int, payload: Any) -> int:
         """Serialise one queued item to JSON and add it to the MCAP writer; returns its record size."""
         t = (t_ns - self.t0_ns) * 1e-9
+        size = 0
         if tag == _CYCLE:
+            values = _flatten(*payload)
             doc: dict[str, Any] = {"t_ns": t_ns}
-            doc.update(zip(self.fields, _flatten(*payload), strict=True))
+            doc.update(zip(self.fields, values, strict=True))
+            self._columns.append(t_ns, values)
+            self._last_cycle_ns = t_ns
         elif tag == _FRAME:
             msg, rx = payload
             ts = msg.bus_timestamp if hasattr(msg, "bus_timestamp") else msg.timestamp
@@ -337,9 +346,20 @@ class RunLog:
         data = _dumps(doc)
         self._writer.add_message(self._channels[tag], t_ns, data, t_ns, self._written[tag])
         self._written[tag] += 1
+        if tag == _CYCLE and self._columns.rows >= BLOCK:
+            size = self._write_columns(t_ns)  # after the block's last /hil/cycle message, in the same chunk
+        return size + len(data) + _MESSAGE_OVERHEAD
+
+    def _write_columns(self, t_ns: int) -> int:
+        """The /hil/columns message of the cycles gathered so far (log time ``t_ns``: the last cycle's)."""
+        data = self._columns.encode()
+        self._writer.add_message(self._channels[_COLUMNS], t_ns, data, t_ns, self._written[_COLUMNS])
+        self._written[_COLUMNS] += 1
         return len(data) + _MESSAGE_OVERHEAD
 
     def _finish(self) -> None:
+        if self._columns.rows:
+            self._write_columns(self._last_cycle_ns)
         counts = {"cycles": self._written[_CYCLE], "frames": self._written[_FRAME],
                   "events": self._written[_EVENT] + 1, "dropped_cycles": self._dropped[_CYCLE],
                   "dropped_frames": self._dropped[_FRAME], "dropped_events": self._dropped[_EVENT]}

@@ -25,6 +25,17 @@ class ErrorStats:
         if a > self.max_abs:
             self.max_abs = a
 
+    def add_array(self, errors: np.ndarray) -> None:
+        """:meth:`add` for every element (NaN errors propagate into the RMSE and are ignored by the max, as there)."""
+        if errors.size == 0:
+            return
+        self.n += int(errors.size)
+        self.sum_sq += float(np.dot(errors, errors))
+        a = np.abs(errors)
+        a = a[~np.isnan(a)]
+        if a.size:
+            self.max_abs = max(self.max_abs, float(a.max()))
+
     @property
     def rmse(self) -> float:
         return math.sqrt(self.sum_sq / self.n) if self.n else math.nan

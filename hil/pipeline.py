@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+import numpy.typing as npt
+
 from drivers.units import AxisScale
 from hil.accel import SecondDifference
 from hil.config import Config
@@ -56,6 +59,33 @@ class EstimationPipeline:
             est = Estimate(theta_l, 0.0, theta_m, 0.0)
             return theta_m, theta_l, acc_l, tau, [est] * len(self._obs)
         return theta_m, theta_l, acc_l, tau, [o.step(theta_m, acc_l, tau) for o in self._obs]
+
+    def estimate_block(self, counts_m: npt.NDArray[np.int64], counts_l: npt.NDArray[np.int64],
+                       tau_cmd: npt.NDArray[np.float64]
+                       ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], list[npt.NDArray[np.float64]]]:
+        """:meth:`estimate` then :meth:`commanded` for each of n cycles, at once (replay): (θm, θl, estimates),
+        one (n, 4) array of (θl, ωl, θm, ωm) per observer; bit-identical to the cycle-by-cycle calls."""
+        n = counts_m.shape[0]
+        theta_m = self._sm.counts_to_rad_array(counts_m)
+        theta_l = self._sl.counts_to_rad_array(counts_l)
+        if n == 0:
+            return theta_m, theta_l, [np.empty((0, 4)) for _ in self._obs]
+        acc_l = self._accel.block(theta_l)
+        seq = np.concatenate(([self._delay[1], self._delay[0]], tau_cmd))  # the torque used at i is seq[i]
+        self._delay = [float(seq[-1]), float(seq[-2])]
+        first = 0
+        if not self._started:
+            self._started = True
+            first = 1
+            for o in self._obs:
+                o.reset((float(theta_l[0]), 0.0, float(theta_m[0]), 0.0))
+        out = []
+        for o in self._obs:
+            est = o.run(theta_m[first:], acc_l[first:], seq[first:n])
+            if first:
+                est = np.concatenate(([[theta_l[0], 0.0, theta_m[0], 0.0]], est))
+            out.append(est)
+        return theta_m, theta_l, out
 
     def commanded(self, tau_motor: float) -> None:
         """Record the motor torque [N m] actually sent this cycle (after saturation and ‰ quantisation)."""

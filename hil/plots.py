@@ -84,8 +84,8 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
     axes[-1, 0].set_xlabel("time [s]")
     paths.append(_save(fig, out / "error.png"))
 
-    late = np.frombuffer(res.loop["late_us_series"])
-    comp = np.frombuffer(res.loop["compute_us_series"])
+    late = np.asarray(res.loop["late_us_series"])
+    comp = np.asarray(res.loop["compute_us_series"])
     k = np.arange(late.size) / res.rate
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     axes[0].plot(k, late, lw=0.6, color="tab:orange")

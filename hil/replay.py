@@ -21,9 +21,8 @@ import json
 import math
 import sys
 import time
-from array import array
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,18 +30,21 @@ import numpy as np
 import yaml
 
 from drivers.units import AxisScale, counts_per_rad
+from hil.columns import BLOCK, TOPIC_COLUMNS, decode_columns
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
-from hil.logread import RunLogReader
+from hil.logread import ReadMode, RunLogReader
 from hil.mcaplog import LOG_FORMAT
-from hil.metrics import percentiles_us
+from hil.metrics import ErrorStats, percentiles_us
 from hil.pipeline import EstimationPipeline, build_observers
-from hil.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.scoring import TRUTH_TOPIC, Scores, TruthAligner, score
+from hil.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
+from hil.scoring import TRUTH_TOPIC, Scores, TruthAligner
 from observer.errors import BadLogError, ConfigError, HilError, LogError
 
 Gain = tuple[float, float, float, float]
 _NEEDED_FIELDS = ("cycle", "t", "counts_m", "counts_l", "theta_l", "tau_cmd", "late_us", "compute_us")
-_MAX_SERIES = 120_000  # samples kept per plotted series; longer logs are decimated for the plots only
+_FORMATS = tuple(str(f) for f in range(1, LOG_FORMAT + 1))  # 1: /hil/cycle only; 2: + /hil/columns
+_MAX_SERIES = 120_000
+_BATCH = 2000  # cycles replayed per batch  # samples kept per plotted series; longer logs are decimated for the plots only
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,15 +79,14 @@ class Series:
 
     stride: int
     names: tuple[str, ...]
-    t: array = field(default_factory=lambda: array("d"))
-    encoder: array = field(default_factory=lambda: array("d"))
-    truth: array = field(default_factory=lambda: array("d"))
-    estimates: dict[str, array] = field(default_factory=dict)
+    t: np.ndarray
+    encoder: np.ndarray
+    truth: np.ndarray
+    estimates: dict[str, np.ndarray]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {"t": np.frombuffer(self.t), "encoder": np.frombuffer(self.encoder),
-               "truth": np.frombuffer(self.truth)}
-        out.update({n: np.frombuffer(a) for n, a in self.estimates.items()})
+        out = {"t": self.t, "encoder": self.encoder, "truth": self.truth}
+        out.update(self.estimates)
         return out
 
 
@@ -134,9 +135,9 @@ def open_log(path: Path) -> tuple[RunLogReader, RecordedRun]:
         if name not in meta:
             raise _bad(path, f"no {name!r} metadata record (not a run log?)")
     log_meta = meta[META_LOG]
-    fmt = log_meta.get("format", str(LOG_FORMAT))  # logs written before the key existed are format 1
-    if fmt != str(LOG_FORMAT):
-        raise _bad(path, f"log format {fmt!r}, this replay reads format {LOG_FORMAT}")
+    fmt = log_meta.get("format", "1")  # logs written before the key existed are format 1
+    if fmt not in _FORMATS:
+        raise _bad(path, f"log format {fmt!r}, this replay reads formats {', '.join(_FORMATS)}")
     fields = tuple(log_meta.get("fields", "").split(","))
     missing = [f for f in _NEEDED_FIELDS if f not in fields]
     if missing:
@@ -183,18 +184,77 @@ def scales(cfg: Config) -> tuple[AxisScale, AxisScale]:
             AxisScale(res, d.load.rated_torque, d.load.torque_limit, d.load.direction, d.load.offset))
 
 
-def _cycles(reader: RunLogReader, events: list[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-    """/hil/cycle records (null → NaN) in one pass that also appends every /hil/events record to ``events``."""
-    loads = json.loads
-    topics = (TOPIC_CYCLE, TOPIC_EVENTS) if TOPIC_EVENTS in reader.topics() else (TOPIC_CYCLE,)
-    for i, data in reader.tagged_data(topics):
-        doc = loads(data)
-        if i:
-            events.append(doc)
-            continue
-        if None in doc.values():
-            doc = {k: math.nan if v is None else v for k, v in doc.items()}
-        yield doc
+def _blocks(reader: RunLogReader, fields: Sequence[str],
+            events: list[dict[str, Any]]) -> Iterator[dict[str, np.ndarray]]:
+    """Every cycle of the log as column blocks (``t_ns`` and ``fields`` → array), in one pass that also collects
+    /hil/events.
+
+    Format 2 logs: the /hil/columns blocks; each follows the /hil/cycle messages it repeats, so the cycles after
+    the last block (a log cut by a crash) come from /hil/cycle. Logs without /hil/columns: /hil/cycle throughout.
+    """
+    topics = reader.topics()
+    has_columns = TOPIC_COLUMNS in topics
+    # A closed log is read through its index: the blocks alone (their total is checked against the statistics).
+    skip_cycles = has_columns and reader.mode is ReadMode.INDEXED
+    wanted = tuple(t for t in (TOPIC_CYCLE, TOPIC_COLUMNS, TOPIC_EVENTS)
+                   if t in topics and not (skip_cycles and t == TOPIC_CYCLE))
+    tail: list[bytes] = []  # /hil/cycle messages not (yet) covered by a block
+    rows = 0
+    for tag, data in reader.tagged_data(wanted):
+        if wanted[tag] == TOPIC_CYCLE:
+            tail.append(data)
+            if not has_columns and len(tail) >= BLOCK:
+                yield _rows_block(reader.path, tail, fields)
+                tail.clear()
+        elif wanted[tag] == TOPIC_EVENTS:
+            events.append(json.loads(data))
+        else:
+            try:
+                block = decode_columns(data, fields)
+            except ValueError as exc:
+                raise _bad(reader.path, str(exc)) from None
+            n = block["t_ns"].shape[0]
+            if not skip_cycles and n != len(tail):
+                raise _bad(reader.path, f"a {TOPIC_COLUMNS} block of {n} cycles follows {len(tail)} {TOPIC_CYCLE} "
+                                        "messages")
+            rows += n
+            tail.clear()
+            yield block
+    if tail:
+        yield _rows_block(reader.path, tail, fields)
+    if skip_cycles:
+        logged = reader.statistics().message_counts.get(TOPIC_CYCLE, 0)
+        if rows != logged:
+            raise _bad(reader.path, f"{TOPIC_COLUMNS} holds {rows} cycles, {TOPIC_CYCLE} {logged}")
+
+
+def _batches(blocks: Iterator[dict[str, np.ndarray]], rows: int = _BATCH) -> Iterator[dict[str, np.ndarray]]:
+    """Consecutive blocks joined into batches of at least ``rows`` cycles (fewer, larger numpy and kernel calls)."""
+    parts: list[dict[str, np.ndarray]] = []
+    n = 0
+    for b in blocks:
+        parts.append(b)
+        n += b["t_ns"].shape[0]
+        if n >= rows:
+            yield parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            parts, n = [], 0
+    if parts:
+        yield parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _rows_block(path: Path, rows: Sequence[bytes], fields: Sequence[str]) -> dict[str, np.ndarray]:
+    """/hil/cycle messages (JSON) as a column block; null → NaN."""
+    try:
+        docs = [json.loads(r) for r in rows]
+        out: dict[str, np.ndarray] = {"t_ns": np.array([d["t_ns"] for d in docs], dtype=np.int64)}
+        for f in fields:
+            if f in INTEGER_FIELDS:
+                out[f] = np.array([d[f] for d in docs], dtype=np.int64)
+            else:
+                out[f] = np.array([math.nan if d[f] is None else d[f] for d in docs], dtype=np.float64)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise _bad(path, f"{TOPIC_CYCLE}: a message does not match the fields of the log ({exc})") from None
+    return out
 
 
 def open_truth(path: Path) -> RunLogReader:
@@ -258,71 +318,66 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     if not t_to > t_from:
         raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}] s")
 
-    logged = [n for n in names if f"{n}_{OBSERVER_SUFFIXES[0]}" in rec.fields]
-    checks = [(names.index(n), tuple(f"{n}_{s}" for s in OBSERVER_SUFFIXES)) for n in logged]
-    mismatch = dict.fromkeys(logged, 0)
-    max_diff = dict.fromkeys(logged, 0.0)
-    est_keys = [f"{n}_theta_l" for n in names]
+    logged = [(names.index(n), n) for n in names if f"{n}_{OBSERVER_SUFFIXES[0]}" in rec.fields]
+    mismatch = {n: 0 for _i, n in logged}
+    max_diff = {n: 0.0 for _i, n in logged}
     stride = max(1, -(-rec.expected_cycles // _MAX_SERIES))
-    series = Series(stride, names, estimates={n: array("d") for n in names})
-    late, compute = array("d"), array("d")
+    traces: dict[str, list[np.ndarray]] = {n: [] for n in ("t", "encoder", "truth", "late", "compute", *names)}
     period_us = 1e6 * dt
     missed = 0
     truth_path = truth
     aligner = TruthAligner(_truth(open_truth(truth_path))) if truth_path is not None else None
-    replayed: list[dict[str, Any]] = []  # the scored cycles of one chunk of the log, for score()
-    truth_buf: list[Mapping[str, Any]] = []
-    total = Scores(names, {}, {})
+    total = Scores(names, {n: ErrorStats() for n in names}, {n: ErrorStats() for n in names} if aligner else {})
     events: list[dict[str, Any]] = []
     k = 0  # cycles replayed
     last_t = 0.0
     next_progress = time.perf_counter() + 0.5
     expected_s = rec.expected_cycles * dt
-    estimate, commanded = pipeline.estimate, pipeline.commanded
     try:
-        for c in _cycles(reader, events):
-            _tm, _tl, _acc, _tau, est = estimate(c["counts_m"], c["counts_l"])
-            commanded(c["tau_cmd"])
-            t = c["t"]
-            last_t = t
-            for i, keys in checks:
-                e = est[i]
-                if (e.theta_l, e.omega_l, e.theta_m, e.omega_m) != (c[keys[0]], c[keys[1]], c[keys[2]], c[keys[3]]):
-                    _mismatch(e, c, keys, mismatch, max_diff)
-            true_l = math.nan
+        needed = (*_NEEDED_FIELDS, *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
+        for b in _batches(_blocks(reader, needed, events)):
+            n = b["t_ns"].shape[0]
+            _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"])
+            t = b["t"]
+            last_t = float(t[-1])
+            for i, name in logged:
+                _compare(est[i], b, name, mismatch, max_diff)
+            true_l = np.full(n, math.nan)
             if aligner is not None:
-                true_l = aligner.theta_l(int(c["cycle"]))
-                total.truth_cycles += not math.isnan(true_l)
-            late.append(c["late_us"])
-            compute.append(c["compute_us"])
-            if c["late_us"] > period_us:
-                missed += 1
-            if k % stride == 0:
-                series.t.append(t)
-                series.encoder.append(c["theta_l"])
-                series.truth.append(true_l)
+                true_l = np.array([aligner.theta_l(c) for c in b["cycle"].tolist()])
+                total.truth_cycles += int(np.count_nonzero(~np.isnan(true_l)))
+            traces["late"].append(b["late_us"])
+            traces["compute"].append(b["compute_us"])
+            missed += int(np.count_nonzero(b["late_us"] > period_us))
+            enc = b["theta_l"]
+            pick = slice((-k) % stride, n, stride)
+            traces["t"].append(t[pick])
+            traces["encoder"].append(enc[pick])
+            traces["truth"].append(true_l[pick])
+            for name, e in zip(names, est, strict=True):
+                traces[name].append(e[pick, 0])
+            scored = (t >= t_from) & (t <= t_to)
+            if scored.any():
+                have_truth = scored & ~np.isnan(true_l)
                 for name, e in zip(names, est, strict=True):
-                    series.estimates[name].append(e.theta_l)
-            if t_from <= t <= t_to:
-                row: dict[str, Any] = {"t": t, "theta_l": c["theta_l"]}
-                row.update(zip(est_keys, [e.theta_l for e in est], strict=True))
-                replayed.append(row)
-                truth_buf.append({"theta_l": true_l})
-                if len(replayed) >= 4096:
-                    _merge(total, replayed, truth_buf, names, t_from, aligner is not None)
-            k += 1
+                    total.vs_encoder[name].add_array(e[scored, 0] - enc[scored])
+                    if aligner is not None:
+                        total.vs_truth[name].add_array(e[have_truth, 0] - true_l[have_truth])
+            k += n
             if progress is not None and time.perf_counter() >= next_progress:
                 next_progress += 0.5
-                progress(t, expected_s, time.perf_counter() - t_start)
+                progress(last_t, expected_s, time.perf_counter() - t_start)
     except BadLogError:
         raise
     except LogError as exc:
         raise BadLogError(str(exc)) from None
-    _merge(total, replayed, truth_buf, names, t_from, aligner is not None)
     if k == 0:
         raise _bad(Path(log), f"no {TOPIC_CYCLE} messages to replay")
-    late_a = np.frombuffer(late) * 1e3  # µs → ns for percentiles_us
-    comp_a = np.frombuffer(compute) * 1e3
+    tr = {name: np.concatenate(parts) for name, parts in traces.items()}
+    series = Series(stride, names, tr["t"], tr["encoder"], tr["truth"], {n: tr[n] for n in names})
+    late, compute = tr["late"], tr["compute"]
+    late_a = late * 1e3  # µs → ns for percentiles_us
+    comp_a = compute * 1e3
     ends = [e for e in events if e.get("code") in (EventKind.STOP, EventKind.SAFE_STOP)]
     loop = {"cycles": k, "missed": missed, "overrun_events": sum(e.get("code") == EventKind.OVERRUN for e in events),
             "end": ends[-1]["message"] if ends else "no stop event (the log ends early)",
@@ -334,40 +389,23 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                         {name: (g[0], g[1], g[2], g[3]) for name, g in used.items()},
                         config is None and not gains and observers is None,
                         (t_from, min(t_to, last_t)), total,
-                        {name: Identity(k, mismatch[name], max_diff[name]) for name in logged}, loop, series,
+                        {name: Identity(k, mismatch[name], max_diff[name]) for _i, name in logged}, loop, series,
                         time.perf_counter() - t_start)
 
 
-def _mismatch(e: Any, c: Mapping[str, Any], keys: tuple[str, ...], mismatch: dict[str, int],
-              max_diff: dict[str, float]) -> None:
-    """Count a replayed estimate that differs from the logged one (``keys[0]`` is ``<name>_theta_l``)."""
-    name = keys[0][: -len("_theta_l")]
-    mismatch[name] += 1
-    d = max(abs(a - c[k]) for a, k in zip((e.theta_l, e.omega_l, e.theta_m, e.omega_m), keys, strict=True))
-    if not d <= max_diff[name]:
-        max_diff[name] = d
-
-
-def _merge(total: Scores, rows: list[dict[str, Any]], truth_rows: list[Mapping[str, Any]], names: Sequence[str],
-           settle: float, with_truth: bool) -> None:
-    """Score a batch with the shared :func:`hil.scoring.score` and add it to the running totals."""
-    if not rows:
-        return
-    part = score(rows, names, settle, truth_rows if with_truth else None, truth_by_row=True)
-    for name in names:
-        for mine, theirs, on in ((total.vs_encoder, part.vs_encoder, True), (total.vs_truth, part.vs_truth, with_truth)):
-            if not on:
-                continue
-            acc = mine.get(name)
-            s = theirs[name]
-            if acc is None:
-                mine[name] = s
-            else:
-                acc.n += s.n
-                acc.sum_sq += s.sum_sq
-                acc.max_abs = max(acc.max_abs, s.max_abs)
-    rows.clear()
-    truth_rows.clear()
+def _compare(est: np.ndarray, block: Mapping[str, np.ndarray], name: str, mismatch: dict[str, int],
+             max_diff: dict[str, float]) -> None:
+    """Count the cycles of a block whose replayed estimate (n, 4) differs in any bit from the logged one."""
+    logged = np.stack([block[f"{name}_{s}"] for s in OBSERVER_SUFFIXES], axis=1)
+    same = (est == logged) | (np.isnan(est) & np.isnan(logged))
+    bad = ~same.all(axis=1)
+    count = int(np.count_nonzero(bad))
+    if count:
+        mismatch[name] += count
+        d = np.abs(est[bad] - logged[bad])
+        d = d[~np.isnan(d)]
+        if d.size and not d.max() <= max_diff[name]:
+            max_diff[name] = float(d.max())
 
 
 def progress_line(t: float, duration: float, wall: float) -> None:

@@ -83,7 +83,8 @@ def cycle_fields(observers: Sequence[str], extra: Sequence[str] = ()) -> tuple[s
     return tuple(names)
 
 
-def _number(name: str) -> dict[str, object]:
+def field_schema(name: str) -> dict[str, object]:
+    """JSON Schema of one numeric /hil/cycle field (integer, or number-or-null), with its description."""
     prop: dict[str, object] = {"type": "integer" if name in INTEGER_FIELDS else ["number", "null"]}
     if name in _DESCRIPTIONS:
         prop["description"] = _DESCRIPTIONS[name]
@@ -92,7 +93,8 @@ def _number(name: str) -> dict[str, object]:
     return prop
 
 
-def _schema(title: str, props: dict[str, dict[str, object]]) -> bytes:
+def object_schema(title: str, props: dict[str, dict[str, object]]) -> bytes:
+    """A closed JSON Schema (draft 2020-12) of an object with these properties, all required."""
     doc = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object",
            "properties": props, "required": list(props), "additionalProperties": False}
     return json.dumps(doc, separators=(",", ":")).encode()
@@ -100,11 +102,11 @@ def _schema(title: str, props: dict[str, dict[str, object]]) -> bytes:
 
 def cycle_schema(fields: Sequence[str]) -> bytes:
     """JSON Schema of a /hil/cycle message with these fields (plus the integer ``t_ns``)."""
-    return _schema("hil.Cycle", {"t_ns": _number("t_ns"), **{f: _number(f) for f in fields}})
+    return object_schema("hil.Cycle", {"t_ns": field_schema("t_ns"), **{f: field_schema(f) for f in fields}})
 
 
 FRAME_FIELDS = ("t", "t_ns", "bus_timestamp", "id", "dlc", "data", "rx")
-FRAME_SCHEMA = _schema("hil.CanFrame", {
+FRAME_SCHEMA = object_schema("hil.CanFrame", {
     "t": {"type": "number", "description": "time since the run's start [s]"},
     "t_ns": {"type": "integer", "description": "log time [ns, monotonic]"},
     "bus_timestamp": {"type": "number", "description": "python-can timestamp [s]"},
@@ -115,7 +117,7 @@ FRAME_SCHEMA = _schema("hil.CanFrame", {
 })
 
 EVENT_FIELDS = ("t", "t_ns", "kind", "code", "message")
-EVENT_SCHEMA = _schema("hil.Event", {
+EVENT_SCHEMA = object_schema("hil.Event", {
     "t": {"type": "number", "description": "time since the run's start [s]"},
     "t_ns": {"type": "integer", "description": "log time [ns, monotonic]"},
     "kind": {"type": "string", "enum": [k.name for k in EventKind]},

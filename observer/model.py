@@ -21,6 +21,7 @@ from numba import njit
 from observer.params import PlantParams
 
 FloatArray = npt.NDArray[np.float64]
+Coefficients = Sequence[float] | FloatArray  # of friction_coefficients / phi_coefficients
 
 
 def friction(p: PlantParams, omega: float) -> float:
@@ -151,7 +152,7 @@ def friction_coefficients(p: PlantParams) -> tuple[float, float, float, float, f
 
 
 @njit(cache=True)
-def friction_and_slope_c(k: Sequence[float], omega: float) -> tuple[float, float]:
+def friction_and_slope_c(k: Coefficients, omega: float) -> tuple[float, float]:
     r"""(F_m(ω), F_m'(ω)) of (2) from the constants ``k = friction_coefficients(p)``: the one implementation.
 
     .. math::
@@ -191,7 +192,7 @@ def phi_coefficients(p: PlantParams) -> tuple[float, float, float, float, float]
 
 
 @njit(cache=True)
-def phi_and_slope_c(k: Sequence[float], delta: float) -> tuple[float, float]:
+def phi_and_slope_c(k: Coefficients, delta: float) -> tuple[float, float]:
     """(φ(δ), φ'(δ)) of (3) from the constants ``k = phi_coefficients(p)`` (a tuple or a float64 array): the one
     implementation (see :func:`phi` for the formula); compiled with numba like :func:`friction_and_slope_c`."""
     tb, k2, k3, k3tb2, k2tb3 = k[0], k[1], k[2], k[3], k[4]

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.writer import Writer
 
+from hil.columns import BLOCK, TOPIC_COLUMNS, decode_columns
 from hil.logread import ReadMode, RunLogReader
 from hil.mcaplog import RunLog, config_metadata
 from hil.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
@@ -150,13 +151,40 @@ def test_round_trip_every_message(written: tuple[Path, Written], mode: ReadMode)
                            "dropped_cycles": 0, "dropped_frames": 0, "dropped_events": 0}
 
 
+@pytest.mark.parametrize("mode", [ReadMode.INDEXED, ReadMode.STREAMING], ids=["indexed", "streaming"])
+def test_columns_hold_every_cycle_bit_for_bit(written: tuple[Path, Written], mode: ReadMode) -> None:
+    """/hil/columns repeats /hil/cycle exactly: the same floats bit for bit (NaN kept), ints as int64, in order."""
+    path, w = written
+    r = RunLogReader(path, mode)
+    blocks = [decode_columns(d, w.fields) for d in r.message_data(TOPIC_COLUMNS)]
+    assert [len(b["t_ns"]) for b in blocks] == [BLOCK] * (N_CYCLES // BLOCK) + ([N_CYCLES % BLOCK] if N_CYCLES % BLOCK else [])
+    for name in ("t_ns", *w.fields):
+        got = np.concatenate([b[name] for b in blocks])
+        want = [c[name] for c in w.cycles]
+        if got.dtype == np.int64:
+            assert got.tolist() == want, name
+        else:
+            want_a = np.array(want, dtype=np.float64)
+            assert np.array_equal(got.view(np.int64), want_a.view(np.int64)), name  # bitwise, NaN included
+    assert math.isnan(np.concatenate([b["acc_l"] for b in blocks])[1234])
+
+
+def test_columns_message_that_does_not_fit_is_refused() -> None:
+    with pytest.raises(ValueError, match="rows"):
+        decode_columns(b'{"t_ns": ""}', ())
+    with pytest.raises(ValueError, match="lacks the column 'cycle'"):
+        decode_columns(b'{"rows": 0, "t_ns": ""}', ("cycle",))
+    with pytest.raises(ValueError, match="has 1 values, the block 2 rows"):
+        decode_columns(b'{"rows": 2, "t_ns": "AAAAAAAAAAA="}', ())
+
+
 def test_statistics_indexed_equal_a_streaming_count(written: tuple[Path, Written]) -> None:
     path, w = written
     indexed = RunLogReader(path, ReadMode.INDEXED).statistics()
     streamed = RunLogReader(path, ReadMode.STREAMING).statistics()
     assert indexed == streamed
     assert indexed.message_counts == {TOPIC_CYCLE: N_CYCLES, TOPIC_FRAMES: N_CYCLES * FRAMES_PER_CYCLE,
-                                      TOPIC_EVENTS: len(w.events) + 1}
+                                      TOPIC_EVENTS: len(w.events) + 1, TOPIC_COLUMNS: -(-N_CYCLES // BLOCK)}
     assert indexed.message_start_time == BASE_NS
     assert indexed.metadata_count == 6  # log, versions, host, config, observer, summary
     assert indexed.chunk_count > 10
@@ -168,7 +196,8 @@ def test_mcap_library_summary_and_schemas(written: tuple[Path, Written]) -> None
     with open(path, "rb") as fh:
         summary = SeekingReader(fh).get_summary()
         assert summary is not None and summary.statistics is not None
-        assert {c.topic for c in summary.channels.values()} == {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_EVENTS}
+        assert {c.topic for c in summary.channels.values()} == {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_EVENTS,
+                                                                 TOPIC_COLUMNS}
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
         assert len(summary.chunk_indexes) == summary.statistics.chunk_count

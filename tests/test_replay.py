@@ -9,8 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, Writer
 
 from hil.cli import main
+from hil.columns import TOPIC_COLUMNS
 from hil.logread import RunLogReader
 from hil.replay import replay
 from hil.scoring import TRUTH_TOPIC, score
@@ -177,3 +180,41 @@ def test_cli_other_config(run_log: Path, tmp_path: Path, capsys: pytest.CaptureF
     assert main(["replay", str(run_log), "--config", str(other), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--config" in err and "500 Hz" in err and "\n" not in err
+
+
+def _as_format_1(src: Path, dst: Path) -> None:
+    """The log as format 1 wrote it: the same messages and metadata, without /hil/columns."""
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        reader = NonSeekingReader(fh)
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start()
+        for rec in reader.iter_metadata():
+            meta = dict(rec.metadata)
+            if rec.name == "log":
+                meta["format"] = "1"
+            w.add_metadata(rec.name, meta)
+        fh.seek(0)
+        channels: dict[int, int] = {}
+        for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+            if channel.topic == TOPIC_COLUMNS:
+                continue
+            if channel.id not in channels:
+                assert schema is not None
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+            w.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+
+
+def test_log_without_columns_replays_the_same(run_log: Path, recorded, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A format-1 log (no /hil/columns) replays from /hil/cycle: same cycles, same identity, same scores."""
+    old = tmp_path / "format1.mcap"
+    _as_format_1(run_log, old)
+    assert TOPIC_COLUMNS not in RunLogReader(old).topics()
+    res = replay(old, truth=run_log.with_name("run.truth.mcap"))
+    assert res.cycles == recorded.cycles == CYCLES
+    assert all(i.identical and i.compared == CYCLES for i in res.identity.values())
+    for name in OBSERVERS:
+        assert res.scores.vs_encoder[name].rmse == recorded.scores.vs_encoder[name].rmse
+        assert res.scores.vs_truth[name].rmse == recorded.scores.vs_truth[name].rmse
+        assert list(res.series.estimates[name]) == list(recorded.series.estimates[name])

@@ -92,11 +92,11 @@ def test_missing_yaml_in_config(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_other_log_format(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(hil.mcaplog, "LOG_FORMAT", 2)
-    p = _write_log(tmp_path / "v2.mcap", {})
+    monkeypatch.setattr(hil.mcaplog, "LOG_FORMAT", 3)
+    p = _write_log(tmp_path / "v3.mcap", {})
     monkeypatch.undo()
     code, err = _run(["replay", str(p)], capsys)
-    assert code == 2 and str(p) in err and "log format '2'" in err
+    assert code == 2 and str(p) in err and "log format '3'" in err and "reads formats 1, 2" in err
 
 
 def test_synthetic_log_of_the_current_format_replays(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -96,6 +96,9 @@ class ImplicitObserver:
         self._k = kernel.step_constants(float(dt), params.J_m, params.D, params.k1, params.f_v, g)
         self._fk = np.array(model.friction_coefficients(params), dtype=np.float64)
         self._pk = np.array(model.phi_coefficients(params), dtype=np.float64)
+        # The first call of a compiled function in a process costs ≈ 0.5 s (numba loads its cache and LLVM):
+        # pay it here, before bring-up, not in the loop's first cycle.
+        kernel.implicit_step(self._mode, self._k, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def state(self) -> tuple[float, float, float, float]:

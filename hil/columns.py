@@ -1,0 +1,86 @@
+"""``/hil/columns``: the /hil/cycle records again, a block of cycles per message, column by column (encode and decode).
+
+/hil/cycle (one flat JSON object per cycle) is what Foxglove plots; decoding it costs ≈ 30 µs a cycle in Python,
+which alone would hold a replay to 30× real time. Each /hil/columns message carries the same fields for up to
+``BLOCK`` consecutive cycles as little-endian arrays — int64 for the integer fields (``INTEGER_FIELDS``), float64
+for the others, NaN kept — each base64 in a JSON string, so a block decodes with one ``json.loads`` and one
+``np.frombuffer`` per field. The values are the very floats of /hil/cycle (bit for bit: JSON writes floats with
+``repr``, which round-trips). A crash loses at most the block in progress; replay then takes the remaining cycles
+from /hil/cycle.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from array import array
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hil.schemas import INTEGER_FIELDS, field_schema, object_schema
+
+TOPIC_COLUMNS = "/hil/columns"
+BLOCK = 100  # cycles per message: 0.1 s at 1 kHz
+_ROWS = "rows"
+
+
+def columns_schema(fields: Sequence[str]) -> bytes:
+    """JSON Schema of a /hil/columns message: ``rows`` and one base64 string per field (``t_ns`` first)."""
+    props: dict[str, dict[str, object]] = {_ROWS: {"type": "integer", "description": "cycles in this block"}}
+    for f in ("t_ns", *fields):
+        kind = "int64" if f in INTEGER_FIELDS else "float64"
+        desc = field_schema(f).get("description", f)
+        props[f] = {"type": "string", "contentEncoding": "base64",
+                    "description": f"{desc}; {_ROWS} little-endian {kind} values"}
+    return object_schema("hil.CycleColumns", props)
+
+
+class ColumnBuffer:
+    """Rows of /hil/cycle values (``t_ns`` first, then ``fields``) gathered into one /hil/columns message."""
+
+    __slots__ = ("_cols", "_names", "rows")
+
+    def __init__(self, fields: Sequence[str]) -> None:
+        self._names = ("t_ns", *fields)
+        self._cols: list[array[Any]] = [array("q") if f in INTEGER_FIELDS else array("d") for f in self._names]
+        self.rows = 0
+
+    def append(self, t_ns: int, values: Sequence[float]) -> None:
+        """One cycle: ``values`` in field order (ints for the integer fields)."""
+        cols = self._cols
+        cols[0].append(t_ns)
+        for col, v in zip(cols[1:], values, strict=True):
+            col.append(v)
+        self.rows += 1
+
+    def encode(self) -> bytes:
+        """The message of the rows so far, and start a new block."""
+        doc: dict[str, object] = {_ROWS: self.rows}
+        for name, col in zip(self._names, self._cols, strict=True):
+            if col.itemsize != 8:
+                raise ValueError(f"column {name}: itemsize {col.itemsize}, need 8")
+            doc[name] = base64.b64encode(col.tobytes()).decode("ascii")
+            del col[:]
+        self.rows = 0
+        return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def decode_columns(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[np.generic]]:
+    """The arrays of one /hil/columns message (``t_ns`` and ``fields``); ValueError if it does not fit."""
+    doc = json.loads(data)
+    if not isinstance(doc, dict) or not isinstance(doc.get(_ROWS), int):
+        raise ValueError("a /hil/columns message is not an object with an integer 'rows'")
+    rows = doc[_ROWS]
+    out: dict[str, npt.NDArray[np.generic]] = {}
+    for name in ("t_ns", *fields):
+        text = doc.get(name)
+        if not isinstance(text, str):
+            raise ValueError(f"a /hil/columns message lacks the column {name!r}")
+        a = np.frombuffer(base64.b64decode(text), dtype="<i8" if name in INTEGER_FIELDS else "<f8")
+        if a.shape[0] != rows:
+            raise ValueError(f"/hil/columns column {name!r} has {a.shape[0]} values, the block {rows} rows")
+        out[name] = a
+    return out
