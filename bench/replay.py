@@ -33,7 +33,7 @@ from hil.config import load_config  # noqa: E402
 from hil.controller import Pid  # noqa: E402
 from hil.logread import RunLogReader  # noqa: E402
 from hil.mcaplog import RunLog, config_metadata  # noqa: E402
-from hil.pipeline import EstimationPipeline, build_observers  # noqa: E402
+from hil.pipeline import EstimationPipeline, build_observers, make_lowpass  # noqa: E402
 from hil.replay import replay, scales  # noqa: E402
 from hil.schemas import TOPIC_CYCLE  # noqa: E402
 from hil.trajectory import make_trajectory  # noqa: E402
@@ -57,7 +57,7 @@ def synthesise(path: Path, duration: float) -> None:
     dt = 1.0 / rate
     names = cfg.observer.run
     sm, sl = scales(cfg)
-    pipeline = EstimationPipeline(build_observers(cfg), sm, sl, dt)
+    pipeline = EstimationPipeline(build_observers(cfg), sm, sl, dt, make_lowpass(cfg))
     pid = Pid.from_config(cfg.controller, dt)
     ref = make_trajectory(cfg.controller.trajectory)
     plant = Plant(cfg.plant)

@@ -22,8 +22,8 @@ observer:
   epsilon: 1.0e-6                  # Table 2
   gain: [324.77 1/s, 302.86 1/s^2, 160.21 1/s, 667.88 1/s^2]   # Table 2, used by proposed and conventional
   run: [proposed, conventional, rigid, luenberger]
-  acceleration: second_difference
-  lowpass_cutoff: 200 Hz
+  acceleration: second_difference   # or lowpass: a linear-phase FIR, its delay (3 samples at 200 Hz, 1 kHz)
+  lowpass_cutoff: 200 Hz             # accounted for; on this rig it costs accuracy (tests/test_accel_lowpass.py)
 
 loop:
   rate: 1000 Hz

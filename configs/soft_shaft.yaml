@@ -22,8 +22,8 @@ observer:
   epsilon: 1.0e-6                  # Table 2
   gain: [332.71 1/s, 3285.0 1/s^2, 735.49 1/s, 5.0081e5 1/s^2]   # hil design --method structured at 1 kHz (Table 2's L is not stable here)
   run: [proposed, conventional, rigid, luenberger]
-  acceleration: second_difference
-  lowpass_cutoff: 200 Hz
+  acceleration: second_difference   # or lowpass: a linear-phase FIR, its delay (3 samples at 200 Hz, 1 kHz)
+  lowpass_cutoff: 200 Hz             # accounted for; on this rig it costs accuracy (tests/test_accel_lowpass.py)
 
 loop:
   rate: 1000 Hz

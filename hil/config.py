@@ -358,6 +358,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     if loop.tpdo_deadline >= 1.0 / loop.rate:
         s.fail(s.key("tpdo_deadline"), f"must lie inside the loop period ({1e6 / loop.rate:.0f} us)")
     s.done()
+    _check_lowpass(observer, loop.rate, source)
 
     s = top.section("controller")
     controller = ControllerConfig(
@@ -410,6 +411,13 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
 
 
+def _check_lowpass(observer: ObserverConfig, rate: float, source: str) -> None:
+    """A low-pass of the acceleration must cut below the loop's Nyquist frequency."""
+    if observer.acceleration is AccelFilter.LOWPASS and not observer.lowpass_cutoff < rate / 2:
+        raise ConfigError(f"{source}: observer.lowpass_cutoff: {observer.lowpass_cutoff:g} Hz must be below the "
+                          f"Nyquist frequency {rate / 2:g} Hz of loop.rate {rate:g} Hz")
+
+
 def _gain(s: _Section) -> tuple[float, float, float, float]:
     value = s.raw("gain")
     dims = ("rate", "rate2", "rate", "rate2")
@@ -453,6 +461,7 @@ def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | 
         if not rate > 0:
             raise ConfigError(f"--rate: must be > 0, got {rate}")
         loop = dataclasses.replace(loop, rate=float(rate))
+        _check_lowpass(cfg.observer, loop.rate, "--rate")
         if loop.tpdo_deadline >= 1.0 / loop.rate:  # keep the collection window inside the period
             loop = dataclasses.replace(loop, tpdo_deadline=0.5 / loop.rate)
     if duration is not None:

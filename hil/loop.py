@@ -19,7 +19,7 @@ from hil.config import Config
 from hil.controller import Pid
 from hil.mcaplog import EventKind, NullLog, RunLog
 from hil.metrics import ErrorStats
-from hil.pipeline import EstimationPipeline
+from hil.pipeline import EstimationPipeline, make_lowpass
 from hil.timing import wait_until
 from hil.trajectory import Trajectory
 from observer.discrete import Observer
@@ -130,7 +130,8 @@ class HilLoop:
         following = cfg.safety.following_error
         sm = self.master.scale_motor
         names = [n for n, _ in self.observers]
-        pipeline = EstimationPipeline([o for _, o in self.observers], sm, self.master.scale_load, self.dt)
+        pipeline = EstimationPipeline([o for _, o in self.observers], sm, self.master.scale_load, self.dt,
+                                      make_lowpass(cfg))
         stats = self.stats
         vs_enc = [stats.vs_encoder[n] for n in names]
         settle_k = round(self.settle * cfg.loop.rate)

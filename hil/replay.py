@@ -35,7 +35,7 @@ from hil.config import Config, EmulatorMode, parse_config, with_overrides
 from hil.logread import ReadMode, RunLogReader
 from hil.mcaplog import LOG_FORMAT
 from hil.metrics import ErrorStats, percentiles_us
-from hil.pipeline import EstimationPipeline, build_observers
+from hil.pipeline import EstimationPipeline, build_observers, make_lowpass
 from hil.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
 from hil.scoring import TRUTH_TOPIC, Scores, TruthAligner
 from observer.errors import BadLogError, ConfigError, HilError, LogError
@@ -313,7 +313,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     used = {n: tuple(gains.get(n, cfg.observer.gain)) for n in names}
     dt = 1.0 / cfg.loop.rate
     sm, sl = scales(cfg)
-    pipeline = EstimationPipeline(obs, sm, sl, dt)
+    pipeline = EstimationPipeline(obs, sm, sl, dt, make_lowpass(cfg))
     t_from, t_to = window[0], (math.inf if window[1] is None else window[1])
     if not t_to > t_from:
         raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}] s")

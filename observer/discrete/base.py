@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +59,14 @@ class Observer(Protocol):
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance from t_{k−1} to t_k and return the estimate at t_k."""
+        ...
+
+    def snapshot(self) -> Any:
+        """The internal state, opaque, for :meth:`restore`."""
+        ...
+
+    def restore(self, snap: Any) -> None:
+        """Return to a :meth:`snapshot`: the next step computes exactly what it would have then."""
         ...
 
     def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:

@@ -113,6 +113,13 @@ class ImplicitObserver:
         """Start from x0 = [θl, ωl, θm, ωm] at t_0 (v_0 = ωl_0, exact from rest)."""
         self.set_state(x0)
 
+    def snapshot(self) -> tuple[float, float, float, float]:
+        """The state, for :meth:`restore` (a prediction steps ahead and comes back)."""
+        return self._x
+
+    def restore(self, snap: tuple[float, float, float, float]) -> None:
+        self._x = snap
+
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring."""
         tl0, v0, tm0, wm0 = self._x
@@ -155,6 +162,13 @@ class RigidObserver:
     def reset(self, x0: Sequence[float]) -> None:
         """Start from x0 = [θl, ωl, θm, ωm]; only θm_0 is used."""
         self._prev = float(x0[2])
+
+    def snapshot(self) -> float:
+        """The state (the previous θm), for :meth:`restore`."""
+        return self._prev
+
+    def restore(self, snap: float) -> None:
+        self._prev = snap
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """θ̂l = θm; the velocities are the backward difference of θm (acc_l and tau are not used)."""
