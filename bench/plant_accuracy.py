@@ -4,9 +4,9 @@ Issue 3's rule: over 10 s of a PID-tracked 1 rad 0.5 Hz sine from rest, starting
 state with that period's torques, Radau (rtol 1e-11, atol 1e-15; tests/reference.py ``radau_step_deflection``) and
 the plant must agree to ≤ 1e-9 rad in link position and ≤ 1 % of the peak shaft deflection in deflection.
 
-Radau costs 0.1–1 s per 1 ms period here, so the full check (``--stride 1``, both configs, 20,000 periods) takes
-about an hour on two workers. ``--stride N`` checks every period of the hard windows (first 50 ms, ±20 ms around
-every motor velocity reversal) and every N-th period elsewhere.
+Radau costs ~0.02 s median, up to ~1 s per 1 ms period here; the full check (``--stride 1``, the default: both
+configs, 20,000 periods) took 227 s + 179 s wall on two workers when written. ``--stride N`` checks every period
+of the hard windows (first 50 ms, ±20 ms around every motor velocity reversal) and every N-th period elsewhere.
 
 Usage::
 

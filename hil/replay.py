@@ -373,6 +373,9 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
         raise BadLogError(str(exc)) from None
     if k == 0:
         raise _bad(Path(log), f"no {TOPIC_CYCLE} messages to replay")
+    # As score(): an observer with no scored cycle (the window past the log's end) has no error entry.
+    total.vs_encoder = {n: st for n, st in total.vs_encoder.items() if st.n}
+    total.vs_truth = {n: st for n, st in total.vs_truth.items() if st.n}
     tr = {name: np.concatenate(parts) for name, parts in traces.items()}
     series = Series(stride, names, tr["t"], tr["encoder"], tr["truth"], {n: tr[n] for n in names})
     late, compute = tr["late"], tr["compute"]

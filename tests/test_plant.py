@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from hil.config import load_config
 from observer.errors import PlantError
-from observer.model import plant_rhs
+from observer.model import friction_slope, gravity_slope, plant_rhs, stiffness_slope
 from observer.params import PlantParams
 from sim_plant.plant import Plant, Tolerance, derivatives, jacobian_rows, rodas4_step
 from tests.reference import pid_sine_track, radau_step_deflection
@@ -80,6 +80,116 @@ def test_rodas4_is_fourth_order() -> None:
         errors.append(float(np.abs(np.array(y) - ref).max()))
     orders = [math.log2(errors[0] / errors[1]), math.log2(errors[1] / errors[2])]
     assert all(3.6 < q < 4.5 for q in orders), (errors, orders)
+
+
+# RODAS4 (Hairer & Wanner 1996, rodas.f) in the u variables, row i = stage i + 1: a_ij and c_ij for j < i.
+_RODAS4_A = np.array([
+    [1.544, 0, 0, 0],
+    [0.9466785280815826, 0.2557011698983284, 0, 0],
+    [3.314825187068521, 2.896124015972201, 0.9986419139977817, 0],
+    [1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950],
+])
+_RODAS4_C = np.array([
+    [-5.6688, 0, 0, 0, 0],
+    [-2.430093356833875, -0.2063599157091915, 0, 0, 0],
+    [-0.1073529058151375, -9.594562251023355, -20.47028614809616, 0, 0],
+    [7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160, 0],
+    [8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136, -6.058818238834054],
+])
+
+
+def _rodas4_reference(p: PlantParams, x: np.ndarray, h: float, tau_m: float, tau_l: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One RODAS4 step written plainly: observer.model's f and J, a dense 4×4 solve per stage, no 2×2 reduction.
+
+    Returns x1, u6 and their rounding scales: Σ|terms| of the final sum, and γh·Σ|terms| of the last stage's
+    right-hand side (the cancellation in these sums, not x1 or u6, sets how far two correct codes may differ).
+    """
+    d = x[2] - x[0]
+    dk = stiffness_slope(p, d)
+    jac = np.array([
+        [0, 1, 0, 0],
+        [-(dk + gravity_slope(p, x[0])) / p.J_l, -p.D / p.J_l, dk / p.J_l, p.D / p.J_l],
+        [0, 0, 0, 1],
+        [dk / p.J_m, p.D / p.J_m, -dk / p.J_m, -(p.D + friction_slope(p, x[3])) / p.J_m],
+    ])
+    m = np.eye(4) / (0.25 * h) - jac
+    u: list[np.ndarray] = []
+    r_scale = np.zeros(4)
+    for i in range(6):
+        # stages 5 and 6 are evaluated at the embedded solution and at x1 (stiffly accurate)
+        arg = x + sum((_RODAS4_A[min(i, 4) - 1, j] * u[j] for j in range(min(i, 4))), np.zeros(4))
+        if i == 5:
+            arg = arg + u[4]
+        f = plant_rhs(p, arg, tau_m, tau_l)
+        terms = [_RODAS4_C[i - 1, j] * u[j] / h for j in range(i)]
+        r_scale = 0.25 * h * (np.abs(f) + sum((np.abs(t) for t in terms), np.zeros(4)))
+        u.append(np.linalg.solve(m, f + sum(terms, np.zeros(4))))
+    parts = [x] + [_RODAS4_A[3, j] * u[j] for j in range(4)] + [u[4], u[5]]
+    return sum(parts, np.zeros(4)), u[5], sum((np.abs(q) for q in parts), np.zeros(4)), r_scale
+
+
+@settings(max_examples=100, deadline=None)
+@given(x=states, tau_m=st.floats(-10, 10), tau_l=st.floats(-10, 10), soft=st.booleans(), mgl=st.floats(0, 2),
+       log_h=st.floats(-7.0, -3.0))
+def test_compiled_step_matches_plain_rodas4(x: tuple[float, float, float, float], tau_m: float, tau_l: float,
+                                           soft: bool, mgl: float, log_h: float) -> None:
+    """The compiled, unrolled step (2×2 elimination) equals the plain dense-solve step to rounding.
+
+    Rounding is measured against the sums each result cancels out of (see :func:`_rodas4_reference`): x1 and its
+    deflection to 1e-7 of Σ|terms|, u6 to 1e-6 of its stage's γh·Σ|terms| (seen when written, on 3000 random
+    cases: ≤ 9e-10 and ≤ 4e-9). A wrong tableau digit or elimination term shows at 1e-4 and more.
+    """
+    p = dataclasses.replace(SOFT if soft else PAPER, mgl=mgl)
+    h = 10.0**log_h
+    x1, err = rodas4_step(p, x, h, tau_m, tau_l)
+    ref_x1, ref_err, s_x, s_e = _rodas4_reference(p, np.array(x), h, tau_m, tau_l)
+    x1a, erra = np.array(x1), np.array(err)
+    assert np.all(np.abs(x1a - ref_x1) <= 1e-7 * s_x), (x1a - ref_x1, s_x)
+    assert abs((x1a[2] - x1a[0]) - (ref_x1[2] - ref_x1[0])) <= 1e-7 * (s_x[0] + s_x[2])
+    assert np.all(np.abs(erra - ref_err) <= 1e-6 * s_e), (erra - ref_err, s_e)
+    assert abs((erra[2] - erra[0]) - (ref_err[2] - ref_err[0])) <= 1e-6 * (s_e[0] + s_e[2])
+
+
+def test_advance_matches_the_stepwise_loop() -> None:
+    """advance() is the documented loop over rodas4_step: replaying its sub-step rule in Python from the same
+    state gives the same state, counts and first-sub-step memory (two periods, a torque step between them)."""
+    tol = Tolerance()
+    plant = Plant(PAPER, (0.2, 1.0, 0.2 + 1e-7, 1.0))
+    x, h_next, accepted, rejected = plant.state, 0.0, 0, 0
+    for tau in (3.0, -2.0):
+        plant.advance(1e-3, tau, 0.5)
+        done, first = 0.0, True
+        h = min(h_next, 1e-3) if h_next > 0.0 else 1e-5
+        while True:
+            last = h >= (1e-3 - done) * (1.0 - 1e-9)
+            if last:
+                h = 1e-3 - done
+            y, e = rodas4_step(PAPER, x, h, tau, 0.5)
+            err = max(abs(e[0]) / (tol.theta + tol.rtol * max(abs(x[0]), abs(y[0]))),
+                      abs(e[2]) / (tol.theta + tol.rtol * max(abs(x[2]), abs(y[2]))),
+                      abs(e[1]) / (tol.omega + tol.rtol * max(abs(x[1]), abs(y[1]))),
+                      abs(e[3]) / (tol.omega + tol.rtol * max(abs(x[3]), abs(y[3]))),
+                      abs(e[2] - e[0]) / tol.deflection)
+            if err <= 1.0:
+                fac = min(5.0, max(0.2, 0.9 * err**-0.25))
+                accepted += 1
+                if first:
+                    h_next, first = h * fac, False
+                x = y
+                if last:
+                    break
+                done += h
+                h *= fac
+            else:
+                rejected += 1
+                h *= max(0.2, 0.9 * err**-0.25)
+                if first:
+                    h_next = h
+        assert plant.state == x
+        assert (plant.steps, plant.rejected) == (accepted, rejected)
+        assert plant.snapshot()[1] == h_next
+    assert rejected > 0  # the torque steps from a deflected shaft exercise the rejection branch
 
 
 def _hard_windows(run_x: np.ndarray, n_hard: int) -> tuple[list[int], list[int]]:
