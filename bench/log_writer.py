@@ -1,5 +1,5 @@
 """Run-log cost as the loop sees it: producer-side call cost, loop wake lateness with logging off vs on, and
-the writer thread's chunk-close time for several chunk sizes. Prints figures (ratios for on/off in one run).
+the writer process's chunk-close time for several chunk sizes. Prints figures (ratios for on/off in one run).
 
     .venv/bin/python bench/log_writer.py [--duration 10] [--frames 5]
 
@@ -87,14 +87,14 @@ def main() -> None:
             with RunLog(path, OBSERVERS, {"config": {"yaml": "bench"}}, chunk_size=kib * 1024,
                         flush_interval=1.0) as log:
                 on = _run(args.duration, args.frames, log)
-                backlog, dropped = log.queued, log.dropped
+                backlog, dropped = log.queued, log.dropped  # bytes the pipe had not taken, items dropped
                 t_close = time.perf_counter()
             t_close = time.perf_counter() - t_close
             closes = [c * 1e-6 for c in log.chunk_close_ns]
             size = path.stat().st_size
             print(f"chunk_size {kib} KiB: file {size / 1e6:.2f} MB = {size / args.duration / 1e3:.0f} kB/s "
                   f"compressed, {len(closes)} chunks ({len(closes) / args.duration:.1f}/s), dropped {dropped}, "
-                  f"backlog at the end {backlog} items, close() {t_close * 1e3:.0f} ms")
+                  f"backlog at the end {backlog} bytes, close() {t_close * 1e3:.0f} ms")
             print(_row("wake lateness [us]", on["late"]))
             print(f"  {'p99 lateness on/off':<28} {_pct(on['late'], 0.99) / p99_off:.2f}   "
                   f"max on/off {max(on['late']) / max(off['late']):.2f}")
@@ -107,27 +107,36 @@ def main() -> None:
 
 
 def _writer_cost(n_frames: int) -> None:
-    """Writer-thread work per item, and the uncompressed bytes of 1 s at 1 kHz, from one direct pass."""
+    """The writer process's work per item, from one direct pass over packed records (hil.logproc.LogFile)."""
+    from hil import logwire
+    from hil.logproc import LogFile
+    from hil.logwire import Kind
+    from hil.schemas import cycle_fields
+
     rng = random.Random(2)
+    fields = cycle_fields(OBSERVERS)
+    layout = logwire.cycle_struct(fields)
     with tempfile.TemporaryDirectory() as tmp:
-        log = RunLog(Path(tmp) / "w.mcap", OBSERVERS, {}, chunk_size=1 << 30, flush_interval=1e6)
-        log._stop.set()
-        log._thread.join()
-        m = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False, timestamp=time.time())
+        header = {"path": str(Path(tmp) / "w.mcap"), "overwrite": True, "observers": list(OBSERVERS),
+                  "fields": list(fields), "t0_ns": 0, "chunk_size": 1 << 30, "flush_interval": 1e6,
+                  "queue_size": 1, "library": "bench", "metadata": {}}
+        log = LogFile(header)
         n = 2000
-        head = [(k, k * 1e-3, rng.randrange(1 << 23), rng.randrange(1 << 23), rng.random(), rng.random(),
-                 rng.gauss(0, 100), rng.random(), rng.gauss(0, 3), rng.gauss(0, 3)) for k in range(n)]
-        ests = [[(rng.random(), rng.random(), rng.random(), rng.random()) for _ in OBSERVERS] for _ in range(n)]
+        cycles = [logwire.make_cycle(layout, k, (k, k * 1e-3, rng.randrange(1 << 23), rng.randrange(1 << 23),
+                                                 *(rng.random() for _ in range(6 + 4 * len(OBSERVERS))),
+                                                 1.0, 150.0))[logwire.HEAD.size:] for k in range(n)]
+        frame = logwire.make_frame(0, time.time(), 0x181, 8, bytes(8), True)[logwire.HEAD.size:]
         t = time.perf_counter_ns()
-        cyc_bytes = sum(log._write(0, k, (head[k], ests[k], 1000, 150_000, ())) for k in range(n))
+        for c in cycles:
+            log.add(Kind.CYCLE, c)
         t_c = (time.perf_counter_ns() - t) / n * 1e-3
         t = time.perf_counter_ns()
-        fr_bytes = sum(log._write(1, k, (m, True)) for k in range(n))
+        for _ in range(n):
+            log.add(Kind.FRAME, frame)
         t_f = (time.perf_counter_ns() - t) / n * 1e-3
-    per_s = (cyc_bytes + n_frames * fr_bytes) / n * 1000
-    print(f"writer thread: {t_c:.1f} us per cycle message ({cyc_bytes / n:.0f} B), {t_f:.1f} us per frame "
-          f"({fr_bytes / n:.0f} B); 1 s at 1 kHz = {per_s / 1e6:.2f} MB uncompressed, "
-          f"{(t_c + n_frames * t_f) / 1e3 * 100:.1f} % of one core")
+        log.finish({"cycles": 0, "frames": 0, "events": 0})
+    print(f"writer process: {t_c:.1f} us per cycle record (JSON, columns, MCAP), {t_f:.1f} us per frame; "
+          f"{(t_c + n_frames * t_f) / 1e3 * 100:.1f} % of one core at 1 kHz (SCHED_IDLE, off the loop's GIL)")
 
 
 if __name__ == "__main__":

@@ -1,57 +1,53 @@
-"""The run log: an indexed, zstd-compressed MCAP file written by a thread, never by the control loop.
+"""The run log: an indexed, zstd-compressed MCAP file written by a child process, never by the control loop.
 
-The producer (the loop) calls :meth:`RunLog.cycle`, :meth:`RunLog.frame` and :meth:`RunLog.event`: each appends
-one tuple to a bounded ``collections.deque`` (atomic under the GIL) and returns; nothing blocks, nothing is
-serialised there. When the queue is full the item is dropped and counted (events have a reserve of their own,
-so a fault is still recorded when cycles are being dropped). The writer thread turns tuples into JSON, adds them
-to the MCAP writer and closes a chunk itself — when it holds ``chunk_size`` bytes or its oldest message is
-``flush_interval`` old — and flushes the file to the OS right then, so a crash loses at most the chunk in
-progress (≤ ``flush_interval``). The file is written at PATH directly and is readable after a crash up to the last
-finished chunk (``hil.logread`` reads such a file streaming and reports the truncation).
+The producer (the loop) calls :meth:`RunLog.cycle`, :meth:`RunLog.frame` and :meth:`RunLog.event`: each packs one
+binary record (``hil.logwire``, ≈ 1 µs) into a buffer; :meth:`RunLog.cycle` (the last call of a cycle) and
+:meth:`RunLog.event` hand the buffer to the writer process (``hil.logproc``) with one non-blocking ``write`` on a
+pipe of up to 1 MiB. Nothing blocks: what the pipe cannot take waits in the buffer (up to the pipe's size again),
+and beyond that the new record is dropped and counted — events have a reserve of their own, so a fault is still
+recorded while cycles are being dropped, and a DROPPED event says how many went. The writer process does the JSON
+and the MCAP work on the other core, off this process's GIL (see ``hil.logproc`` for why and for what a crash
+leaves behind).
 
-A write error (disk full …) on the writer thread stops the writing, sets :attr:`RunLog.error` (the loop checks
-it, or :meth:`RunLog.check`, each cycle) and is raised by :meth:`close`; it never kills the process.
+A write error in the writer process (disk full …) ends it; the next hand-over fails, :attr:`RunLog.failed` is
+set to the writer's message (the loop checks it each cycle) and :meth:`close` raises it; the run never crashes.
 """
 
 from __future__ import annotations
 
-import collections
 import contextlib
+import fcntl
 import json
-import math
-import threading
+import os
+import select
+import struct
+import subprocess
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Protocol
+from typing import Any, Protocol
 
 import can
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, IndexType, Writer
 
-from hil.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil import logwire
+from hil.logproc import LOG_FORMAT
 from hil.schemas import (
     CYCLE_HEAD,
-    EVENT_SCHEMA,
-    FRAME_SCHEMA,
     META_HOST,
     META_LOG,
     META_SUMMARY,
     META_VERSIONS,
-    TOPIC_CYCLE,
-    TOPIC_EVENTS,
-    TOPIC_FRAMES,
     EventKind,
     config_metadata,
     cycle_fields,
-    cycle_schema,
     host,
     versions,
 )
 from observer.errors import LogError
 
-__all__ = ["EventKind", "FrameLike", "RunLog", "config_metadata", "host", "versions"]
+__all__ = ["LOG_FORMAT", "EventKind", "FrameLike", "NullLog", "RunLog", "config_metadata", "host", "versions"]
 
 
 class FrameLike(Protocol):
@@ -66,19 +62,14 @@ class FrameLike(Protocol):
     @property
     def bus_timestamp(self) -> float: ...
 
-_CYCLE, _FRAME, _EVENT, _COLUMNS = 0, 1, 2, 3
-LOG_FORMAT = 2  # the "format" of the "log" metadata record; bump it when the layout of a log changes (2: /hil/columns)
+
 _N_HEAD = len(CYCLE_HEAD)
-_MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
-_EVENT_RESERVE = 1024  # extra queue slots only events may use
-# The writer holds the GIL while it serialises: it works in bursts of at most _BURST_NS, then sleeps _POLL, so
-# the loop thread never waits for the GIL longer than one burst (or one chunk close, ≈ 0.3 ms at 64 KiB).
-# Capacity ≈ 200/(200 + ~560) µs ≈ 25 % of a core (≈ 45 % with a backlog of > 1/8 of the queue); it needs
-# ≈ 6–10 % at 1 kHz with 5 frames a cycle on an idle machine.
-_BURST_NS = 200_000
-_POLL = 0.0005
-_BACKLOG_POLL = 0.00025
-_IDLE_POLL = 0.002  # s: with nothing queued, wake (and take the GIL) less often
+_CYCLES, _FRAMES, _EVENTS = 0, 1, 2
+_PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
+_F_SETPIPE_SZ = 1031
+_EVENT_RESERVE = 64 * 1024  # bytes of buffer beyond the limit that only events may use
+_HANDOVER = 16 * 1024  # hand the buffer over at this size even between cycles (frames before the first cycle)
+_START_TIMEOUT = 30.0  # s for the writer process to open the file (a loaded CI machine starts Python slowly)
 
 
 class RunLog:
@@ -98,13 +89,12 @@ class RunLog:
     t0_ns : int, optional
         Epoch of the ``t`` fields of frames and events, t = (t_ns − t0_ns)·1e-9 s; default: now.
     chunk_size : int
-        Uncompressed bytes after which the writer closes a chunk. 1 s of 1 kHz data is ≈ 1.7 MB with four
-        observers and five frames per cycle, so 64 KiB closes ~26 chunks a second, each ≈ 0.3 ms of work with
-        the GIL held (mostly the message index; 1 MiB chunks hold it for ≈ 4 ms).
+        Uncompressed bytes after which the writer closes a chunk (64 KiB: ≈ 26 chunks a second at 1 kHz).
     flush_interval : float
-        Also close the chunk when its oldest message is this old [s]: the most a crash loses.
+        Also close the chunk when its oldest message is this old [s]: the most a crash of the writer loses.
     queue_size : int
-        Capacity of the queue in items (cycles + frames); beyond it items are dropped and counted.
+        Capacity in items (≈ 256 bytes each) of the pipe and, again, of the producer's buffer; beyond it items
+        are dropped and counted.
     overwrite : bool
         Replace an existing file.
     """
@@ -119,46 +109,47 @@ class RunLog:
             self.fields = cycle_fields(observers, extra_fields)
         except ValueError as exc:
             raise LogError(f"{self.path}: {exc}") from None
+        meta = _check_metadata(self.path, metadata)
         self.observers = tuple(observers)
         self.t0_ns = time.monotonic_ns() if t0_ns is None else int(t0_ns)
-        self.chunk_size = int(chunk_size)
-        self.flush_interval = float(flush_interval)
-        self._capacity = int(queue_size)
         self._n_obs = len(self.observers)
         self._n_extra = len(tuple(extra_fields))
-        self._queue: collections.deque[tuple[int, int, Any]] = collections.deque()
+        self._layout = logwire.cycle_struct(self.fields)
+        self._limit = min(_PIPE_MAX, max(4096, 256 * int(queue_size)))
+        self._buf = bytearray()
         self._dropped = [0, 0, 0]
-        self._written = [0, 0, 0, 0]
-        self._columns = ColumnBuffer(self.fields)
-        self._last_cycle_ns = 0
-        self._chunk_closes: collections.deque[int] = collections.deque(maxlen=1 << 16)  # ns per chunk close
+        self._reported_drops = 0
         self.error: LogError | None = None
+        self.chunk_close_ns: tuple[int, ...] = ()  # durations of the writer's chunk closes, after close()
         self._closed = False
-        self._stop = threading.Event()
-        self._fh, self._writer, self._channels = self._open(self.path, metadata, overwrite)
-        self._thread = threading.Thread(target=self._run, name=f"runlog:{self.path.name}", daemon=True)
-        self._thread.start()
+        vers = versions()
+        header = {"path": str(self.path.absolute()), "overwrite": bool(overwrite), "observers": list(self.observers),
+                  "fields": list(self.fields), "t0_ns": self.t0_ns, "chunk_size": int(chunk_size),
+                  "flush_interval": float(flush_interval), "queue_size": int(queue_size),
+                  "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
+                  "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta}}
+        self._proc = self._start(header)
 
     # ---------------------------------------------------------------- producer side (the loop thread)
 
     @property
     def dropped(self) -> int:
-        """Items dropped so far because the queue was full or the writer had failed."""
+        """Items dropped so far because the writer could not keep up or had failed."""
         return sum(self._dropped)
 
     @property
     def failed(self) -> LogError | None:
-        """The writer thread's error (truthy) once writing has failed, else None: check it each cycle."""
+        """The writer's error (truthy) once writing has failed, else None: check it each cycle."""
         return self.error
 
     @property
     def queued(self) -> int:
-        """Items waiting for the writer thread."""
-        return len(self._queue)
+        """Bytes waiting in the producer's buffer (the pipe could not take them yet)."""
+        return len(self._buf)
 
     def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
               extra: Sequence[float] = ()) -> None:
-        """Queue one /hil/cycle record (never blocks; flattening and JSON happen on the writer thread).
+        """Log one /hil/cycle record and hand this cycle's records to the writer (never blocks).
 
         Parameters
         ----------
@@ -166,58 +157,95 @@ class RunLog:
             Log time [ns, monotonic] (e.g. the SYNC time of the cycle).
         head : sequence of float
             The values of ``CYCLE_HEAD``: cycle, t, counts_m, counts_l, theta_m, theta_l, acc_l, reference,
-            tau_cmd, tau_actual.
+            tau_cmd, tau_actual (cycle and the counts are ints).
         estimates : sequence
             One estimate per observer, in the order given at open: an object with attributes ``theta_l``,
-            ``omega_l``, ``theta_m``, ``omega_m`` or a 4-sequence in that order. Must not be mutated afterwards.
+            ``omega_l``, ``theta_m``, ``omega_m`` or a 4-sequence in that order.
         late_ns, compute_ns : int
             Wake lateness and compute time [ns]; logged as ``late_us``, ``compute_us``.
         extra : sequence of float
             The values of the ``extra_fields`` given at open.
 
-        Raises :class:`LogError` if a length does not match what was declared at open.
+        Raises :class:`LogError` if a length or a type does not match what was declared at open.
         """
         if len(head) != _N_HEAD or len(estimates) != self._n_obs or len(extra) != self._n_extra:
             raise LogError(f"{self.path}: a cycle record needs {_N_HEAD} head values, {self._n_obs} estimates and "
                            f"{self._n_extra} extra values, got {len(head)}, {len(estimates)}, {len(extra)}")
-        if self.error is not None or len(self._queue) >= self._capacity:
-            self._dropped[_CYCLE] += 1
-            return
-        self._queue.append((_CYCLE, t_ns, (head, estimates, late_ns, compute_ns, extra)))
+        values = list(head)
+        for e in estimates:
+            if hasattr(e, "theta_l"):
+                values += (e.theta_l, e.omega_l, e.theta_m, e.omega_m)
+            else:
+                th_l, w_l, th_m, w_m = e
+                values += (th_l, w_l, th_m, w_m)
+        values += (late_ns * 1e-3, compute_ns * 1e-3)
+        values += extra
+        try:
+            rec = logwire.make_cycle(self._layout, t_ns, values)
+        except struct.error as exc:
+            raise LogError(f"{self.path}: a cycle record does not fit its fields: {exc}") from None
+        self._add(rec, _CYCLES)
+        self._handover()
 
     def frame(self, t_ns: int, msg: can.Message | FrameLike, rx: bool) -> None:
-        """Queue one /can/frames record (never blocks); ``msg`` must not be modified afterwards.
+        """Log one /can/frames record (handed over with the cycle's record).
 
         ``msg`` is a ``can.Message`` (its ``timestamp`` is logged as ``bus_timestamp``) or any object with
         ``arbitration_id``, ``dlc``, ``data`` and ``bus_timestamp`` (e.g. ``drivers.monitor.FrameRecord``).
         """
-        if self.error is not None or len(self._queue) >= self._capacity:
-            self._dropped[_FRAME] += 1
-            return
-        self._queue.append((_FRAME, t_ns, (msg, rx)))
+        ts = msg.bus_timestamp if hasattr(msg, "bus_timestamp") else msg.timestamp
+        self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
+                                     bool(rx)), _FRAMES)
+        if len(self._buf) >= _HANDOVER:
+            self._handover()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
-        """Queue one /hil/events record (never blocks; events may use a reserve beyond the queue size)."""
-        if self.error is not None or len(self._queue) >= self._capacity + _EVENT_RESERVE:
-            self._dropped[_EVENT] += 1
-            return
-        self._queue.append((_EVENT, t_ns, (EventKind(kind), str(message))))
+        """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size)."""
+        self._add(logwire.make_event(t_ns, EventKind(kind), str(message)), _EVENTS)
+        self._handover()
 
     def check(self) -> None:
-        """Raise the writer thread's :class:`LogError` if it has failed."""
+        """Raise the writer's :class:`LogError` if it has failed."""
         if self.error is not None:
             raise self.error
 
     def close(self) -> None:
-        """Drain the queue, write the summary event and record, finish the file (index, statistics), close it.
+        """Hand over what is left and CLOSE, wait for the writer to finish the file (summary, index), reap it.
 
         Idempotent. Raises the writer's :class:`LogError` (once) if writing failed.
         """
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        self._thread.join()
+        proc = self._proc
+        if self.error is None:
+            counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES],
+                      "events": self._dropped[_EVENTS]}
+            if self.dropped != self._reported_drops:
+                self._report_drops()
+            self._buf += logwire.make_close(counts)
+            stdin = proc.stdin
+            assert stdin is not None
+            try:
+                os.set_blocking(stdin.fileno(), True)  # at close, waiting for the writer is the point
+                stdin.write(bytes(self._buf))
+                self._buf.clear()
+                stdin.close()
+            except OSError:
+                pass  # the writer is gone: its status line says why
+        with contextlib.suppress(OSError):
+            if proc.stdin is not None:
+                proc.stdin.close()
+        status = self._status_line()
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        if status.startswith("done ") and self.error is None:
+            with contextlib.suppress(ValueError):
+                self.chunk_close_ns = tuple(json.loads(status[5:]).get("chunk_close_ns", ()))
+        elif self.error is None:
+            self.error = LogError(status[6:] if status.startswith("error ") else
+                                  f"{self.path}: the log writer ended with code {proc.returncode}")
         if self.error is not None:
             raise self.error
 
@@ -232,182 +260,94 @@ class RunLog:
             if exc is None:
                 raise  # do not mask the exception already on its way out
 
-    @property
-    def chunk_close_ns(self) -> tuple[int, ...]:
-        """Duration of the last 65536 chunk closes [ns] (a measurement for bench/logging.py)."""
-        return tuple(self._chunk_closes)
+    # ---------------------------------------------------------------- internals
 
-    # ---------------------------------------------------------------- opening (caller's thread)
+    def _add(self, rec: bytes, kind: int) -> None:
+        limit = self._limit + (_EVENT_RESERVE if kind == _EVENTS else 0)
+        if self.error is not None or self._closed or len(self._buf) + len(rec) > limit:
+            self._dropped[kind] += 1
+            return
+        self._buf += rec
 
-    def _open(self, path: Path, metadata: Mapping[str, Mapping[str, str]],
-              overwrite: bool) -> tuple[IO[bytes], Writer, tuple[int, int, int, int]]:
-        for name, record in metadata.items():
-            if name in (META_LOG, META_VERSIONS, META_HOST, META_SUMMARY):
-                raise LogError(f"{path}: metadata record name {name!r} is reserved")
-            bad = [k for k, v in record.items() if not (isinstance(k, str) and isinstance(v, str))]
-            if bad:
-                raise LogError(f"{path}: metadata {name!r}: key {bad[0]!r}: keys and values must be str")
+    def _handover(self) -> None:
+        """One non-blocking write of the buffer; what the pipe does not take stays (a record may be split)."""
+        if self.error is not None or not self._buf:
+            return
+        if self.dropped != self._reported_drops and len(self._buf) < self._limit // 2:
+            self._report_drops()  # once the writer has caught up again: one event, not one per dropped item
+        stdin = self._proc.stdin
+        assert stdin is not None
         try:
-            fh = open(path, "wb" if overwrite else "xb")  # noqa: SIM115 - owned by the writer thread
-        except FileExistsError:
-            raise LogError(f"{path}: exists (refusing to overwrite a log)") from None
-        except OSError as exc:
-            raise LogError(f"{path}: cannot create: {exc.strerror or exc}") from None
-        try:
-            # The writer never closes chunks on its own (chunk_size huge): _run does, so that it can flush.
-            writer = Writer(fh, chunk_size=1 << 40, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
-            vers = versions()
-            writer.start(profile="", library=f"elastic-joint-hil {vers['elastic-joint-hil']}")
-            ids = []
-            for topic, title, schema in ((TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields)),
-                                         (TOPIC_FRAMES, "hil.CanFrame", FRAME_SCHEMA),
-                                         (TOPIC_EVENTS, "hil.Event", EVENT_SCHEMA),
-                                         (TOPIC_COLUMNS, "hil.CycleColumns", columns_schema(self.fields))):
-                sid = writer.register_schema(title, SchemaEncoding.JSONSchema, schema)
-                ids.append(writer.register_channel(topic, MessageEncoding.JSON, sid))
-            writer.add_metadata(META_LOG, {
-                "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(self.observers),
-                "column_block": str(BLOCK),
-                "t0_ns": str(self.t0_ns), "chunk_size": str(self.chunk_size),
-                "flush_interval": repr(self.flush_interval), "queue_size": str(self._capacity)})
-            writer.add_metadata(META_VERSIONS, vers)
-            writer.add_metadata(META_HOST, host())
-            for name, record in metadata.items():
-                writer.add_metadata(name, dict(record))
-            fh.flush()
-        except OSError as exc:
-            _discard(fh, path)
-            raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from None
-        return fh, writer, (ids[0], ids[1], ids[2], ids[3])
+            n = os.write(stdin.fileno(), self._buf)
+        except BlockingIOError:
+            return
+        except OSError:  # EPIPE: the writer ended (a write error): say what it said
+            self._buf.clear()
+            status = self._status_line()
+            self.error = LogError(status[6:] if status.startswith("error ") else
+                                  f"{self.path}: the log writer ended unexpectedly")
+            return
+        del self._buf[:n]
 
-    # ---------------------------------------------------------------- writer thread
+    def _report_drops(self) -> None:
+        self._reported_drops = self.dropped
+        self._buf += logwire.make_event(time.monotonic_ns(), EventKind.DROPPED,
+                                        f"{self._reported_drops} log items dropped so far")
 
-    def _run(self) -> None:
-        q, stop = self._queue, self._stop
-        pending = 0  # uncompressed bytes in the chunk in progress
-        chunk_t0 = 0  # monotonic ns when the chunk in progress got its first message
-        seen_dropped = 0
-        backlog = max(1, self._capacity // 8)
+    def _status_line(self) -> str:
+        out = self._proc.stdout
+        if out is None:
+            return ""
         try:
-            while True:
-                busy = bool(q)
-                burst_end = time.perf_counter_ns() + _BURST_NS
-                while q and time.perf_counter_ns() < burst_end:
-                    if pending == 0:
-                        chunk_t0 = time.monotonic_ns()
-                    pending += self._write(*q.popleft())
-                dropped = self.dropped
-                if dropped != seen_dropped:
-                    seen_dropped = dropped
-                    pending += self._write(_EVENT, time.monotonic_ns(),
-                                           (EventKind.DROPPED, f"{dropped} log items dropped so far"))
-                if pending and (pending >= self.chunk_size
-                                or time.monotonic_ns() - chunk_t0 >= self.flush_interval * 1e9):
-                    self._close_chunk()
-                    pending = 0
-                if stop.is_set():
-                    if not q:
-                        break
-                else:
-                    # A real sleep hands the GIL to the loop thread: it waits for us at most one burst. With a
-                    # backlog (a slow or loaded machine) sleep less, to keep up rather than drop.
-                    stop.wait(_IDLE_POLL if not busy else _POLL if len(q) < backlog else _BACKLOG_POLL)
-            self._finish()
-        except Exception as exc:  # any failure is reported to the producer; the thread never dies silently
-            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {exc}"
-            self.error = LogError(f"{self.path}: write failed: {why}")
-            q.clear()
+            return out.readline().decode("utf-8", "replace").strip()
+        except (OSError, ValueError):
+            return ""
+
+    def _start(self, header: dict[str, Any]) -> subprocess.Popen[bytes]:
+        """Start the writer process, send the header, wait for it to open the file (errors raised here)."""
+        proc = subprocess.Popen([sys.executable, "-m", "hil.logproc"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                cwd=Path(__file__).resolve().parent.parent, close_fds=True,
+                                start_new_session=True)  # a Ctrl-C to the terminal's group is the loop's to handle
+        assert proc.stdin is not None and proc.stdout is not None
+        data = json.dumps(header).encode()
+        try:
+            proc.stdin.write(struct.pack("<I", len(data)) + data)
+            proc.stdin.flush()
+        except OSError:
+            pass  # it died at start: its status line (or its absence) says so below
+        deadline = time.monotonic() + _START_TIMEOUT
+        line = ""
+        while time.monotonic() < deadline:
+            ready, _w, _x = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+            if ready:
+                line = proc.stdout.readline().decode("utf-8", "replace").strip()
+                break
+        if line != "ok":
             with contextlib.suppress(OSError):
-                self._fh.close()
-
-    def _close_chunk(self) -> None:
-        t = time.perf_counter_ns()
-        self._writer.flush()  # finishes the chunk + its message indexes and flushes the file to the OS
-        self._chunk_closes.append(time.perf_counter_ns() - t)
-
-    def _write(self, tag: int, t_ns: int, payload: Any) -> int:
-        """Serialise one queued item to JSON and add it to the MCAP writer; returns its record size."""
-        t = (t_ns - self.t0_ns) * 1e-9
-        size = 0
-        if tag == _CYCLE:
-            values = _flatten(*payload)
-            doc: dict[str, Any] = {"t_ns": t_ns}
-            doc.update(zip(self.fields, values, strict=True))
-            self._columns.append(t_ns, values)
-            self._last_cycle_ns = t_ns
-        elif tag == _FRAME:
-            msg, rx = payload
-            ts = msg.bus_timestamp if hasattr(msg, "bus_timestamp") else msg.timestamp
-            doc = {"t": t, "t_ns": t_ns, "bus_timestamp": float(ts), "id": int(msg.arbitration_id),
-                   "dlc": int(msg.dlc), "data": bytes(msg.data).hex(), "rx": bool(rx)}
-        else:
-            kind, text = payload
-            doc = {"t": t, "t_ns": t_ns, "kind": kind.name, "code": int(kind), "message": text}
-        data = _dumps(doc)
-        self._writer.add_message(self._channels[tag], t_ns, data, t_ns, self._written[tag])
-        self._written[tag] += 1
-        if tag == _CYCLE and self._columns.rows >= BLOCK:
-            size = self._write_columns(t_ns)  # after the block's last /hil/cycle message, in the same chunk
-        return size + len(data) + _MESSAGE_OVERHEAD
-
-    def _write_columns(self, t_ns: int) -> int:
-        """The /hil/columns message of the cycles gathered so far (log time ``t_ns``: the last cycle's)."""
-        data = self._columns.encode()
-        self._writer.add_message(self._channels[_COLUMNS], t_ns, data, t_ns, self._written[_COLUMNS])
-        self._written[_COLUMNS] += 1
-        return len(data) + _MESSAGE_OVERHEAD
-
-    def _finish(self) -> None:
-        if self._columns.rows:
-            self._write_columns(self._last_cycle_ns)
-        counts = {"cycles": self._written[_CYCLE], "frames": self._written[_FRAME],
-                  "events": self._written[_EVENT] + 1, "dropped_cycles": self._dropped[_CYCLE],
-                  "dropped_frames": self._dropped[_FRAME], "dropped_events": self._dropped[_EVENT]}
-        text = " ".join(f"{k}={v}" for k, v in counts.items())
-        self._write(_EVENT, time.monotonic_ns(), (EventKind.SUMMARY, text))
-        self._writer.add_metadata(META_SUMMARY, {k: str(v) for k, v in counts.items()})
-        self._writer.finish()
-        self._fh.close()
+                proc.stdin.close()
+            if not line:
+                proc.kill()
+            proc.wait()
+            proc.stdout.close()
+            raise LogError(line[6:] if line.startswith("error ") else
+                           f"{self.path}: the log writer did not start (exit code {proc.returncode})")
+        fd = proc.stdin.fileno()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(fd, _F_SETPIPE_SZ, self._limit)
+        os.set_blocking(fd, False)
+        return proc
 
 
-def _flatten(head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
-             extra: Sequence[float]) -> list[Any]:
-    """The values of a cycle record in field order (see :meth:`RunLog.cycle`)."""
-    out = list(head)
-    for e in estimates:
-        if hasattr(e, "theta_l"):
-            out += (e.theta_l, e.omega_l, e.theta_m, e.omega_m)
-        else:
-            th_l, w_l, th_m, w_m = e
-            out += (th_l, w_l, th_m, w_m)
-    out += (late_ns * 1e-3, compute_ns * 1e-3)
-    out += extra
+def _check_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> dict[str, dict[str, str]]:
+    out = {}
+    for name, record in metadata.items():
+        if name in (META_LOG, META_VERSIONS, META_HOST, META_SUMMARY):
+            raise LogError(f"{path}: metadata record name {name!r} is reserved")
+        bad = [k for k, v in record.items() if not (isinstance(k, str) and isinstance(v, str))]
+        if bad:
+            raise LogError(f"{path}: metadata {name!r}: key {bad[0]!r}: keys and values must be str")
+        out[name] = dict(record)
     return out
-
-
-def _scalar(obj: object) -> object:
-    """json's fallback: numpy scalars (np.int64 …) become Python numbers."""
-    item = getattr(obj, "item", None)
-    if item is None:
-        raise TypeError(f"cannot log a {type(obj).__name__}")
-    return item()
-
-
-def _dumps(doc: dict[str, Any]) -> bytes:
-    """Compact JSON; NaN/±inf (not JSON) become null."""
-    s = json.dumps(doc, separators=(",", ":"), default=_scalar)
-    if "NaN" in s or "Infinity" in s:
-        s = json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in doc.items()},
-                       separators=(",", ":"), default=_scalar)
-    return s.encode()
-
-
-def _discard(fh: IO[bytes], path: Path) -> None:
-    """Close a half-opened log and remove it: only a regular file (never e.g. /dev/full)."""
-    with contextlib.suppress(OSError):
-        fh.close()
-    if path.is_file():
-        path.unlink(missing_ok=True)
 
 
 class NullLog:

@@ -139,7 +139,8 @@ def _version(dist: str) -> str:
 def versions() -> dict[str, str]:
     """Versions of Python and of the libraries that shape the run (a metadata record)."""
     out = {"python": sys.version.split()[0], "implementation": platform.python_implementation()}
-    for dist in ("elastic-joint-hil", "numpy", "scipy", "python-can", "mcap", "zstandard", "cvxpy", "clarabel"):
+    for dist in ("elastic-joint-hil", "numpy", "scipy", "numba", "python-can", "mcap", "zstandard", "cvxpy",
+                 "clarabel"):
         out[dist] = _version(dist)
     return out
 

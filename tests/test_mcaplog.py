@@ -285,14 +285,20 @@ CRASH = textwrap.dedent("""
 
 
 def test_crash_leaves_a_readable_file(tmp_path: Path) -> None:
+    """The producer dies without closing: the writer process finishes the file with everything it was handed
+    (the last 10 cycles too), an event that says so, and no summary record."""
     path = tmp_path / "crash.mcap"
     proc = subprocess.run([sys.executable, "-c", CRASH, str(path)], cwd=ROOT, capture_output=True, timeout=60)
     assert proc.returncode == 3, proc.stderr.decode()
+    end = time.monotonic() + 20
+    while not RunLogReader(path).complete and time.monotonic() < end:  # the writer drains the pipe, then finishes
+        time.sleep(0.05)
     r = RunLogReader(path)
-    assert r.truncated and r.mode is ReadMode.STREAMING
-    ks = [c["cycle"] for c in r.cycles()]
-    assert ks[:1500] == list(range(1500)) and len(ks) <= 1510
+    assert r.complete and r.mode is ReadMode.INDEXED
+    assert [c["cycle"] for c in r.cycles()] == list(range(1510))
     assert r.metadata()["config"] == {"yaml": "x"} and r.summary() is None
+    last = list(r.events())[-1]
+    assert last.kind is EventKind.FAULT and "ended without closing its log" in last.message
 
 
 FULL_DISK = textwrap.dedent("""

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from mcap.reader import NonSeekingReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
-import hil.mcaplog
 from hil.cli import main
 from hil.cmd_replay import parse_gains
 from hil.mcaplog import RunLog
@@ -91,10 +91,23 @@ def test_missing_yaml_in_config(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert code == 2 and str(p) in err and "'yaml'" in err
 
 
-def test_other_log_format(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(hil.mcaplog, "LOG_FORMAT", 3)
-    p = _write_log(tmp_path / "v3.mcap", {})
-    monkeypatch.undo()
+def test_other_log_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = _write_log(tmp_path / "v2.mcap", {})
+    p = tmp_path / "v3.mcap"
+    with open(src, "rb") as fh, open(p, "wb") as out:  # the same log, its "log" record saying format 3
+        w = Writer(out)
+        w.start()
+        for rec in NonSeekingReader(fh).iter_metadata():
+            w.add_metadata(rec.name, {**rec.metadata, "format": "3"} if rec.name == "log" else dict(rec.metadata))
+        fh.seek(0)
+        ids: dict[int, int] = {}
+        for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+            if channel.id not in ids:
+                assert schema is not None
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                     w.register_schema(schema.name, schema.encoding, schema.data))
+            w.add_message(ids[channel.id], msg.log_time, msg.data, msg.publish_time)
+        w.finish()
     code, err = _run(["replay", str(p)], capsys)
     assert code == 2 and str(p) in err and "log format '3'" in err and "reads formats 1, 2" in err
 

@@ -168,7 +168,8 @@ def test_trapezoid_limits_property(distance: float, v_max: float, a_max: float, 
     assert tr.value(2 * big_t + dwell) == pytest.approx(0.0, abs=1e-12)
     # triangular when the distance is too short to reach v_max
     if abs(distance) < v_max**2 / a_max:
-        assert tr.peak_speed == pytest.approx(math.sqrt(a_max * abs(distance)), rel=1e-12) and tr.peak_speed < v_max
+        # (<=: at |distance| = v_max²/a_max to rounding, the triangle just reaches v_max)
+        assert tr.peak_speed == pytest.approx(math.sqrt(a_max * abs(distance)), rel=1e-12) and tr.peak_speed <= v_max
     for t in (0.3 * big_t, 0.7 * big_t, big_t + dwell + 0.5 * big_t):
         fd = (tr.value(t + 1e-7) - tr.value(t - 1e-7)) / 2e-7
         assert tr.velocity(t) == pytest.approx(fd, abs=1e-5 * (1 + v_max))

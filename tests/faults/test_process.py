@@ -124,11 +124,13 @@ def test_sigkill_of_hil_the_rpdo_watchdog_zeroes_the_torque(tmp_path: Path) -> N
     assert all(r["tau_m"] != 0.0 for r in truth[-k:-1])  # torque held while the watchdog counts
     assert truth[-1]["tau_m"] == 0.0 and truth[-1]["tau_l"] == 0.0
     assert round((truth[-1]["t"] - last_sync["t"]) * 1000) == k  # one period each, in plant time
-    # the partial run log is readable (streaming) to within ~1 s of the kill, and replays
-    r = o.reader()
-    assert r.truncated
+    # the run log: its writer process finished it with everything hil had handed over (to within a cycle or two
+    # of the kill), an event that says hil died, and no summary record; it replays
+    r = _wait_complete(o.log)
+    assert r.complete and r.summary() is None
+    assert "ended without closing its log" in list(r.events())[-1].message
     cycles = list(r.cycles())
-    assert cycles and last_sync["t"] - cycles[-1]["t"] < 1.0
+    assert cycles and last_sync["t"] - cycles[-1]["t"] < 0.01
     assert replay_ok(o, tmp_path / "replay") == 0
 
 

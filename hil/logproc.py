@@ -1,0 +1,274 @@
+"""The run log's writer process: records from the loop (``hil.logwire``) in, an indexed zstd MCAP file out.
+
+``python -m hil.logproc`` reads, on stdin, a header (u32 length + JSON: path, overwrite, observers, fields,
+metadata, t0_ns, chunk_size, flush_interval) and then records until CLOSE or end of file. It answers on stdout
+with one line: ``ok`` once the file is open with its metadata on disk, or ``error <message>`` (then exits 1);
+at the end ``done <JSON>`` (counts and chunk-close times).
+
+Why a process: the JSON and MCAP work (≈ 50 µs of Python per 1 kHz cycle with five frames) in a thread of the
+loop's process holds the loop's GIL; measured in bench/loop.py, that alone turned a clean 1 kHz wall-clock run
+(0 missed cycles) into hundreds of late cycles. Here it runs on the other core, at nice 10, off the loop's GIL.
+
+Chunks: closed at ``chunk_size`` uncompressed bytes or when the oldest message in it is ``flush_interval`` old,
+and the file flushed to the OS right then, so a crash of this process loses at most that. When the loop's
+process dies, its end of the pipe closes: the file is finished (index, footer) with an event that says so, but
+without the ``summary`` record that only a close writes (a reader knows the run did not end normally).
+SIGINT and SIGTERM are ignored (a Ctrl-C reaches the whole process group; the loop closes the log itself).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import select
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, IndexType, Writer
+
+from hil import logwire
+from hil.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil.logwire import Kind
+from hil.schemas import (
+    EVENT_SCHEMA,
+    FRAME_SCHEMA,
+    META_LOG,
+    META_SUMMARY,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    EventKind,
+    cycle_schema,
+)
+from observer.errors import LogError
+
+LOG_FORMAT = 2  # the "format" of the "log" metadata record; bump it when the layout of a log changes (2: /hil/columns)
+_MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
+_LEN = struct.Struct("<I")
+
+
+class LogFile:
+    """The MCAP file of one run log: opened with its metadata, fed decoded records, finished."""
+
+    def __init__(self, header: dict[str, Any]) -> None:
+        self.path = Path(header["path"])
+        self.fields: tuple[str, ...] = tuple(header["fields"])
+        self.t0_ns = int(header["t0_ns"])
+        self.chunk_size = int(header["chunk_size"])
+        self.flush_interval_ns = float(header["flush_interval"]) * 1e9
+        self.written = {"cycles": 0, "frames": 0, "events": 0, "columns": 0}
+        self.chunk_closes: list[int] = []
+        self._layout = logwire.cycle_struct(self.fields)
+        self._columns = ColumnBuffer(self.fields)
+        self._last_cycle_ns = 0
+        self._pending = 0  # uncompressed bytes in the chunk in progress
+        self._chunk_t0 = 0
+        self._fh, self._writer, self._channels = self._open(header)
+
+    def _open(self, header: dict[str, Any]) -> tuple[IO[bytes], Writer, dict[str, int]]:
+        path = self.path
+        try:
+            fh = open(path, "wb" if header["overwrite"] else "xb")  # noqa: SIM115 - owned until finish()
+        except FileExistsError:
+            raise LogError(f"{path}: exists (refusing to overwrite a log)") from None
+        except OSError as exc:
+            raise LogError(f"{path}: cannot create: {exc.strerror or exc}") from None
+        try:
+            # The writer never closes chunks on its own (chunk_size huge): add() does, so that it can flush.
+            writer = Writer(fh, chunk_size=1 << 40, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+            writer.start(profile="", library=header["library"])
+            ids = {}
+            for topic, title, schema in ((TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields)),
+                                         (TOPIC_FRAMES, "hil.CanFrame", FRAME_SCHEMA),
+                                         (TOPIC_EVENTS, "hil.Event", EVENT_SCHEMA),
+                                         (TOPIC_COLUMNS, "hil.CycleColumns", columns_schema(self.fields))):
+                sid = writer.register_schema(title, SchemaEncoding.JSONSchema, schema)
+                ids[topic] = writer.register_channel(topic, MessageEncoding.JSON, sid)
+            writer.add_metadata(META_LOG, {
+                "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(header["observers"]),
+                "column_block": str(BLOCK), "t0_ns": str(self.t0_ns), "chunk_size": str(self.chunk_size),
+                "flush_interval": repr(float(header["flush_interval"])), "queue_size": str(header["queue_size"])})
+            for name, record in header["metadata"].items():
+                writer.add_metadata(name, dict(record))
+            fh.flush()
+        except OSError as exc:
+            _discard(fh, path)
+            raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        return fh, writer, ids
+
+    def add(self, kind: Kind, payload: bytes) -> None:
+        """Write one record; close the chunk when it is full or its oldest message too old."""
+        if self._pending == 0:
+            self._chunk_t0 = time.monotonic_ns()
+        if kind is Kind.CYCLE:
+            t_ns, values = logwire.read_cycle(self._layout, payload)
+            doc: dict[str, Any] = {"t_ns": t_ns}
+            doc.update(zip(self.fields, values, strict=True))
+            self._message(TOPIC_CYCLE, "cycles", t_ns, doc)
+            self._columns.append(t_ns, values)
+            self._last_cycle_ns = t_ns
+            if self._columns.rows >= BLOCK:  # after the block's last /hil/cycle message, in the same chunk
+                self._write_columns()
+        elif kind is Kind.FRAME:
+            t_ns, ts, can_id, dlc, data, rx = logwire.read_frame(payload)
+            self._message(TOPIC_FRAMES, "frames", t_ns, {
+                "t": (t_ns - self.t0_ns) * 1e-9, "t_ns": t_ns, "bus_timestamp": ts, "id": can_id, "dlc": dlc,
+                "data": data.hex(), "rx": rx})
+        elif kind is Kind.EVENT:
+            self.event(*logwire.read_event(payload))
+        self.tick()
+
+    def event(self, t_ns: int, kind: EventKind, message: str) -> None:
+        self._message(TOPIC_EVENTS, "events", t_ns, {"t": (t_ns - self.t0_ns) * 1e-9, "t_ns": t_ns,
+                                                     "kind": kind.name, "code": int(kind), "message": message})
+
+    def tick(self) -> None:
+        """Close the chunk in progress if it is full or its oldest message is ``flush_interval`` old."""
+        if self._pending and (self._pending >= self.chunk_size
+                              or time.monotonic_ns() - self._chunk_t0 >= self.flush_interval_ns):
+            t = time.perf_counter_ns()
+            self._writer.flush()  # finishes the chunk + its message indexes and flushes the file to the OS
+            self.chunk_closes.append(time.perf_counter_ns() - t)
+            self._pending = 0
+
+    def seconds_to_flush(self) -> float | None:
+        """How long until the chunk in progress must be closed (None: nothing pending)."""
+        if not self._pending:
+            return None
+        return max(0.0, (self._chunk_t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
+
+    def finish(self, producer: dict[str, int] | None) -> None:
+        """The last block of columns, the summary event (and, after a CLOSE, the summary record), the index."""
+        if self._columns.rows:
+            self._write_columns()
+        if producer is None:
+            self.event(time.monotonic_ns(), EventKind.FAULT,
+                       "log writer: the run's process ended without closing its log (it died)")
+        else:
+            counts = {"cycles": self.written["cycles"], "frames": self.written["frames"],
+                      "events": self.written["events"] + 1, "dropped_cycles": producer["cycles"],
+                      "dropped_frames": producer["frames"], "dropped_events": producer["events"]}
+            self.event(time.monotonic_ns(), EventKind.SUMMARY, " ".join(f"{k}={v}" for k, v in counts.items()))
+            self._writer.add_metadata(META_SUMMARY, {k: str(v) for k, v in counts.items()})
+        self._writer.finish()
+        self._fh.close()
+
+    def _message(self, topic: str, counter: str, t_ns: int, doc: dict[str, Any]) -> None:
+        data = _dumps(doc)
+        self._writer.add_message(self._channels[topic], t_ns, data, t_ns, self.written[counter])
+        self.written[counter] += 1
+        self._pending += len(data) + _MESSAGE_OVERHEAD
+
+    def _write_columns(self) -> None:
+        """The /hil/columns message of the cycles gathered so far (log time: the last cycle's)."""
+        data = self._columns.encode()
+        t_ns = self._last_cycle_ns
+        self._writer.add_message(self._channels[TOPIC_COLUMNS], t_ns, data, t_ns, self.written["columns"])
+        self.written["columns"] += 1
+        self._pending += len(data) + _MESSAGE_OVERHEAD
+
+
+def _dumps(doc: dict[str, Any]) -> bytes:
+    """Compact JSON; NaN/±inf (not JSON) become null."""
+    s = json.dumps(doc, separators=(",", ":"))
+    if "NaN" in s or "Infinity" in s:
+        s = json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in doc.items()},
+                       separators=(",", ":"))
+    return s.encode()
+
+
+def _discard(fh: IO[bytes], path: Path) -> None:
+    """Close a half-opened log and remove it: only a regular file (never e.g. /dev/full)."""
+    with contextlib.suppress(OSError):
+        fh.close()
+    if path.is_file():
+        path.unlink(missing_ok=True)
+
+
+def _status(line: str) -> None:
+    sys.stdout.write(line.replace("\n", " ") + "\n")
+    sys.stdout.flush()
+
+
+def _read_exactly(fd: int, n: int) -> bytes:
+    out = b""
+    while len(out) < n:
+        chunk = os.read(fd, n - len(out))
+        if not chunk:
+            raise EOFError
+        out += chunk
+    return out
+
+
+def serve(fd: int) -> int:
+    """Read the header and the records from ``fd`` and write the log; the exit code."""
+    try:
+        header = json.loads(_read_exactly(fd, _LEN.unpack(_read_exactly(fd, _LEN.size))[0]))
+    except (EOFError, ValueError):
+        return 1  # the producer went away before it said anything
+    try:
+        log = LogFile(header)
+    except LogError as exc:
+        _status(f"error {exc}")
+        return 1
+    _status("ok")
+    buf = bytearray()
+    producer: dict[str, int] | None = None
+    head = logwire.HEAD
+    try:
+        while producer is None:
+            wait = log.seconds_to_flush()
+            ready, _w, _x = select.select([fd], [], [], wait)
+            if not ready:
+                log.tick()
+                continue
+            data = os.read(fd, 1 << 20)
+            if not data:
+                break  # the producer's end closed without CLOSE: it died
+            buf += data
+            pos = 0
+            while len(buf) - pos >= head.size:
+                kind, n = head.unpack_from(buf, pos)
+                if len(buf) - pos - head.size < n:
+                    break
+                payload = bytes(buf[pos + head.size:pos + head.size + n])
+                pos += head.size + n
+                if kind == Kind.CLOSE:
+                    producer = json.loads(payload)
+                    break
+                log.add(Kind(kind), payload)
+            del buf[:pos]
+        log.finish(producer)
+    except OSError as exc:
+        _status(f"error {log.path}: write failed: {exc.strerror or exc}")
+        return 1
+    except Exception as exc:  # never die silently: the producer reads this line
+        _status(f"error {log.path}: write failed: {type(exc).__name__}: {exc}")
+        return 1
+    _status("done " + json.dumps({**log.written, "chunk_close_ns": log.chunk_closes}))
+    return 0
+
+
+def main() -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # The loop and the emulator come first: SCHED_IDLE runs this process only on a core nothing else wants;
+    # the pipe absorbs the lag. Measured (bench/loop.py, 10 s at 1 kHz, sleep): nice 10 left p99 lateness at
+    # 154 us, SCHED_IDLE 36 us (no log: 26 us); gathering records for 10 ms before each read made it 3 ms.
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (OSError, AttributeError):
+        with contextlib.suppress(OSError):
+            os.nice(10)
+    return serve(sys.stdin.fileno())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

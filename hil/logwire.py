@@ -1,0 +1,77 @@
+"""The records the control loop hands to its log-writer process (encode and decode side by side).
+
+A record is ``kind`` (u8) and the payload length (u32), then the payload, little-endian:
+
+- CYCLE: ``t_ns`` (i64), then one value per /hil/cycle field — i64 for ``INTEGER_FIELDS``, f64 for the rest —
+  exactly the values that become the JSON message (packing an f64 is exact);
+- FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``rx`` (u8), ``n`` (u8), ``data[n]``;
+- EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.schemas.EventKind`), the message in UTF-8;
+- CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary.
+
+Packing costs the loop ≈ 1 µs a record, against ≈ 8 µs for a JSON message (REFERENCE.md), and the JSON and MCAP
+work then runs in another process, off the loop's GIL.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+from hil.schemas import INTEGER_FIELDS, EventKind
+
+HEAD = struct.Struct("<BI")
+_FRAME = struct.Struct("<qdIBBB")
+_EVENT = struct.Struct("<qB")
+
+
+class Kind(enum.IntEnum):
+    CYCLE = 0
+    FRAME = 1
+    EVENT = 2
+    CLOSE = 3
+
+
+def cycle_struct(fields: Sequence[str]) -> struct.Struct:
+    """The payload layout of a CYCLE record: ``t_ns`` then ``fields``."""
+    return struct.Struct("<q" + "".join("q" if f in INTEGER_FIELDS else "d" for f in fields))
+
+
+def make_cycle(layout: struct.Struct, t_ns: int, values: Sequence[Any]) -> bytes:
+    """A CYCLE record (``values`` in field order); struct.error if a value does not fit its field's type."""
+    return HEAD.pack(Kind.CYCLE, layout.size) + layout.pack(t_ns, *values)
+
+
+def make_frame(t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool) -> bytes:
+    payload = _FRAME.pack(t_ns, bus_timestamp, can_id, dlc, rx, len(data)) + data
+    return HEAD.pack(Kind.FRAME, len(payload)) + payload
+
+
+def make_event(t_ns: int, kind: EventKind, message: str) -> bytes:
+    payload = _EVENT.pack(t_ns, kind) + message.encode("utf-8", "replace")
+    return HEAD.pack(Kind.EVENT, len(payload)) + payload
+
+
+def make_close(counts: dict[str, int]) -> bytes:
+    payload = json.dumps(counts).encode()
+    return HEAD.pack(Kind.CLOSE, len(payload)) + payload
+
+
+def read_cycle(layout: struct.Struct, payload: bytes) -> tuple[int, tuple[Any, ...]]:
+    """(t_ns, values) of a CYCLE payload."""
+    t_ns, *values = layout.unpack(payload)
+    return t_ns, tuple(values)
+
+
+def read_frame(payload: bytes) -> tuple[int, float, int, int, bytes, bool]:
+    """(t_ns, bus_timestamp, id, dlc, data, rx) of a FRAME payload."""
+    t_ns, ts, can_id, dlc, rx, n = _FRAME.unpack_from(payload)
+    return t_ns, ts, can_id, dlc, payload[_FRAME.size:_FRAME.size + n], bool(rx)
+
+
+def read_event(payload: bytes) -> tuple[int, EventKind, str]:
+    """(t_ns, kind, message) of an EVENT payload."""
+    t_ns, kind = _EVENT.unpack_from(payload)
+    return t_ns, EventKind(kind), payload[_EVENT.size:].decode("utf-8", "replace")
