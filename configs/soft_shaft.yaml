@@ -31,6 +31,7 @@ loop:
   wait: sleep_spin
   spin_margin: 200 us
   tpdo_deadline: 500 us
+  cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
 
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad

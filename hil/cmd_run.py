@@ -33,7 +33,7 @@ from hil.mcaplog import EventKind, NullLog, RunLog, config_metadata
 from hil.pipeline import build_observers
 from hil.signals import SignalGuard, StopRequested
 from hil.summary import print_summary, summarise
-from hil.timing import prefer_the_loop_thread
+from hil.timing import pin_loop, prefer_the_loop_thread
 from hil.trajectory import make_trajectory
 from observer.errors import (
     ConfigError,
@@ -117,7 +117,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 guard: SignalGuard, *, lockstep: bool, tpdo_deadline: float, overwrite: bool = False,
                 peer_exit: Callable[[], int | None] | None = None,
                 progress: Callable[[float, int, int], None] | None = None,
-                announce: Callable[[str], None] | None = None) -> SessionResult:
+                announce: Callable[[str], None] | None = None,
+                helper_cpus: frozenset[int] | None = None) -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
@@ -127,7 +128,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     dt = 1.0 / cfg.loop.rate
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
-                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite))
+                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite, cpus=helper_cpus))
 
     def sink(r: FrameRecord) -> None:
         log.frame(r.t_ns, r, r.is_rx)
@@ -201,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
         cert_meta = {"certified": "false", "reason": str(exc)}
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
+    helper_cpus = pin_loop(cfg.loop)
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
                    "overrides": json.dumps({"rate": args.rate, "duration": args.duration,
@@ -213,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     }
     with SignalGuard() as guard:
         try:
-            result = _run_with_emulator(args, cfg, log_path, truth_path, metadata, guard, lockstep)
+            result = _run_with_emulator(args, cfg, log_path, truth_path, metadata, guard, lockstep, helper_cpus)
         except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
             print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
             return EXIT_CODES[_signal_reason(exc.signum) or StopReason.SIGINT]
@@ -235,7 +237,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | None, truth_path: Path | None,
-                       metadata: Mapping[str, Mapping[str, str]], guard: SignalGuard, lockstep: bool) -> SessionResult:
+                       metadata: Mapping[str, Mapping[str, str]], guard: SignalGuard, lockstep: bool,
+                       helper_cpus: frozenset[int] | None) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
     with ExitStack() as stack:
         port = cfg.bus.port
@@ -244,7 +247,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | N
             port = port or free_udp_port()
             emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
                                                            truth_path, cfg.emulator.faults,
-                                                           cancelled=lambda: guard.received))
+                                                           cancelled=lambda: guard.received, cpus=helper_cpus))
         bus = open_bus(cfg.bus, port if cfg.bus.interface == "udp_multicast" else None, master_can_ids(cfg.drives))
         stack.callback(bus.shutdown)
         # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
@@ -252,7 +255,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | N
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,
                              tpdo_deadline=LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline,
                              overwrite=args.overwrite, peer_exit=None if emulator is None else emulator.exit_code,
-                             progress=_progress(cfg.loop.duration), announce=_announce)
+                             progress=_progress(cfg.loop.duration), announce=_announce, helper_cpus=helper_cpus)
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result

@@ -33,6 +33,14 @@ class WaitStrategy(enum.IntEnum):
     SPIN = 2
 
 
+class CpuPin(enum.IntEnum):
+    """Where the loop's process runs (``loop.cpu``): its helpers — the emulator, the log writer — get the others."""
+
+    AUTO = 0  # the highest-numbered CPU this process may use, when it may use two or more; else no pinning
+    NONE = 1  # no pinning
+    CPU = 2  # the CPU ``loop.cpu`` names
+
+
 class AccelFilter(enum.IntEnum):
     """How the link acceleration is taken from the load encoder."""
 
@@ -78,6 +86,8 @@ class LoopConfig:
     wait: WaitStrategy
     spin_margin: float  # s, SLEEP_SPIN sleeps until deadline − margin, then spins
     tpdo_deadline: float  # s after SYNC by which both TPDOs must be in
+    pin: CpuPin = CpuPin.AUTO  # see CpuPin
+    cpu: int = 0  # the loop's CPU when pin is CpuPin.CPU
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,6 +364,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         wait=s.choice("wait", WaitStrategy, "sleep_spin"),
         spin_margin=s.quantity("spin_margin", "time", "200 us", nonneg=True),
         tpdo_deadline=s.quantity("tpdo_deadline", "time", positive=True),
+        **_cpu(s),
     )
     if loop.tpdo_deadline >= 1.0 / loop.rate:
         s.fail(s.key("tpdo_deadline"), f"must lie inside the loop period ({1e6 / loop.rate:.0f} us)")
@@ -409,6 +420,16 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     s.done()
     top.done()
     return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
+
+
+def _cpu(s: _Section) -> dict[str, Any]:
+    """``loop.cpu``: auto, none, or a CPU number."""
+    value = s.raw("cpu", "auto")
+    if isinstance(value, str) and value.lower() in ("auto", "none"):
+        return {"pin": CpuPin[value.upper()], "cpu": 0}
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        s.fail(s.key("cpu"), f"expected auto, none or a CPU number >= 0, got {value!r}")
+    return {"pin": CpuPin.CPU, "cpu": value}
 
 
 def _check_lowpass(observer: ObserverConfig, rate: float, source: str) -> None:

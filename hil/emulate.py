@@ -21,6 +21,7 @@ from pathlib import Path
 
 from hil.config import EmulatorMode
 from hil.signals import StopRequested
+from hil.timing import place
 from observer.errors import DriveError
 
 _PR_SET_PDEATHSIG = 1
@@ -54,7 +55,7 @@ class EmulatorProcess:
 
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
                  faults: tuple[str, ...] = (), ready_timeout: float = 20.0,
-                 cancelled: Callable[[], int | None] | None = None) -> None:
+                 cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None) -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface", "udp_multicast",
                "--can-port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
@@ -68,6 +69,7 @@ class EmulatorProcess:
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True,
                                      preexec_fn=_child_setup)
+        place(self.proc.pid, cpus)  # off the loop's CPU (hil.timing.pin_loop)
         self._wait_ready(ready_timeout, cancelled)
 
     def _wait_ready(self, timeout: float, cancelled: Callable[[], int | None] | None) -> None:

@@ -27,8 +27,9 @@ import signal
 import struct
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
@@ -207,14 +208,27 @@ def _read_exactly(fd: int, n: int) -> bytes:
     return out
 
 
-def serve(fd: int) -> int:
-    """Read the header and the records from ``fd`` and write the log; the exit code."""
+class RecordFile(Protocol):
+    """What :func:`serve` writes to: :class:`LogFile` here, ``sim_plant.truthproc.TruthFile`` for the emulator."""
+
+    path: Path
+    written: dict[str, int]
+    chunk_closes: list[int]
+
+    def add(self, kind: Kind, payload: bytes) -> None: ...
+    def tick(self) -> None: ...
+    def seconds_to_flush(self) -> float | None: ...
+    def finish(self, producer: dict[str, int] | None) -> None: ...
+
+
+def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
+    """Read the header and the records from ``fd`` and write them with ``open_file(header)``; the exit code."""
     try:
         header = json.loads(_read_exactly(fd, _LEN.unpack(_read_exactly(fd, _LEN.size))[0]))
     except (EOFError, ValueError):
         return 1  # the producer went away before it said anything
     try:
-        log = LogFile(header)
+        log = open_file(header)
     except LogError as exc:
         _status(f"error {exc}")
         return 1
@@ -256,7 +270,8 @@ def serve(fd: int) -> int:
     return 0
 
 
-def main() -> int:
+def run_writer(open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
+    """The main of a log-writer process: out of the way of the loop, fed on stdin."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # The loop and the emulator come first: SCHED_IDLE runs this process only on a core nothing else wants;
@@ -267,8 +282,8 @@ def main() -> int:
     except (OSError, AttributeError):
         with contextlib.suppress(OSError):
             os.nice(10)
-    return serve(sys.stdin.fileno())
+    return serve(sys.stdin.fileno(), open_file)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_writer(LogFile))

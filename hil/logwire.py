@@ -6,7 +6,9 @@ A record is ``kind`` (u8) and the payload length (u32), then the payload, little
   exactly the values that become the JSON message (packing an f64 is exact);
 - FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``rx`` (u8), ``n`` (u8), ``data[n]``;
 - EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.schemas.EventKind`), the message in UTF-8;
-- CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary.
+- CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary;
+- TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), seven f64 (t, θl, ωl, θm,
+  ωm, τm, τl).
 
 Packing costs the loop ≈ 1 µs a record, against ≈ 8 µs for a JSON message (REFERENCE.md), and the JSON and MCAP
 work then runs in another process, off the loop's GIL.
@@ -25,6 +27,7 @@ from hil.schemas import INTEGER_FIELDS, EventKind
 HEAD = struct.Struct("<BI")
 _FRAME = struct.Struct("<qdIBBB")
 _EVENT = struct.Struct("<qB")
+_TRUTH = struct.Struct("<qq7d")
 
 
 class Kind(enum.IntEnum):
@@ -32,6 +35,7 @@ class Kind(enum.IntEnum):
     FRAME = 1
     EVENT = 2
     CLOSE = 3
+    TRUTH = 4
 
 
 def cycle_struct(fields: Sequence[str]) -> struct.Struct:
@@ -75,3 +79,13 @@ def read_event(payload: bytes) -> tuple[int, EventKind, str]:
     """(t_ns, kind, message) of an EVENT payload."""
     t_ns, kind = _EVENT.unpack_from(payload)
     return t_ns, EventKind(kind), payload[_EVENT.size:].decode("utf-8", "replace")
+
+
+def make_truth(t_ns: int, publish_ns: int, values: Sequence[float]) -> bytes:
+    return HEAD.pack(Kind.TRUTH, _TRUTH.size) + _TRUTH.pack(t_ns, publish_ns, *values)
+
+
+def read_truth(payload: bytes) -> tuple[int, int, tuple[float, ...]]:
+    """(t_ns, publish_ns, (t, θl, ωl, θm, ωm, τm, τl)) of a TRUTH payload."""
+    t_ns, publish_ns, *values = _TRUTH.unpack(payload)
+    return t_ns, publish_ns, tuple(values)

@@ -15,14 +15,7 @@ set to the writer's message (the loop checks it each cycle) and :meth:`close` ra
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
-import json
-import os
-import select
 import struct
-import subprocess
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,6 +25,7 @@ from typing import Any, Protocol
 import can
 
 from hil import logwire
+from hil.logpipe import RecordPipe
 from hil.logproc import LOG_FORMAT
 from hil.schemas import (
     CYCLE_HEAD,
@@ -65,11 +59,8 @@ class FrameLike(Protocol):
 
 _N_HEAD = len(CYCLE_HEAD)
 _CYCLES, _FRAMES, _EVENTS = 0, 1, 2
-_PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
-_F_SETPIPE_SZ = 1031
 _EVENT_RESERVE = 64 * 1024  # bytes of buffer beyond the limit that only events may use
 _HANDOVER = 16 * 1024  # hand the buffer over at this size even between cycles (frames before the first cycle)
-_START_TIMEOUT = 30.0  # s for the writer process to open the file (a loaded CI machine starts Python slowly)
 
 
 class RunLog:
@@ -97,11 +88,14 @@ class RunLog:
         are dropped and counted.
     overwrite : bool
         Replace an existing file.
+    cpus : set of int, optional
+        CPUs for the writer process (``hil.timing.pin_loop``: not the loop's).
     """
 
     def __init__(self, path: Path, observers: Sequence[str], metadata: Mapping[str, Mapping[str, str]], *,
                  extra_fields: Sequence[str] = (), t0_ns: int | None = None, chunk_size: int = 64 * 1024,
-                 flush_interval: float = 0.5, queue_size: int = 65536, overwrite: bool = False) -> None:
+                 flush_interval: float = 0.5, queue_size: int = 65536, overwrite: bool = False,
+                 cpus: frozenset[int] | None = None) -> None:
         self.path = Path(path)
         if chunk_size < 1024 or queue_size < 1 or not flush_interval > 0:
             raise LogError(f"{self.path}: need chunk_size >= 1024, queue_size >= 1, flush_interval > 0")
@@ -115,20 +109,16 @@ class RunLog:
         self._n_obs = len(self.observers)
         self._n_extra = len(tuple(extra_fields))
         self._layout = logwire.cycle_struct(self.fields)
-        self._limit = min(_PIPE_MAX, max(4096, 256 * int(queue_size)))
-        self._buf = bytearray()
         self._dropped = [0, 0, 0]
         self._reported_drops = 0
-        self.error: LogError | None = None
         self.chunk_close_ns: tuple[int, ...] = ()  # durations of the writer's chunk closes, after close()
-        self._closed = False
         vers = versions()
         header = {"path": str(self.path.absolute()), "overwrite": bool(overwrite), "observers": list(self.observers),
                   "fields": list(self.fields), "t0_ns": self.t0_ns, "chunk_size": int(chunk_size),
                   "flush_interval": float(flush_interval), "queue_size": int(queue_size),
                   "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
                   "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta}}
-        self._proc = self._start(header)
+        self._pipe = RecordPipe("hil.logproc", header, 256 * int(queue_size), _EVENT_RESERVE, cpus)
 
     # ---------------------------------------------------------------- producer side (the loop thread)
 
@@ -138,14 +128,18 @@ class RunLog:
         return sum(self._dropped)
 
     @property
+    def error(self) -> LogError | None:
+        return self._pipe.error
+
+    @property
     def failed(self) -> LogError | None:
         """The writer's error (truthy) once writing has failed, else None: check it each cycle."""
-        return self.error
+        return self._pipe.error
 
     @property
     def queued(self) -> int:
         """Bytes waiting in the producer's buffer (the pipe could not take them yet)."""
-        return len(self._buf)
+        return len(self._pipe.buf)
 
     def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
               extra: Sequence[float] = ()) -> None:
@@ -196,7 +190,7 @@ class RunLog:
         ts = msg.bus_timestamp if hasattr(msg, "bus_timestamp") else msg.timestamp
         self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
                                      bool(rx)), _FRAMES)
-        if len(self._buf) >= _HANDOVER:
+        if len(self._pipe.buf) >= _HANDOVER:
             self._handover()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
@@ -214,40 +208,15 @@ class RunLog:
 
         Idempotent. Raises the writer's :class:`LogError` (once) if writing failed.
         """
-        if self._closed:
+        if self._pipe.closed:
             return
-        self._closed = True
-        proc = self._proc
-        if self.error is None:
-            counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES],
-                      "events": self._dropped[_EVENTS]}
-            if self.dropped != self._reported_drops:
-                self._report_drops()
-            self._buf += logwire.make_close(counts)
-            stdin = proc.stdin
-            assert stdin is not None
-            try:
-                os.set_blocking(stdin.fileno(), True)  # at close, waiting for the writer is the point
-                stdin.write(bytes(self._buf))
-                self._buf.clear()
-                stdin.close()
-            except OSError:
-                pass  # the writer is gone: its status line says why
-        with contextlib.suppress(OSError):
-            if proc.stdin is not None:
-                proc.stdin.close()
-        status = self._status_line()
-        proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
-        if status.startswith("done ") and self.error is None:
-            with contextlib.suppress(ValueError):
-                self.chunk_close_ns = tuple(json.loads(status[5:]).get("chunk_close_ns", ()))
-        elif self.error is None:
-            self.error = LogError(status[6:] if status.startswith("error ") else
-                                  f"{self.path}: the log writer ended with code {proc.returncode}")
-        if self.error is not None:
-            raise self.error
+        if self.dropped != self._reported_drops:
+            self._report_drops()
+        counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES], "events": self._dropped[_EVENTS]}
+        try:
+            self._pipe.close(logwire.make_close(counts))
+        finally:
+            self.chunk_close_ns = tuple(self._pipe.done.get("chunk_close_ns", ()))
 
     def __enter__(self) -> RunLog:
         return self
@@ -263,79 +232,18 @@ class RunLog:
     # ---------------------------------------------------------------- internals
 
     def _add(self, rec: bytes, kind: int) -> None:
-        limit = self._limit + (_EVENT_RESERVE if kind == _EVENTS else 0)
-        if self.error is not None or self._closed or len(self._buf) + len(rec) > limit:
+        if not self._pipe.add(rec, reserved=kind == _EVENTS):
             self._dropped[kind] += 1
-            return
-        self._buf += rec
 
     def _handover(self) -> None:
-        """One non-blocking write of the buffer; what the pipe does not take stays (a record may be split)."""
-        if self.error is not None or not self._buf:
-            return
-        if self.dropped != self._reported_drops and len(self._buf) < self._limit // 2:
+        if self.dropped != self._reported_drops and len(self._pipe.buf) < self._pipe.limit // 2:
             self._report_drops()  # once the writer has caught up again: one event, not one per dropped item
-        stdin = self._proc.stdin
-        assert stdin is not None
-        try:
-            n = os.write(stdin.fileno(), self._buf)
-        except BlockingIOError:
-            return
-        except OSError:  # EPIPE: the writer ended (a write error): say what it said
-            self._buf.clear()
-            status = self._status_line()
-            self.error = LogError(status[6:] if status.startswith("error ") else
-                                  f"{self.path}: the log writer ended unexpectedly")
-            return
-        del self._buf[:n]
+        self._pipe.handover()
 
     def _report_drops(self) -> None:
         self._reported_drops = self.dropped
-        self._buf += logwire.make_event(time.monotonic_ns(), EventKind.DROPPED,
-                                        f"{self._reported_drops} log items dropped so far")
-
-    def _status_line(self) -> str:
-        out = self._proc.stdout
-        if out is None:
-            return ""
-        try:
-            return out.readline().decode("utf-8", "replace").strip()
-        except (OSError, ValueError):
-            return ""
-
-    def _start(self, header: dict[str, Any]) -> subprocess.Popen[bytes]:
-        """Start the writer process, send the header, wait for it to open the file (errors raised here)."""
-        proc = subprocess.Popen([sys.executable, "-m", "hil.logproc"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                cwd=Path(__file__).resolve().parent.parent, close_fds=True,
-                                start_new_session=True)  # a Ctrl-C to the terminal's group is the loop's to handle
-        assert proc.stdin is not None and proc.stdout is not None
-        data = json.dumps(header).encode()
-        try:
-            proc.stdin.write(struct.pack("<I", len(data)) + data)
-            proc.stdin.flush()
-        except OSError:
-            pass  # it died at start: its status line (or its absence) says so below
-        deadline = time.monotonic() + _START_TIMEOUT
-        line = ""
-        while time.monotonic() < deadline:
-            ready, _w, _x = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-            if ready:
-                line = proc.stdout.readline().decode("utf-8", "replace").strip()
-                break
-        if line != "ok":
-            with contextlib.suppress(OSError):
-                proc.stdin.close()
-            if not line:
-                proc.kill()
-            proc.wait()
-            proc.stdout.close()
-            raise LogError(line[6:] if line.startswith("error ") else
-                           f"{self.path}: the log writer did not start (exit code {proc.returncode})")
-        fd = proc.stdin.fileno()
-        with contextlib.suppress(OSError):
-            fcntl.fcntl(fd, _F_SETPIPE_SZ, self._limit)
-        os.set_blocking(fd, False)
-        return proc
+        self._pipe.add(logwire.make_event(time.monotonic_ns(), EventKind.DROPPED,
+                                          f"{self._reported_drops} log items dropped so far"), reserved=True)
 
 
 def _check_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> dict[str, dict[str, str]]:

@@ -6,12 +6,15 @@ On this VM (REFERENCE.md §4) plain sleeping wakes up to milliseconds late in th
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import os
 import sys
 import time
 
-from hil.config import WaitStrategy
+from hil.config import CpuPin, LoopConfig, WaitStrategy
+from observer.errors import ConfigError
 
 PR_SET_TIMERSLACK = 29
 
@@ -53,3 +56,28 @@ def prefer_the_loop_thread() -> None:
     """
     sys.setswitchinterval(GIL_SWITCH_INTERVAL)
     reduce_timer_slack()
+
+
+def pin_loop(loop: LoopConfig) -> frozenset[int] | None:
+    """Pin this process to its CPU (``loop.cpu``); return the CPUs its helper processes are to use (None: any).
+
+    On 2 cores the loop, the emulator and the log writer otherwise meet on one core now and then: measured
+    (10 s at 1 kHz, spin, logging on) p99 lateness 86 µs and 190 held-over TPDOs unpinned, 15 µs and 16 pinned.
+    Raises :class:`ConfigError` for a CPU this process may not use.
+    """
+    allowed = frozenset(os.sched_getaffinity(0))
+    if loop.pin is CpuPin.NONE or (loop.pin is CpuPin.AUTO and len(allowed) < 2):
+        return None
+    cpu = max(allowed) if loop.pin is CpuPin.AUTO else loop.cpu
+    if cpu not in allowed:
+        raise ConfigError(f"loop.cpu: CPU {cpu} is not available to this process (it may use "
+                          f"{', '.join(map(str, sorted(allowed)))})")
+    os.sched_setaffinity(0, {cpu})
+    return (allowed - {cpu}) or None
+
+
+def place(pid: int, cpus: frozenset[int] | None) -> None:
+    """Restrict a helper process (emulator, log writer) to ``cpus`` (None: leave it); it may have exited already."""
+    if cpus:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(pid, cpus)

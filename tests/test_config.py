@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.config import AccelFilter, TrajectoryKind, WaitStrategy, load_config, parse_config
+from hil.config import AccelFilter, CpuPin, TrajectoryKind, WaitStrategy, load_config, parse_config
 from observer.errors import ConfigError
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -143,3 +143,55 @@ def test_random_mutations_of_paper_config(section: str, key: str, value: object)
         assert "\n" not in str(exc)
     else:
         assert c.plant.J_m > 0
+
+
+@pytest.mark.parametrize(("value", "pin", "cpu"), [("auto", CpuPin.AUTO, 0), ("none", CpuPin.NONE, 0), (1, CpuPin.CPU, 1)])
+def test_loop_cpu(value: object, pin: CpuPin, cpu: int) -> None:
+    doc = yaml.safe_load(PAPER.read_text())
+    doc["loop"]["cpu"] = value
+    c = parse_config(doc, "x.yaml")
+    assert (c.loop.pin, c.loop.cpu) == (pin, cpu)
+
+
+@pytest.mark.parametrize("value", [-1, "fast", 1.5, True])
+def test_loop_cpu_rejects(value: object) -> None:
+    doc = yaml.safe_load(PAPER.read_text())
+    doc["loop"]["cpu"] = value
+    with pytest.raises(ConfigError, match=r"^x.yaml: loop.cpu: expected auto, none or a CPU number"):
+        parse_config(doc, "x.yaml")
+
+
+PAPER = CONFIGS / "paper.yaml"
+PIN = """
+import json, os, sys
+from hil.config import load_config, with_overrides
+from hil.timing import pin_loop
+from observer.errors import ConfigError
+import dataclasses
+cfg = load_config(sys.argv[1])
+cpu = sys.argv[2]
+loop = cfg.loop if cpu == "auto" else dataclasses.replace(cfg.loop, pin=type(cfg.loop.pin).CPU, cpu=int(cpu))
+try:
+    helpers = pin_loop(loop)
+except ConfigError as exc:
+    print(json.dumps({"error": str(exc)})); sys.exit(0)
+print(json.dumps({"mine": sorted(os.sched_getaffinity(0)), "helpers": sorted(helpers) if helpers else None}))
+"""
+
+
+def test_pin_loop_takes_one_cpu_and_leaves_the_others_to_the_helpers() -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    allowed = sorted(os.sched_getaffinity(0))
+    out = json.loads(subprocess.run([sys.executable, "-c", PIN, str(PAPER), "auto"], capture_output=True, text=True,
+                                    check=True, cwd=PAPER.parent.parent).stdout)
+    if len(allowed) >= 2:
+        assert out == {"mine": [allowed[-1]], "helpers": allowed[:-1]}
+    else:
+        assert out == {"mine": allowed, "helpers": None}
+    bad = json.loads(subprocess.run([sys.executable, "-c", PIN, str(PAPER), "4096"], capture_output=True, text=True,
+                                    check=True, cwd=PAPER.parent.parent).stdout)
+    assert bad["error"].startswith("loop.cpu: CPU 4096 is not available to this process")

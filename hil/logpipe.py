@@ -1,0 +1,159 @@
+"""The producer's end of a log-writer process: spawn it, hand it records without ever blocking, close it.
+
+Shared by the run log (:class:`hil.mcaplog.RunLog`, child ``hil.logproc``) and the emulator's truth log
+(:class:`sim_plant.truth.TruthLog`, child ``sim_plant.truthproc``): a real-time loop must not do JSON or MCAP work
+on its own GIL. Records (``hil.logwire``) gather in a buffer; :meth:`RecordPipe.handover` gives the buffer to a
+non-blocking pipe of up to 1 MiB in one ``write``. What the pipe cannot take waits in the buffer (up to the pipe's
+size again, a record possibly split: the child reassembles the byte stream); beyond that a new record is refused
+and counted. The child answers on its stdout with one line: ``ok`` once its file is open, ``error <message>``
+(then it exits, and the next hand-over fails with that message), ``done <JSON>`` after CLOSE.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import select
+import struct
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.timing import place
+from observer.errors import LogError
+
+PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
+_F_SETPIPE_SZ = 1031
+_START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI machine starts Python slowly)
+
+
+class RecordPipe:
+    """A writer process (``python -m <module>``) and the non-blocking pipe to it.
+
+    Parameters
+    ----------
+    module : str
+        The child's module; it reads a u32-length-prefixed JSON ``header`` and then records on stdin.
+    header : dict
+        What the child needs to open its file (``path`` among it, named in errors).
+    limit : int
+        Bytes of the pipe, and again of the buffer; ``reserve`` more bytes are kept for records that must not be
+        lost (events).
+    cpus : set of int, optional
+        CPUs for the child (:func:`hil.timing.place`).
+
+    Raises :class:`LogError` (the child's message) when the child cannot open its file.
+    """
+
+    def __init__(self, module: str, header: dict[str, Any], limit: int, reserve: int = 0,
+                 cpus: frozenset[int] | None = None) -> None:
+        self.path = Path(header["path"])
+        self.limit = min(PIPE_MAX, max(4096, int(limit)))
+        self.reserve = int(reserve)
+        self.buf = bytearray()
+        self.error: LogError | None = None
+        self.closed = False
+        self.done: dict[str, Any] = {}  # the child's "done" report, after close()
+        self._proc = self._start(module, header, cpus)
+
+    def add(self, rec: bytes, reserved: bool = False) -> bool:
+        """Append a record to the buffer; False (refused) when the buffer is full or the writer has failed."""
+        limit = self.limit + (self.reserve if reserved else 0)
+        if self.error is not None or self.closed or len(self.buf) + len(rec) > limit:
+            return False
+        self.buf += rec
+        return True
+
+    def handover(self) -> None:
+        """One non-blocking write of the buffer; on a broken pipe :attr:`error` gets the writer's message."""
+        if self.error is not None or not self.buf:
+            return
+        stdin = self._proc.stdin
+        assert stdin is not None
+        try:
+            n = os.write(stdin.fileno(), self.buf)
+        except BlockingIOError:
+            return
+        except OSError:  # EPIPE: the writer ended (a write error): say what it said
+            self.buf.clear()
+            self.error = self._failure(self._status_line())
+            return
+        del self.buf[:n]
+
+    def close(self, last: bytes) -> None:
+        """Hand over the buffer and ``last`` (the CLOSE record), blocking; wait for the writer; raise its error.
+
+        Idempotent (raises at most once).
+        """
+        if self.closed:
+            return
+        self.closed = True
+        proc = self._proc
+        stdin = proc.stdin
+        assert stdin is not None
+        if self.error is None:
+            try:
+                os.set_blocking(stdin.fileno(), True)  # at close, waiting for the writer is the point
+                stdin.write(bytes(self.buf) + last)
+                self.buf.clear()
+            except OSError:
+                pass  # the writer is gone: its status line says why
+        with contextlib.suppress(OSError):
+            stdin.close()
+        status = self._status_line()
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        if self.error is None:
+            if status.startswith("done "):
+                with contextlib.suppress(ValueError):
+                    self.done = json.loads(status[5:])
+            else:
+                self.error = self._failure(status, proc.returncode)
+        if self.error is not None:
+            raise self.error
+
+    def _failure(self, status: str, code: int | None = None) -> LogError:
+        if status.startswith("error "):
+            return LogError(status[6:])
+        return LogError(f"{self.path}: the log writer ended unexpectedly" + ("" if code is None else f" (code {code})"))
+
+    def _status_line(self) -> str:
+        out = self._proc.stdout
+        if out is None:
+            return ""
+        try:
+            return out.readline().decode("utf-8", "replace").strip()
+        except (OSError, ValueError):
+            return ""
+
+    def _start(self, module: str, header: dict[str, Any], cpus: frozenset[int] | None) -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                cwd=Path(__file__).resolve().parent.parent, close_fds=True,
+                                start_new_session=True)  # a Ctrl-C to the terminal's group is the loop's to handle
+        place(proc.pid, cpus)
+        assert proc.stdin is not None and proc.stdout is not None
+        data = json.dumps(header).encode()
+        with contextlib.suppress(OSError):  # if it died at start, its status line (or its absence) says so
+            proc.stdin.write(struct.pack("<I", len(data)) + data)
+            proc.stdin.flush()
+        ready, _w, _x = select.select([proc.stdout], [], [], _START_TIMEOUT)
+        line = proc.stdout.readline().decode("utf-8", "replace").strip() if ready else ""
+        if line != "ok":
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+            if not ready:
+                proc.kill()
+            proc.wait()
+            proc.stdout.close()
+            raise LogError(line[6:] if line.startswith("error ") else
+                           f"{self.path}: the log writer did not start (exit code {proc.returncode})")
+        fd = proc.stdin.fileno()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(fd, _F_SETPIPE_SZ, self.limit)
+        os.set_blocking(fd, False)
+        return proc
+

@@ -1,0 +1,79 @@
+"""The truth log's writer process (``python -m sim_plant.truthproc``): TRUTH records in, ``/plant/truth`` MCAP out.
+
+The plumbing is the run log's (:func:`hil.logproc.serve`: header, ``ok``/``error``/``done`` status lines,
+SCHED_IDLE, signals ignored); the file is described in :mod:`sim_plant.truth`. Chunks close at ``chunk_size`` or
+when their oldest record is ``flush_interval`` old, so a crash loses at most that; if the emulator dies, the file
+is finished with what it had handed over.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from hil import logwire
+from hil.logproc import run_writer
+from hil.logwire import Kind
+from observer.errors import LogError
+from sim_plant.truth import FIELDS, SCHEMA, TOPIC
+
+
+class TruthFile:
+    """The MCAP file of one truth log (see :class:`hil.logproc.RecordFile`)."""
+
+    def __init__(self, header: dict[str, Any]) -> None:
+        self.path = Path(header["path"])
+        self.chunk_size = int(header["chunk_size"])
+        self.flush_interval_ns = float(header["flush_interval"]) * 1e9
+        self.written = {"records": 0}
+        self.chunk_closes: list[int] = []
+        self._pending = 0
+        self._chunk_t0 = 0
+        try:
+            self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot write truth log: {exc.strerror or exc}") from None
+        self._writer = Writer(self._fh, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="elastic-joint-hil sim_plant")
+        schema = self._writer.register_schema("plant_truth", "jsonschema", json.dumps(SCHEMA).encode())
+        self._channel = self._writer.register_channel(TOPIC, "json", schema)
+
+    def add(self, kind: Kind, payload: bytes) -> None:
+        if kind is not Kind.TRUTH:
+            return
+        if self._pending == 0:
+            self._chunk_t0 = time.monotonic_ns()
+        t_ns, publish_ns, values = logwire.read_truth(payload)
+        data = json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
+        self._writer.add_message(self._channel, t_ns, data, publish_ns, self.written["records"])
+        self.written["records"] += 1
+        self._pending += len(data) + 31
+        self.tick()
+
+    def tick(self) -> None:
+        if self._pending and (self._pending >= self.chunk_size
+                              or time.monotonic_ns() - self._chunk_t0 >= self.flush_interval_ns):
+            t = time.perf_counter_ns()
+            self._writer.flush()
+            self.chunk_closes.append(time.perf_counter_ns() - t)
+            self._pending = 0
+
+    def seconds_to_flush(self) -> float | None:
+        if not self._pending:
+            return None
+        return max(0.0, (self._chunk_t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
+
+    def finish(self, producer: dict[str, int] | None) -> None:
+        if producer is not None and producer.get("records"):
+            self._writer.add_metadata("truth", {"dropped_records": str(producer["records"])})
+        self._writer.finish()
+        self._fh.close()
+
+
+if __name__ == "__main__":
+    sys.exit(run_writer(TruthFile))
