@@ -44,9 +44,10 @@ def plain_sleep_loop(rate: float, duration: float) -> np.ndarray:
 def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool) -> dict:
     doc = yaml.safe_load((ROOT / "configs/paper.yaml").read_text())
     doc["loop"]["wait"] = wait
-    # The emulated drive answers late in its first periods from rest on this VM (the plant is stiffest there):
-    # a longer window and hold-over let the timing be measured at all; both are printed with the results.
-    doc["loop"]["tpdo_deadline"] = "700 us"
+    # The TPDO window: the period less 200 us for the computation (at least half the period); the emulated
+    # drive's SYNC -> TPDO time has a tail past 500 us on this VM, so the hold-over is 20 cycles. Both printed.
+    period_us = 1e6 / rate
+    doc["loop"]["tpdo_deadline"] = f"{max(0.5 * period_us, period_us - 200.0):.0f} us"
     doc["safety"]["tpdo_holdover"] = "20 cycles"
     cfg = tmp / f"{wait}_{rate:.0f}.yaml"
     cfg.write_text(yaml.safe_dump(doc))
@@ -67,9 +68,11 @@ def row(name: str, s: dict, plain_p99: float) -> str:
         return f"{name:<22} failed: {s['error']}"
     miss = 100.0 * s["missed"] / max(1, s["cycles"])
     p99 = s["late_us"]["p99"]
-    return (f"{name:<22} held {s['held_over']:>5}  cycles {s['cycles']:>6}  missed {s['missed']:>4} ({miss:.3f} %)  late p50 "
-            f"{s['late_us']['p50']:7.1f}  p99 {p99:8.1f}  max {s['late_us']['max']:8.1f} us  p99/plain {p99 / plain_p99:5.2f}"
-            f"  compute p99 {s['compute_us']['p99']:6.1f} us  stop {s['stop'].lower()}")
+    held = 100.0 * s["held_over"] / max(1, s["cycles"])
+    return (f"{name:<22} cycles {s['cycles']:>6}  missed {s['missed']:>4} ({miss:.3f} %)  TPDOs held over "
+            f"{s['held_over']:>5} ({held:.2f} %)  late p50 {s['late_us']['p50']:6.1f}  p99 {p99:7.1f}  p99.9 "
+            f"{s['late_us']['p999']:7.1f}  max {s['late_us']['max']:7.1f} us  p99/plain {p99 / plain_p99:5.3f}  "
+            f"compute p99 {s['compute_us']['p99']:6.1f} us  stop {s['stop'].lower()}")
 
 
 def main() -> int:
@@ -95,8 +98,9 @@ def main() -> int:
         off = hil_run(tmp, best, 1000.0, args.duration, log=False)
         print(row(f"hil 1 kHz {best} no log", off, plain_p99))
         if "error" not in off:
-            print(f"logging on/off p99 lateness ratio ({best}): "
-                  f"{results[best]['late_us']['p99'] / off['late_us']['p99']:.2f}  (target <= 1.2)")
+            on_l, off_l = results[best]["late_us"], off["late_us"]
+            print(f"logging on/off lateness ratio ({best}): p99 {on_l['p99'] / off_l['p99']:.2f} (target <= 1.2), "
+                  f"p99.9 {on_l['p999'] / off_l['p999']:.2f}, max {on_l['max'] / off_l['max']:.2f}")
         sustained = 0.0
         for rate in (float(r) for r in args.rates.split(",")):
             s = hil_run(tmp, best, rate, args.sweep_duration, log=True)
