@@ -1,7 +1,7 @@
 """Loop timing against the emulated rig in wall-clock mode, as ratios against a plain ``time.sleep`` loop
 measured in the same run.
 
-    .venv/bin/python bench/loop.py [--duration 60] [--sweep-duration 20] [--rates 1000,1500,1900]
+    .venv/bin/python bench/loop.py [--duration 60] [--sweep-duration 20] [--rates 1000,1250,1500,1900]
 
 Prints, for each waiting strategy (sleep, sleep_spin, spin) at 1 kHz: missed cycles (target ≤ 0.1 %), p99 wake
 lateness and its ratio to the plain loop's (target ≤ 1/5); logging on vs off (p99 ratio, target ≤ 1.2); and the
@@ -79,7 +79,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sweep-duration", type=float, default=20.0)
-    ap.add_argument("--rates", default="1000,1500,1900")
+    ap.add_argument("--rates", default="1000,1250,1500,1900")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -91,8 +91,9 @@ def main() -> int:
         for wait in ("sleep", "sleep_spin", "spin"):
             results[wait] = hil_run(tmp, wait, 1000.0, args.duration, log=True)
             print(row(f"hil 1 kHz {wait}", results[wait], plain_p99), flush=True)
+        # the strategy with the fewest misses (the first target), then the lowest p99 lateness
         best = min((w for w in results if "error" not in results[w]),
-                   key=lambda w: results[w]["late_us"]["p99"], default=None)
+                   key=lambda w: (results[w]["missed"], results[w]["late_us"]["p99"]), default=None)
         if best is None:
             return 1
         off = hil_run(tmp, best, 1000.0, args.duration, log=False)

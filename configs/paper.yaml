@@ -28,7 +28,7 @@ observer:
 loop:
   rate: 1000 Hz
   duration: 10 s
-  wait: sleep_spin
+  wait: spin                     # 100 % of the loop's CPU (loop.cpu); sleep and sleep_spin miss more (bench/loop.py)
   spin_margin: 200 us
   tpdo_deadline: 500 us
   cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number

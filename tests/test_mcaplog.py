@@ -444,7 +444,7 @@ def test_config_metadata_is_json_of_the_resolved_config() -> None:
     rec = config_metadata(cfg)
     doc = json.loads(rec["json"])
     assert rec["source"].endswith("paper.yaml")
-    assert doc["plant"]["k1"] == 1.5e6 and doc["loop"]["wait"] == "sleep_spin"
+    assert doc["plant"]["k1"] == 1.5e6 and doc["loop"]["wait"] == "spin"
     assert doc["controller"]["trajectory"]["kind"] == "sine"
 
 
