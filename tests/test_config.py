@@ -32,7 +32,7 @@ def test_paper_config_in_si() -> None:
     assert c.observer.acceleration is AccelFilter.SECOND_DIFFERENCE
     assert c.encoder.resolution == 1 << 23
     assert c.loop.rate == 1000.0 and c.loop.tpdo_deadline == pytest.approx(5e-4)
-    assert c.loop.wait is WaitStrategy.SLEEP_SPIN
+    assert c.loop.wait is WaitStrategy.SPIN
     assert c.controller.trajectory.kind is TrajectoryKind.SINE
     assert c.controller.trajectory.amplitudes == (1.0,) and c.controller.trajectory.frequencies == (0.5,)
     assert c.controller.ki == 50.0 and c.controller.kd == 0.5
