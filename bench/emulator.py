@@ -36,6 +36,7 @@ from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
 from drivers.settings import BusConfig
 from hil.config import Config, EmulatorMode, load_config
+from hil.timing import pin_loop, place
 from observer.errors import HilError
 from sim_plant.emulator import Emulator
 from sim_plant.plant import Plant
@@ -136,14 +137,22 @@ def _free_port() -> int:
 
 
 class LagEmulator(Emulator):
-    """Records, per SYNC, the time from the SYNC's kernel receive timestamp to the end of its handling (TPDOs sent)."""
+    """Records, per SYNC, the emulator's own share of the latency: from ``recv`` returning the SYNC to the first
+    TPDO handed to the bus (monotonic clock; the kernel's and python-can's receive path are not in it)."""
 
     lags: list[float]
+    _sync_ns = 0
 
     def _sync(self, now_ns: int, stamp: float) -> None:
+        self._sync_ns = now_ns
         super()._sync(now_ns, stamp)
-        if stamp > 0:
-            self.lags.append(time.time() - stamp)
+        self._sync_ns = 0
+
+    def _send(self, frame: Frame) -> None:
+        super()._send(frame)
+        if self._sync_ns:
+            self.lags.append((time.monotonic_ns() - self._sync_ns) * 1e-9)
+            self._sync_ns = 0
 
 
 def child_main(config: Path, port: int, mode: EmulatorMode) -> None:
@@ -163,6 +172,9 @@ def child_main(config: Path, port: int, mode: EmulatorMode) -> None:
     print(json.dumps(emu.lags), flush=True)
 
 
+HELPER_CPUS: frozenset[int] | None = None
+
+
 class Child:
     def __init__(self, config: Path, port: int, mode: str) -> None:
         if mode == "--lag":
@@ -171,6 +183,7 @@ class Child:
             cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface",
                    "udp_multicast", "--can-channel", GROUP, "--can-port", str(port), mode]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE)
+        place(self.proc.pid, HELPER_CPUS)  # as hil run places its emulator: off the master's CPU
         assert self.proc.stdout is not None
         fd, buf, end = self.proc.stdout.fileno(), b"", time.monotonic() + 20
         while b"ready" not in buf and time.monotonic() < end:
@@ -276,7 +289,7 @@ def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool)
           f"SYNC->TPDO at the master p50 {np.percentile(d, 50):.0f} us, p99 {np.percentile(d, 99):.0f} us, "
           f"p99.9 {np.percentile(d, 99.9):.0f} us, max {d.max():.0f} us; "
           f"later than 200 us or missing: {late}/{total} = {100 * late / total:.2f} % (missing {missing})")
-    print(f"    in the emulator, SYNC kernel receive -> its TPDOs sent, {lags.size} SYNCs handled: "
+    print(f"    in the emulator, SYNC received -> first TPDO sent, {lags.size} SYNCs handled: "
           f"p50 {np.percentile(lags, 50):.0f} us, p99 {np.percentile(lags, 99):.0f} us, "
           f"p99.9 {np.percentile(lags, 99.9):.0f} us, max {lags.max():.0f} us; "
           f"later than 200 us: {100 * np.mean(lags > 200.0):.2f} %")
@@ -292,6 +305,9 @@ def main() -> None:
         child_main(args.config, args.child_port, EmulatorMode.WALL_CLOCK)
         return
     cfg = load_config(args.config)
+    global HELPER_CPUS
+    HELPER_CPUS = pin_loop(cfg.loop)  # the master of this bench runs where hil's loop would (loop.cpu)
+    print(f"master on CPU(s) {sorted(os.sched_getaffinity(0))}, sim-plant on {sorted(HELPER_CPUS or [])}")
     lockstep_in_process(cfg, args.seconds)
     lockstep_udp(cfg, args.config, args.seconds)
     wall_clock_udp(cfg, args.config, args.seconds, closed_loop=False)

@@ -37,7 +37,7 @@ from hil.mcaplog import LOG_FORMAT
 from hil.metrics import ErrorStats, percentiles_us
 from hil.pipeline import EstimationPipeline, build_observers, make_lowpass
 from hil.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.scoring import TRUTH_TOPIC, Scores, TruthAligner
+from hil.scoring import TRUTH_TOPIC, Scores
 from observer.errors import BadLogError, ConfigError, HilError, LogError
 
 Gain = tuple[float, float, float, float]
@@ -270,12 +270,62 @@ def open_truth(path: Path) -> RunLogReader:
     return reader
 
 
-def _truth(reader: RunLogReader) -> Iterator[Mapping[str, Any]]:
+class TruthColumns:
+    """θl of the truth log by SYNC index, read in batches as the replay asks for increasing cycles (streamed).
+
+    Truth record i is SYNC i and cycle k was sampled at SYNC k (see :class:`hil.scoring.TruthAligner`, the
+    record-at-a-time version); a batch of records is decoded with one ``json.loads``.
+    """
+
+    __slots__ = ("_base", "_done", "_it", "_theta", "matched")
+
+    def __init__(self, reader: RunLogReader, batch: int = 4096) -> None:
+        self._it = _truth_batches(reader, batch)
+        self._base = 0  # SYNC index of self._theta[0]
+        self._theta = np.empty(0)
+        self._done = False
+        self.matched = 0
+
+    def theta_l(self, cycles: np.ndarray) -> np.ndarray:
+        """θl at SYNC ``cycles`` (increasing, and not below an earlier call's); NaN past the log's end."""
+        if cycles.size == 0:
+            return np.empty(0)
+        while not self._done and cycles[-1] >= self._base + self._theta.shape[0]:
+            more = next(self._it, None)
+            if more is None:
+                self._done = True
+                break
+            keep = max(0, min(int(cycles[0]) - self._base, self._theta.shape[0]))  # drop what is behind
+            self._theta = np.concatenate((self._theta[keep:], more))
+            self._base += keep
+        idx = cycles - self._base
+        ok = (idx >= 0) & (idx < self._theta.shape[0])
+        out = np.full(cycles.shape[0], math.nan)
+        out[ok] = self._theta[idx[ok]]
+        self.matched += int(np.count_nonzero(ok))
+        return out
+
+
+def _truth_batches(reader: RunLogReader, batch: int) -> Iterator[np.ndarray]:
+    """θl of the truth records, ``batch`` records an array."""
     try:
+        part: list[bytes] = []
         for data in reader.message_data(TRUTH_TOPIC):
-            yield json.loads(data)
+            part.append(data)
+            if len(part) >= batch:
+                yield _theta_l(part)
+                part = []
+        if part:
+            yield _theta_l(part)
     except LogError as exc:
         raise BadLogError(f"truth log: {exc}") from None
+
+
+def _theta_l(records: list[bytes]) -> np.ndarray:
+    try:
+        return np.array([r["theta_l"] for r in json.loads(b"[" + b",".join(records) + b"]")], dtype=np.float64)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BadLogError(f"truth log: a {TRUTH_TOPIC} record is not what the emulator writes ({exc})") from None
 
 
 def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] | None = None,
@@ -326,7 +376,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     period_us = 1e6 * dt
     missed = 0
     truth_path = truth
-    aligner = TruthAligner(_truth(open_truth(truth_path))) if truth_path is not None else None
+    aligner = TruthColumns(open_truth(truth_path)) if truth_path is not None else None
     total = Scores(names, {n: ErrorStats() for n in names}, {n: ErrorStats() for n in names} if aligner else {})
     events: list[dict[str, Any]] = []
     k = 0  # cycles replayed
@@ -344,7 +394,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                 _compare(est[i], b, name, mismatch, max_diff)
             true_l = np.full(n, math.nan)
             if aligner is not None:
-                true_l = np.array([aligner.theta_l(c) for c in b["cycle"].tolist()])
+                true_l = aligner.theta_l(b["cycle"])
                 total.truth_cycles += int(np.count_nonzero(~np.isnan(true_l)))
             traces["late"].append(b["late_us"])
             traces["compute"].append(b["compute_us"])

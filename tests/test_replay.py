@@ -218,3 +218,20 @@ def test_log_without_columns_replays_the_same(run_log: Path, recorded, tmp_path:
         assert res.scores.vs_encoder[name].rmse == recorded.scores.vs_encoder[name].rmse
         assert res.scores.vs_truth[name].rmse == recorded.scores.vs_truth[name].rmse
         assert list(res.series.estimates[name]) == list(recorded.series.estimates[name])
+
+
+def test_truth_columns_match_the_record_aligner(run_log: Path) -> None:
+    """The batched truth reader gives the θl of TruthAligner (record at a time), batch boundaries anywhere."""
+    import numpy as np
+
+    from hil.replay import TruthColumns, open_truth
+    from hil.scoring import TruthAligner
+
+    truth = run_log.with_name("run.truth.mcap")
+    cycles = np.array([0, 1, 2, 5, 6, 7, 8, 100, 101, 102, *range(500, 620), 2999, 3000, 3050, 10**6])
+    ref = TruthAligner(r for _t, r in RunLogReader(truth).messages(TRUTH_TOPIC))
+    want = np.array([ref.theta_l(int(c)) for c in cycles])
+    tc = TruthColumns(open_truth(truth), batch=7)
+    got = np.concatenate([tc.theta_l(cycles[lo:hi]) for lo, hi in ((0, 3), (3, 8), (8, 9), (9, 60), (60, 134))])
+    assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[-1])
+    assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])

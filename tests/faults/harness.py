@@ -28,7 +28,7 @@ import can
 
 from drivers.codec import Cia402State, NmtState, decode_statusword
 from hil.cmd_run import SessionResult, run_session, truth_path_for
-from hil.config import Config, EmulatorMode, load_config
+from hil.config import Config, EmulatorMode, WaitStrategy, load_config
 from hil.logread import EventRow, FrameRow, ReadMode, RunLogReader
 from hil.loop import EXIT_CODES, StopReason
 from hil.mcaplog import config_metadata
@@ -53,8 +53,9 @@ def campaign_config(duration: float = 1.5, rate: float = 1000.0, *, following_er
         safety = dataclasses.replace(safety, following_error=following_error)
     if tpdo_holdover is not None:
         safety = dataclasses.replace(safety, tpdo_holdover=tpdo_holdover)
+    # In process the emulator is a thread on the loop's GIL: a spinning loop would starve it (sleep, not spin).
     return dataclasses.replace(
-        cfg, loop=dataclasses.replace(cfg.loop, duration=duration, rate=rate), safety=safety,
+        cfg, loop=dataclasses.replace(cfg.loop, duration=duration, rate=rate, wait=WaitStrategy.SLEEP), safety=safety,
         emulator=dataclasses.replace(cfg.emulator, mode=EmulatorMode.LOCKSTEP),
         drives=dataclasses.replace(cfg.drives, heartbeat_timeout=1.0))  # a loaded machine stalls for 100s of ms
 
