@@ -2,6 +2,9 @@
 
     /work/venv/bin/python bench/replay.py [--log PATH] [--duration 60]
 
+With ``--log`` of a ``hil run --emulate`` log (e.g. ``hil run --config configs/paper.yaml --emulate --lockstep
+--duration 60 --log /tmp/r60.mcap``) the replay against its truth log beside it is timed too.
+
 Without ``--log`` the log is SYNTHESISED once and cached in /tmp (``hil run --emulate --lockstep --duration 60``
 stops after ≈ 32 s on this loaded 2-core machine: the drives' heartbeat consumer times out). The synthesis is
 the loop without CAN: the emulator's plant (``sim_plant.plant.Plant``), the PID on the sine of configs/paper.yaml,
@@ -127,6 +130,11 @@ def main() -> int:
               f"{res.wall_s:.3f} s wall: {sim / res.wall_s:.1f}x real time (target 100x, goal 200x), "
               f"{1e6 * res.wall_s / res.cycles:.2f} us/cycle; on CPU time {sim / cpu:.1f}x; "
               f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    truth = log.with_name(log.stem + ".truth.mcap")  # a `hil run --emulate` log has its truth log beside it
+    if truth.exists():
+        rt = replay(log, truth=truth)
+        print(f"replay with the truth log {truth.name}: {rt.cycles / rt.rate / rt.wall_s:.1f}x real time "
+              f"({1e6 * rt.wall_s / rt.cycles:.2f} us/cycle, {rt.scores.truth_cycles} cycles scored against the truth)")
     print(f"bit-identical: {all(i.identical for i in res.identity.values())} "
           f"({', '.join(f'{k} {v.mismatched}/{v.compared}' for k, v in res.identity.items())} mismatched)")
     res1 = replay(log, observers=["rigid"])

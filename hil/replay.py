@@ -37,7 +37,7 @@ from hil.mcaplog import LOG_FORMAT
 from hil.metrics import ErrorStats, percentiles_us
 from hil.pipeline import EstimationPipeline, build_observers, make_lowpass
 from hil.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.scoring import TRUTH_TOPIC, Scores
+from hil.scoring import TRUTH_COLUMNS_TOPIC, TRUTH_TOPIC, Scores
 from observer.errors import BadLogError, ConfigError, HilError, LogError
 
 Gain = tuple[float, float, float, float]
@@ -307,16 +307,40 @@ class TruthColumns:
 
 
 def _truth_batches(reader: RunLogReader, batch: int) -> Iterator[np.ndarray]:
-    """θl of the truth records, ``batch`` records an array."""
+    """θl of the truth records in order, as arrays: the /plant/truth_columns blocks where the log has them (each
+    follows the records it repeats), the JSON records (``batch`` a decode) for the rest."""
     try:
+        known = reader.topics()
+        # a finished log with columns: the blocks alone (their total checked against the statistics below)
+        blocks_only = TRUTH_COLUMNS_TOPIC in known and reader.mode is ReadMode.INDEXED
+        topics = tuple(t for t in (TRUTH_TOPIC, TRUTH_COLUMNS_TOPIC)
+                       if t in known and not (blocks_only and t == TRUTH_TOPIC))
         part: list[bytes] = []
-        for data in reader.message_data(TRUTH_TOPIC):
-            part.append(data)
-            if len(part) >= batch:
-                yield _theta_l(part)
-                part = []
+        rows = 0
+        for tag, data in reader.tagged_data(topics):
+            if topics[tag] == TRUTH_TOPIC:
+                part.append(data)
+                if len(part) >= batch and len(topics) == 1:
+                    yield _theta_l(part)
+                    part = []
+                continue
+            try:
+                block = decode_columns(data, ("theta_l",))
+            except ValueError as exc:
+                raise BadLogError(f"truth log: {exc}") from None
+            n = block["theta_l"].shape[0]
+            if not blocks_only and n != len(part):
+                raise BadLogError(f"truth log: a {TRUTH_COLUMNS_TOPIC} block of {n} records follows {len(part)} "
+                                  f"{TRUTH_TOPIC} records")
+            part = []
+            rows += n
+            yield block["theta_l"]
         if part:
             yield _theta_l(part)
+        if blocks_only and rows != (logged := reader.statistics().message_counts.get(TRUTH_TOPIC, 0)):
+            raise BadLogError(f"truth log: {TRUTH_COLUMNS_TOPIC} holds {rows} records, {TRUTH_TOPIC} {logged}")
+    except BadLogError:
+        raise
     except LogError as exc:
         raise BadLogError(f"truth log: {exc}") from None
 

@@ -14,6 +14,7 @@ from typing import Any
 from hil.metrics import ErrorStats
 
 TRUTH_TOPIC = "/plant/truth"
+TRUTH_COLUMNS_TOPIC = "/plant/truth_columns"  # sim_plant.truth: the same records as base64 columns
 
 
 @dataclass

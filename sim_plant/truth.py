@@ -20,6 +20,7 @@ from hil.logpipe import PIPE_MAX, RecordPipe
 from observer.errors import LogError
 
 TOPIC = "/plant/truth"
+TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as base64 columns (hil.columns)
 FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l")
 UNITS = {"t": "s", "theta_l": "rad", "omega_l": "rad/s", "theta_m": "rad", "omega_m": "rad/s", "tau_m": "N*m",
          "tau_l": "N*m"}

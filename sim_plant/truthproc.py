@@ -1,6 +1,8 @@
 """The truth log's writer process (``python -m sim_plant.truthproc``): TRUTH records in, ``/plant/truth`` MCAP out.
 
-The plumbing is the run log's (:func:`hil.logproc.serve`: header, ``ok``/``error``/``done`` status lines,
+Besides ``/plant/truth`` (one JSON message per SYNC) it writes ``/plant/truth_columns``: the same records, a block
+of ``hil.columns.BLOCK`` per message as base64 columns (``hil.columns``), which replay reads. The plumbing is the
+run log's (:func:`hil.logproc.serve`: header, ``ok``/``error``/``done`` status lines,
 SCHED_IDLE, signals ignored); the file is described in :mod:`sim_plant.truth`. Chunks close at ``chunk_size`` or
 when their oldest record is ``flush_interval`` old, so a crash loses at most that; if the emulator dies, the file
 is finished with what it had handed over.
@@ -17,10 +19,11 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from hil import logwire
+from hil.columns import BLOCK, ColumnBuffer, columns_schema
 from hil.logproc import run_writer
 from hil.logwire import Kind
 from observer.errors import LogError
-from sim_plant.truth import FIELDS, SCHEMA, TOPIC
+from sim_plant.truth import FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
 
 
 class TruthFile:
@@ -30,7 +33,7 @@ class TruthFile:
         self.path = Path(header["path"])
         self.chunk_size = int(header["chunk_size"])
         self.flush_interval_ns = float(header["flush_interval"]) * 1e9
-        self.written = {"records": 0}
+        self.written = {"records": 0, "columns": 0}
         self.chunk_closes: list[int] = []
         self._pending = 0
         self._chunk_t0 = 0
@@ -42,6 +45,10 @@ class TruthFile:
         self._writer.start(profile="", library="elastic-joint-hil sim_plant")
         schema = self._writer.register_schema("plant_truth", "jsonschema", json.dumps(SCHEMA).encode())
         self._channel = self._writer.register_channel(TOPIC, "json", schema)
+        schema = self._writer.register_schema("plant_truth_columns", "jsonschema", columns_schema(FIELDS))
+        self._columns_channel = self._writer.register_channel(TOPIC_COLUMNS, "json", schema)
+        self._columns = ColumnBuffer(FIELDS)
+        self._last_ns = 0
 
     def add(self, kind: Kind, payload: bytes) -> None:
         if kind is not Kind.TRUTH:
@@ -53,7 +60,17 @@ class TruthFile:
         self._writer.add_message(self._channel, t_ns, data, publish_ns, self.written["records"])
         self.written["records"] += 1
         self._pending += len(data) + 31
+        self._columns.append(t_ns, values)
+        self._last_ns = t_ns
+        if self._columns.rows >= BLOCK:  # after the block's last record, in the same chunk
+            self._write_columns()
         self.tick()
+
+    def _write_columns(self) -> None:
+        data = self._columns.encode()
+        self._writer.add_message(self._columns_channel, self._last_ns, data, self._last_ns, self.written["columns"])
+        self.written["columns"] += 1
+        self._pending += len(data) + 31
 
     def tick(self) -> None:
         if self._pending and (self._pending >= self.chunk_size
@@ -69,6 +86,8 @@ class TruthFile:
         return max(0.0, (self._chunk_t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
 
     def finish(self, producer: dict[str, int] | None) -> None:
+        if self._columns.rows:
+            self._write_columns()
         if producer is not None and producer.get("records"):
             self._writer.add_metadata("truth", {"dropped_records": str(producer["records"])})
         self._writer.finish()

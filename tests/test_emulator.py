@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from drivers import codec
 from drivers.codec import Frame, NmtCommand
+from hil.columns import decode_columns
 from hil.config import EmulatorMode
 from observer.errors import ConfigError
 from sim_plant.emulator import Emulator
@@ -74,12 +75,17 @@ def test_truth_log_format(tmp_path: Path) -> None:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        (channel,) = summary.channels.values()
+        by_topic = {c.topic: c for c in summary.channels.values()}
+        assert set(by_topic) == {"/plant/truth", "/plant/truth_columns"}
+        channel = by_topic["/plant/truth"]
         schema = summary.schemas[channel.schema_id]
         assert (channel.topic, channel.message_encoding, schema.encoding) == ("/plant/truth", "json", "jsonschema")
         assert json.loads(schema.data)["required"] == list(FIELDS)
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
-        assert [m.log_time for _s, _c, m in reader.iter_messages()] == [1_000_000, 2_000_000]
+        assert [m.log_time for _s, _c, m in reader.iter_messages(topics=["/plant/truth"])] == [1_000_000, 2_000_000]
+        (_s, _c, block), = reader.iter_messages(topics=["/plant/truth_columns"])  # the last, partial block
+        cols = decode_columns(block.data, FIELDS)
+        assert cols["t_ns"].tolist() == [1_000_000, 2_000_000] and cols["t"].tolist() == [1e-3, 2e-3]
 
 
 def test_velocity_actual_in_counts_per_second() -> None:

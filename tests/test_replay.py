@@ -182,8 +182,8 @@ def test_cli_other_config(run_log: Path, tmp_path: Path, capsys: pytest.CaptureF
     assert "--config" in err and "500 Hz" in err and "\n" not in err
 
 
-def _as_format_1(src: Path, dst: Path) -> None:
-    """The log as format 1 wrote it: the same messages and metadata, without /hil/columns."""
+def _as_format_1(src: Path, dst: Path, topic: str = TOPIC_COLUMNS) -> None:
+    """The log as format 1 wrote it: the same messages and metadata, without /hil/columns (or ``topic``)."""
     with open(src, "rb") as fh, open(dst, "wb") as out:
         reader = NonSeekingReader(fh)
         w = Writer(out, compression=CompressionType.ZSTD)
@@ -196,7 +196,7 @@ def _as_format_1(src: Path, dst: Path) -> None:
         fh.seek(0)
         channels: dict[int, int] = {}
         for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
-            if channel.topic == TOPIC_COLUMNS:
+            if channel.topic == topic:
                 continue
             if channel.id not in channels:
                 assert schema is not None
@@ -220,7 +220,7 @@ def test_log_without_columns_replays_the_same(run_log: Path, recorded, tmp_path:
         assert list(res.series.estimates[name]) == list(recorded.series.estimates[name])
 
 
-def test_truth_columns_match_the_record_aligner(run_log: Path) -> None:
+def test_truth_columns_match_the_record_aligner(run_log: Path, tmp_path: Path) -> None:
     """The batched truth reader gives the θl of TruthAligner (record at a time), batch boundaries anywhere."""
     import numpy as np
 
@@ -231,7 +231,12 @@ def test_truth_columns_match_the_record_aligner(run_log: Path) -> None:
     cycles = np.array([0, 1, 2, 5, 6, 7, 8, 100, 101, 102, *range(500, 620), 2999, 3000, 3050, 10**6])
     ref = TruthAligner(r for _t, r in RunLogReader(truth).messages(TRUTH_TOPIC))
     want = np.array([ref.theta_l(int(c)) for c in cycles])
-    tc = TruthColumns(open_truth(truth), batch=7)
-    got = np.concatenate([tc.theta_l(cycles[lo:hi]) for lo, hi in ((0, 3), (3, 8), (8, 9), (9, 60), (60, 134))])
-    assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[-1])
-    assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
+    json_only = tmp_path / "truth_json_only.mcap"
+    _as_format_1(truth, json_only, "/plant/truth_columns")
+    assert "/plant/truth_columns" in RunLogReader(truth).topics()
+    assert "/plant/truth_columns" not in RunLogReader(json_only).topics()
+    for path in (truth, json_only):  # the column blocks, and the JSON records decoded in batches of 7
+        tc = TruthColumns(open_truth(path), batch=7)
+        got = np.concatenate([tc.theta_l(cycles[lo:hi]) for lo, hi in ((0, 3), (3, 8), (8, 9), (9, 60), (60, 134))])
+        assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[-1])
+        assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
