@@ -33,7 +33,7 @@ from hil.mcaplog import EventKind, NullLog, RunLog, config_metadata
 from hil.pipeline import build_observers
 from hil.signals import SignalGuard, StopRequested
 from hil.summary import print_summary, summarise
-from hil.timing import pin_loop, prefer_the_loop_thread
+from hil.timing import freeze_the_heap, pin_loop, prefer_the_loop_thread
 from hil.trajectory import make_trajectory
 from observer.errors import (
     ConfigError,
@@ -203,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
     helper_cpus = pin_loop(cfg.loop)
+    freeze_the_heap()
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
                    "overrides": json.dumps({"rate": args.rate, "duration": args.duration,

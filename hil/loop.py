@@ -7,7 +7,6 @@ never drifts. In lockstep the emulator advances exactly one period per SYNC and 
 from __future__ import annotations
 
 import enum
-import gc
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -122,16 +121,6 @@ class HilLoop:
 
     def run(self, duration: float) -> StopReason:
         """Run ``duration`` seconds of cycles. Raises :class:`SafeStop` (or a DriveError) on a fault."""
-        # Everything built so far (numpy, scipy, cvxpy, the configuration …) moves out of the collector's reach:
-        # a full collection of it stalls the loop for milliseconds; the loop itself makes little cyclic garbage.
-        gc.collect()
-        gc.freeze()
-        try:
-            return self._run(duration)
-        finally:
-            gc.unfreeze()
-
-    def _run(self, duration: float) -> StopReason:
         cfg = self.cfg
         period_ns = round(1e9 * self.dt)
         n_cycles = round(duration * cfg.loop.rate)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import gc
 import os
 import sys
 import time
@@ -81,3 +82,11 @@ def place(pid: int, cpus: frozenset[int] | None) -> None:
     if cpus:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(pid, cpus)
+
+
+def freeze_the_heap() -> None:
+    """Move every object built so far (numpy, scipy, cvxpy, the configuration …) out of the cyclic collector's
+    reach: a full collection of them stalls a deadline loop for milliseconds, and the loop itself makes little
+    cyclic garbage. Call once per process, after the imports and before the loop (``hil run``, ``sim-plant``)."""
+    gc.collect()
+    gc.freeze()

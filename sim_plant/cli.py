@@ -18,6 +18,7 @@ from types import FrameType
 
 from drivers.bus import open_bus
 from hil.config import EmulatorMode, load_config
+from hil.timing import freeze_the_heap
 from observer.errors import ConfigError, HilError, LogError, exit_code
 from sim_plant.emulator import Emulator
 from sim_plant.faults import parse_faults
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         except LogError as exc:
             raise ConfigError(str(exc)) from None
         with emu:
+            freeze_the_heap()  # before "ready": no full collection while SYNCs wait
             print("ready", flush=True)
             emu.serve(stop)
             emu.drain()  # frames that came before the stop still count (an RPDO is a command received)

@@ -13,7 +13,6 @@ bus, no threads besides the truth-log writer). It may run in a thread of its own
 
 from __future__ import annotations
 
-import gc
 import heapq
 import threading
 import time
@@ -304,8 +303,6 @@ class Emulator:
 
     def serve(self, stop: threading.Event | None = None, duration: float | None = None) -> None:
         """Run the bus loop until ``stop`` is set or ``duration`` [s] of wall-clock time has passed."""
-        gc.collect()
-        gc.freeze()  # as in hil.loop: no full collection of the imported libraries while SYNCs wait
         now = time.monotonic_ns()
         self.start(now)
         end = None if duration is None else now + round(duration * 1e9)

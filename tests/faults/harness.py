@@ -235,5 +235,5 @@ def truth_with_publish_times(path: Path) -> tuple[list[int], list[dict[str, floa
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        msgs = [m for _s, _c, m in make_reader(f).iter_messages()]
+        msgs = [m for _s, _c, m in make_reader(f).iter_messages(topics=["/plant/truth"])]
     return [m.publish_time for m in msgs], [json.loads(m.data) for m in msgs]
