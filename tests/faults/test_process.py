@@ -205,3 +205,34 @@ def test_full_log_disk_is_a_safe_stop_that_says_so(tmp_path: Path) -> None:
     n_loop = len(truth) - 4
     assert all(rec["tau_m"] == 0.0 and rec["tau_l"] == 0.0 for rec in truth[n_loop + 1:])
     assert truth[-1]["t"] - cycles[-1]["t"] < 1.0
+
+
+def test_the_loop_has_a_cpu_of_its_own(tmp_path: Path) -> None:
+    """loop.cpu: auto — hil on the last CPU, its emulator and both log writers on the others (2+ CPUs)."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.faults.harness import CONFIG, ROOT
+
+    err = open(tmp_path / "stderr.txt", "w+b")  # noqa: SIM115
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", str(CONFIG), "--emulate",
+                             "--lockstep", "--duration", "3", "--log", str(tmp_path / "run.mcap")], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        end = time.monotonic() + 60
+        while b"1.0 /" not in (tmp_path / "stderr.txt").read_bytes() and time.monotonic() < end:
+            time.sleep(0.02)
+        allowed = sorted(os.sched_getaffinity(0))
+        mine = sorted(os.sched_getaffinity(proc.pid))
+        kids = {c: sorted(os.sched_getaffinity(c)) for c in _children(proc.pid)}
+        grandkids = {g: sorted(os.sched_getaffinity(g)) for c in kids for g in _children(c)}
+    finally:
+        assert proc.wait(timeout=60) == 0
+        err.close()
+    if len(allowed) >= 2:
+        assert mine == [allowed[-1]]
+        assert len(kids) == 2 and len(grandkids) == 1  # emulator + run-log writer; the emulator's truth writer
+        assert all(cpus == allowed[:-1] for cpus in (*kids.values(), *grandkids.values())), (kids, grandkids)
+    else:
+        assert mine == allowed
