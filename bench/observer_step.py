@@ -1,11 +1,12 @@
-"""Cost of one observer step, unrolled floats against numpy, the design time of each method, and the RMSE table.
+"""Cost of one observer step (the compiled kernel called from Python, and a block of steps) against numpy,
+the design time of each method, and the RMSE table.
 
 Run from the repository root::
 
     /work/venv/bin/python bench/observer_step.py            # step cost + design times
     /work/venv/bin/python bench/observer_step.py --table    # also the RMSE table on the stored 1 kHz run
 
-Targets (issue 2): unrolled step ≤ 1/3 of the numpy step and ≤ 10 µs; each design ≤ 2 s.
+Targets (issue 2): compiled step ≤ 1/3 of the numpy step and ≤ 10 µs; each design ≤ 2 s.
 """
 
 from __future__ import annotations
@@ -63,6 +64,21 @@ def step_cost(obs: Observer, inputs: list[tuple[float, float, float]], dt: float
     return best_wall, best_cpu
 
 
+def block_cost(obs: Observer, inputs: list[tuple[float, float, float]], dt: float) -> float:
+    """Best-of-REPEATS µs per step of :meth:`Observer.run` over all ``inputs`` at once (the replay path)."""
+    import numpy as np
+
+    th, acc, tau = (np.array(col) for col in zip(*inputs, strict=True))
+    w = 2.0 * math.pi * 0.5
+    best = math.inf
+    for _ in range(REPEATS):
+        obs.reset([-math.sin(w * dt), w, -math.sin(w * dt), w])
+        t0 = time.perf_counter()
+        obs.run(th, acc, tau)
+        best = min(best, (time.perf_counter() - t0) / len(inputs) * 1e6)
+    return best
+
+
 def float_op_ns() -> float:
     """ns of one trivial float expression: a yardstick for how loaded the machine is during the run."""
     t0 = time.perf_counter()
@@ -107,10 +123,12 @@ def main() -> None:
     slow = step_cost(NumpyObserver(cfg.plant, cfg.observer.gain, dt), inputs, dt)
     iters = proposed.newton_iterations / (REPEATS * STEPS) if isinstance(proposed, ImplicitObserver) else 0.0
     print(f"{'':28}{'wall us/step':>14}{'CPU us/step':>14}")
-    print(f"  proposed, compiled (numba) {fast[0]:14.2f}{fast[1]:14.2f}   ({iters:.2f} Newton iterations/step)")
+    print(f"  proposed, compiled        {fast[0]:14.2f}{fast[1]:14.2f}   ({iters:.2f} Newton iterations/step)")
     print(f"  proposed, numpy           {slow[0]:14.2f}{slow[1]:14.2f}")
-    print(f"  ratio unrolled/numpy      {fast[0] / slow[0]:14.3f}{fast[1] / slow[1]:14.3f}   "
+    print(f"  ratio compiled/numpy      {fast[0] / slow[0]:14.3f}{fast[1] / slow[1]:14.3f}   "
           "(target <= 0.333; <= 10 us)")
+    blk = block_cost(make_observer(ObserverKind.PROPOSED, cfg.plant, cfg.observer.gain, dt), inputs, dt)
+    print(f"  proposed, block (replay)  {blk:14.3f}{'':14}   ({fast[0] / blk:.0f}x fewer us than a step at a time)")
     for kind in (ObserverKind.CONVENTIONAL, ObserverKind.LUENBERGER, ObserverKind.RIGID):
         obs = make_observer(kind, cfg.plant, cfg.observer.gain, dt)
         c = step_cost(obs, inputs, dt)
