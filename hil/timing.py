@@ -49,11 +49,11 @@ GIL_SWITCH_INTERVAL = 1e-4  # s
 
 
 def prefer_the_loop_thread() -> None:
-    """Real-time tuning of a process whose deadline loop shares the GIL with a log-writer thread.
+    """Real-time tuning of the loop's process: 1 ns timer slack, and a 100 µs GIL switch interval.
 
-    CPython hands the GIL to a waiting thread only every ``sys.getswitchinterval()`` (5 ms by default): a loop
-    thread woken from its sleep would wait for the writer's burst up to that long. 100 µs bounds it; the timer
-    slack of 1 ns lets sleeps end close to their deadline.
+    The log writers are processes now (``hil.logpipe``), but any thread of the process (one started by a library,
+    or the emulator's thread in an in-process test) would otherwise hold the GIL for up to
+    ``sys.getswitchinterval()`` (5 ms by default) while the loop thread waits; 100 µs bounds that.
     """
     sys.setswitchinterval(GIL_SWITCH_INTERVAL)
     reduce_timer_slack()

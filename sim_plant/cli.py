@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # The truth-log writer thread must not hold the GIL for 5 ms while a SYNC waits (see hil.timing).
+    # No other thread may hold the GIL for 5 ms while a SYNC waits (see hil.timing.prefer_the_loop_thread).
     sys.setswitchinterval(1e-4)
     try:
         return run(args)
