@@ -274,7 +274,8 @@ class TruthColumns:
     """θl of the truth log by SYNC index, read in batches as the replay asks for increasing cycles (streamed).
 
     Truth record i is SYNC i and cycle k was sampled at SYNC k (see :class:`hil.scoring.TruthAligner`, the
-    record-at-a-time version); a batch of records is decoded with one ``json.loads``.
+    record-at-a-time version). The records come from the truth log's column blocks, or, in a log without them,
+    ``batch`` JSON records at a time through one ``json.loads``.
     """
 
     __slots__ = ("_base", "_done", "_it", "_theta", "matched")
