@@ -55,6 +55,40 @@ _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opco
 _LEN = struct.Struct("<I")
 
 
+class Chunks:
+    """Chunk closing for a writer process's MCAP file: when the chunk holds ``chunk_size`` uncompressed bytes or its
+    oldest message is ``flush_interval`` [s] old; the file is flushed to the OS right then (the crash bound)."""
+
+    def __init__(self, writer: Writer, chunk_size: int, flush_interval: float) -> None:
+        self._writer = writer
+        self.chunk_size = int(chunk_size)
+        self.flush_interval_ns = float(flush_interval) * 1e9
+        self.closes: list[int] = []  # ns each chunk close took
+        self._pending = 0  # uncompressed bytes in the chunk in progress
+        self._t0 = 0  # monotonic ns of its first message
+
+    def add(self, channel: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        if self._pending == 0:
+            self._t0 = time.monotonic_ns()
+        self._writer.add_message(channel, log_time, data, publish_time, sequence)
+        self._pending += len(data) + _MESSAGE_OVERHEAD
+
+    def tick(self) -> None:
+        """Close the chunk in progress if it is full or its oldest message is ``flush_interval`` old."""
+        if self._pending and (self._pending >= self.chunk_size
+                              or time.monotonic_ns() - self._t0 >= self.flush_interval_ns):
+            t = time.perf_counter_ns()
+            self._writer.flush()  # finishes the chunk + its message indexes and flushes the file to the OS
+            self.closes.append(time.perf_counter_ns() - t)
+            self._pending = 0
+
+    def seconds_to_flush(self) -> float | None:
+        """How long until the chunk in progress must be closed (None: nothing pending)."""
+        if not self._pending:
+            return None
+        return max(0.0, (self._t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
+
+
 class LogFile:
     """The MCAP file of one run log: opened with its metadata, fed decoded records, finished."""
 
@@ -62,16 +96,16 @@ class LogFile:
         self.path = Path(header["path"])
         self.fields: tuple[str, ...] = tuple(header["fields"])
         self.t0_ns = int(header["t0_ns"])
-        self.chunk_size = int(header["chunk_size"])
-        self.flush_interval_ns = float(header["flush_interval"]) * 1e9
         self.written = {"cycles": 0, "frames": 0, "events": 0, "columns": 0}
-        self.chunk_closes: list[int] = []
         self._layout = logwire.cycle_struct(self.fields)
         self._columns = ColumnBuffer(self.fields)
         self._last_cycle_ns = 0
-        self._pending = 0  # uncompressed bytes in the chunk in progress
-        self._chunk_t0 = 0
         self._fh, self._writer, self._channels = self._open(header)
+        self._chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"])
+
+    @property
+    def chunk_closes(self) -> list[int]:
+        return self._chunks.closes
 
     def _open(self, header: dict[str, Any]) -> tuple[IO[bytes], Writer, dict[str, int]]:
         path = self.path
@@ -94,7 +128,7 @@ class LogFile:
                 ids[topic] = writer.register_channel(topic, MessageEncoding.JSON, sid)
             writer.add_metadata(META_LOG, {
                 "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(header["observers"]),
-                "column_block": str(BLOCK), "t0_ns": str(self.t0_ns), "chunk_size": str(self.chunk_size),
+                "column_block": str(BLOCK), "t0_ns": str(self.t0_ns), "chunk_size": str(int(header["chunk_size"])),
                 "flush_interval": repr(float(header["flush_interval"])), "queue_size": str(header["queue_size"])})
             for name, record in header["metadata"].items():
                 writer.add_metadata(name, dict(record))
@@ -106,8 +140,6 @@ class LogFile:
 
     def add(self, kind: Kind, payload: bytes) -> None:
         """Write one record; close the chunk when it is full or its oldest message too old."""
-        if self._pending == 0:
-            self._chunk_t0 = time.monotonic_ns()
         if kind is Kind.CYCLE:
             t_ns, values = logwire.read_cycle(self._layout, payload)
             doc: dict[str, Any] = {"t_ns": t_ns}
@@ -131,19 +163,10 @@ class LogFile:
                                                      "kind": kind.name, "code": int(kind), "message": message})
 
     def tick(self) -> None:
-        """Close the chunk in progress if it is full or its oldest message is ``flush_interval`` old."""
-        if self._pending and (self._pending >= self.chunk_size
-                              or time.monotonic_ns() - self._chunk_t0 >= self.flush_interval_ns):
-            t = time.perf_counter_ns()
-            self._writer.flush()  # finishes the chunk + its message indexes and flushes the file to the OS
-            self.chunk_closes.append(time.perf_counter_ns() - t)
-            self._pending = 0
+        self._chunks.tick()
 
     def seconds_to_flush(self) -> float | None:
-        """How long until the chunk in progress must be closed (None: nothing pending)."""
-        if not self._pending:
-            return None
-        return max(0.0, (self._chunk_t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
+        return self._chunks.seconds_to_flush()
 
     def finish(self, producer: dict[str, int] | None) -> None:
         """The last block of columns, the summary event (and, after a CLOSE, the summary record), the index."""
@@ -163,17 +186,15 @@ class LogFile:
 
     def _message(self, topic: str, counter: str, t_ns: int, doc: dict[str, Any]) -> None:
         data = _dumps(doc)
-        self._writer.add_message(self._channels[topic], t_ns, data, t_ns, self.written[counter])
+        self._chunks.add(self._channels[topic], t_ns, data, t_ns, self.written[counter])
         self.written[counter] += 1
-        self._pending += len(data) + _MESSAGE_OVERHEAD
 
     def _write_columns(self) -> None:
         """The /hil/columns message of the cycles gathered so far (log time: the last cycle's)."""
         data = self._columns.encode()
         t_ns = self._last_cycle_ns
-        self._writer.add_message(self._channels[TOPIC_COLUMNS], t_ns, data, t_ns, self.written["columns"])
+        self._chunks.add(self._channels[TOPIC_COLUMNS], t_ns, data, t_ns, self.written["columns"])
         self.written["columns"] += 1
-        self._pending += len(data) + _MESSAGE_OVERHEAD
 
 
 def _dumps(doc: dict[str, Any]) -> bytes:
@@ -213,7 +234,9 @@ class RecordFile(Protocol):
 
     path: Path
     written: dict[str, int]
-    chunk_closes: list[int]
+
+    @property
+    def chunk_closes(self) -> list[int]: ...
 
     def add(self, kind: Kind, payload: bytes) -> None: ...
     def tick(self) -> None: ...

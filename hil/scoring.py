@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hil.metrics import ErrorStats
+from sim_plant.truth import TOPIC as TRUTH_TOPIC  # the emulator's truth log names its topics
+from sim_plant.truth import TOPIC_COLUMNS as TRUTH_COLUMNS_TOPIC
 
-TRUTH_TOPIC = "/plant/truth"
-TRUTH_COLUMNS_TOPIC = "/plant/truth_columns"  # sim_plant.truth: the same records as base64 columns
+__all__ = ["TRUTH_COLUMNS_TOPIC", "TRUTH_TOPIC", "Scores", "TruthAligner", "score"]
 
 
 @dataclass

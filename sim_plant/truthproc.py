@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 from typing import IO, Any
 
@@ -20,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 
 from hil import logwire
 from hil.columns import BLOCK, ColumnBuffer, columns_schema
-from hil.logproc import run_writer
+from hil.logproc import Chunks, run_writer
 from hil.logwire import Kind
 from observer.errors import LogError
 from sim_plant.truth import FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
@@ -31,12 +30,7 @@ class TruthFile:
 
     def __init__(self, header: dict[str, Any]) -> None:
         self.path = Path(header["path"])
-        self.chunk_size = int(header["chunk_size"])
-        self.flush_interval_ns = float(header["flush_interval"]) * 1e9
         self.written = {"records": 0, "columns": 0}
-        self.chunk_closes: list[int] = []
-        self._pending = 0
-        self._chunk_t0 = 0
         try:
             self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
         except OSError as exc:
@@ -49,17 +43,19 @@ class TruthFile:
         self._columns_channel = self._writer.register_channel(TOPIC_COLUMNS, "json", schema)
         self._columns = ColumnBuffer(FIELDS)
         self._last_ns = 0
+        self._chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"])
+
+    @property
+    def chunk_closes(self) -> list[int]:
+        return self._chunks.closes
 
     def add(self, kind: Kind, payload: bytes) -> None:
         if kind is not Kind.TRUTH:
             return
-        if self._pending == 0:
-            self._chunk_t0 = time.monotonic_ns()
         t_ns, publish_ns, values = logwire.read_truth(payload)
         data = json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
-        self._writer.add_message(self._channel, t_ns, data, publish_ns, self.written["records"])
+        self._chunks.add(self._channel, t_ns, data, publish_ns, self.written["records"])
         self.written["records"] += 1
-        self._pending += len(data) + 31
         self._columns.append(t_ns, values)
         self._last_ns = t_ns
         if self._columns.rows >= BLOCK:  # after the block's last record, in the same chunk
@@ -68,22 +64,14 @@ class TruthFile:
 
     def _write_columns(self) -> None:
         data = self._columns.encode()
-        self._writer.add_message(self._columns_channel, self._last_ns, data, self._last_ns, self.written["columns"])
+        self._chunks.add(self._columns_channel, self._last_ns, data, self._last_ns, self.written["columns"])
         self.written["columns"] += 1
-        self._pending += len(data) + 31
 
     def tick(self) -> None:
-        if self._pending and (self._pending >= self.chunk_size
-                              or time.monotonic_ns() - self._chunk_t0 >= self.flush_interval_ns):
-            t = time.perf_counter_ns()
-            self._writer.flush()
-            self.chunk_closes.append(time.perf_counter_ns() - t)
-            self._pending = 0
+        self._chunks.tick()
 
     def seconds_to_flush(self) -> float | None:
-        if not self._pending:
-            return None
-        return max(0.0, (self._chunk_t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
+        return self._chunks.seconds_to_flush()
 
     def finish(self, producer: dict[str, int] | None) -> None:
         if self._columns.rows:

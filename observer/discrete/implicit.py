@@ -50,12 +50,23 @@ from observer.discrete import kernel
 from observer.discrete.base import Estimate, FloatArray
 from observer.params import PlantParams
 
-# Slot writers of the (frozen, slotted) Estimate, for the hot path; see the end of ImplicitObserver.step.
+# Slot writers of the (frozen, slotted) Estimate, for the hot path (see _estimate).
 _new = object.__new__
 _set_theta_l = Estimate.__dict__["theta_l"].__set__
 _set_omega_l = Estimate.__dict__["omega_l"].__set__
 _set_theta_m = Estimate.__dict__["theta_m"].__set__
 _set_omega_m = Estimate.__dict__["omega_m"].__set__
+
+
+def _estimate(theta_l: float, omega_l: float, theta_m: float, omega_m: float) -> Estimate:
+    """Estimate(...) with its slots filled directly: the generated __init__ of a frozen dataclass
+    (object.__setattr__ per field) costs about twice as much. Same object, same equality."""
+    est = _new(Estimate)
+    _set_theta_l(est, theta_l)
+    _set_omega_l(est, omega_l)
+    _set_theta_m(est, theta_m)
+    _set_omega_m(est, omega_m)
+    return est
 
 
 class Nonlinearity(enum.IntEnum):
@@ -127,14 +138,7 @@ class ImplicitObserver:
                                                      theta_m, acc_l, tau)
         self.newton_iterations += it
         self._x = (tl, v, tm, wm)
-        # Estimate(tl, wl, tm, wm), filling the slots directly: the generated __init__ of a frozen dataclass
-        # (object.__setattr__ per field) costs about twice as much. Same object, same equality.
-        est = _new(Estimate)
-        _set_theta_l(est, tl)
-        _set_omega_l(est, wl)
-        _set_theta_m(est, tm)
-        _set_omega_m(est, wm)
-        return est
+        return _estimate(tl, wl, tm, wm)
 
     def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
         """:meth:`step` over arrays of inputs (samples k+1..k+n): an (n, 4) array of (θl, ωl, θm, ωm), the same
@@ -174,12 +178,7 @@ class RigidObserver:
         """θ̂l = θm; the velocities are the backward difference of θm (acc_l and tau are not used)."""
         w = (theta_m - self._prev) / self._h
         self._prev = theta_m
-        est = _new(Estimate)  # Estimate(theta_m, w, theta_m, w), slots filled directly as in ImplicitObserver.step
-        _set_theta_l(est, theta_m)
-        _set_omega_l(est, w)
-        _set_theta_m(est, theta_m)
-        _set_omega_m(est, w)
-        return est
+        return _estimate(theta_m, w, theta_m, w)
 
     def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
         """:meth:`step` over an array of samples: (n, 4), bit-identical (IEEE subtraction and division)."""
