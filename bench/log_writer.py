@@ -20,7 +20,7 @@ from pathlib import Path
 
 import can
 
-from hil.mcaplog import RunLog
+from hil.log.runlog import RunLog
 
 OBSERVERS = ("proposed", "conventional", "rigid", "luenberger")
 
@@ -107,11 +107,11 @@ def main() -> None:
 
 
 def _writer_cost(n_frames: int) -> None:
-    """The writer process's work per item, from one direct pass over packed records (hil.logproc.LogFile)."""
-    from hil import logwire
-    from hil.logproc import LogFile
-    from hil.logwire import Kind
-    from hil.schemas import cycle_fields
+    """The writer process's work per item, from one direct pass over packed records (hil.log.writer.LogFile)."""
+    from hil.log import wire as logwire
+    from hil.log.schemas import cycle_fields
+    from hil.log.wire import Kind
+    from hil.log.writer import LogFile
 
     rng = random.Random(2)
     fields = cycle_fields(OBSERVERS)

@@ -9,8 +9,8 @@ Without ``--log`` the log is SYNTHESISED once and cached in /tmp (``hil run --em
 stops after ≈ 32 s on this loaded 2-core machine: the drives' heartbeat consumer times out). The synthesis is
 the loop without CAN: the emulator's plant (``sim_plant.plant.Plant``), the PID on the sine of configs/paper.yaml,
 ‰ torque quantisation and the CiA 402 two-period torque delay, encoders quantised to 2^23 counts, the estimates
-of the shared :class:`hil.pipeline.EstimationPipeline`, and five 8-byte frames a cycle (SYNC, 2 TPDO, 2 RPDO),
-all through :class:`hil.mcaplog.RunLog` — so the replay can (and does) check bit-identity on it.
+of the shared :class:`hil.run.pipeline.EstimationPipeline`, and five 8-byte frames a cycle (SYNC, 2 TPDO, 2 RPDO),
+all through :class:`hil.log.runlog.RunLog` — so the replay can (and does) check bit-identity on it.
 
 Targets (issue 6): ≥ 100× real time, goal 200×; the log is streamed (peak memory does not grow with the log
 beyond the per-cycle series kept for the plots: 16 bytes/cycle of timing + 8 bytes/cycle per plotted trace).
@@ -31,15 +31,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # bench/*.py must not shadow the standard library
 
-from hil.columns import TOPIC_COLUMNS, decode_columns  # noqa: E402
+from hil.analysis.replay import replay, scales  # noqa: E402
 from hil.config import load_config  # noqa: E402
-from hil.controller import Pid  # noqa: E402
-from hil.logread import RunLogReader  # noqa: E402
-from hil.mcaplog import RunLog, config_metadata  # noqa: E402
-from hil.pipeline import EstimationPipeline, build_observers, make_lowpass  # noqa: E402
-from hil.replay import replay, scales  # noqa: E402
-from hil.schemas import TOPIC_CYCLE  # noqa: E402
-from hil.trajectory import make_trajectory  # noqa: E402
+from hil.log.columns import TOPIC_COLUMNS, decode_columns  # noqa: E402
+from hil.log.read import RunLogReader  # noqa: E402
+from hil.log.runlog import RunLog, config_metadata  # noqa: E402
+from hil.log.schemas import TOPIC_CYCLE  # noqa: E402
+from hil.run.controller import Pid  # noqa: E402
+from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass  # noqa: E402
+from hil.run.trajectory import make_trajectory  # noqa: E402
 from sim_plant.plant import Plant  # noqa: E402
 
 CONFIG = ROOT / "configs/paper.yaml"

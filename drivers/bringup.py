@@ -29,6 +29,7 @@ from drivers.codec import (
     decode_statusword,
     make_nmt,
 )
+from drivers.errors import DriveError, DriveTimeoutError
 from drivers.monitor import Monitor, Port
 from drivers.od import I8, I16, RPDO1_MAPPING, TPDO1_MAPPING, U8, U16, U32, Obj
 from drivers.sdo_client import SdoClient
@@ -40,7 +41,7 @@ from drivers.units import (
     seconds_to_ns,
     torque_limit_permille,
 )
-from observer.errors import ConfigError, DriveError, DriveTimeoutError
+from observer.errors import ConfigError
 
 POLL_INTERVAL = 1e-3  # s between statusword reads while a transition is pending
 RESET_AFTER = 0.2  # s of silence at bring-up before an NMT reset communication

@@ -9,8 +9,8 @@ from collections.abc import Sequence
 
 import can
 
+from drivers.errors import BusError
 from drivers.settings import BusConfig
-from observer.errors import BusError
 
 
 def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = ()) -> can.BusABC:

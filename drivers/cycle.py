@@ -27,9 +27,9 @@ from drivers.codec import (
     decode_statusword,
     make_sync,
 )
+from drivers.errors import DriveFault
 from drivers.monitor import Monitor, Port
 from drivers.units import CountUnwrapper
-from observer.errors import DriveFault
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,11 +30,12 @@ import can
 from drivers import bringup
 from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_rpdo1, make_sync
 from drivers.cycle import AxisSample, CycleCollector, CycleSample
+from drivers.errors import DriveError
 from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
 from drivers.sdo_client import SdoClient
 from drivers.settings import DrivesConfig
 from drivers.units import AxisScale, seconds_to_ns
-from observer.errors import ConfigError, DriveError, HilError
+from observer.errors import ConfigError, HilError
 
 __all__ = ["AxisSample", "CycleSample", "FrameRecord", "Master", "Phase", "master_can_ids"]
 

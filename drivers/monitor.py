@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import can
 
 from drivers.codec import Emcy, EmcyCode, FunctionCode, NmtState, parse_emcy
-from observer.errors import BusError, DriveFault, DriveTimeoutError
+from drivers.errors import BusError, DriveFault, DriveTimeoutError
 
 
 @dataclass(frozen=True, slots=True)

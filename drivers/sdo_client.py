@@ -20,10 +20,10 @@ from drivers.codec import (
     make_sdo_upload_request,
     parse_sdo,
 )
+from drivers.errors import DriveError, DriveTimeoutError
 from drivers.monitor import Port
 from drivers.od import DataType
 from drivers.units import seconds_to_ns
-from observer.errors import DriveError, DriveTimeoutError
 
 Dispatch = Callable[[can.Message, int], None]
 

@@ -1,1 +1,4 @@
-"""The HIL service: configuration, the deadline loop, safety, MCAP logging, replay, and the ``hil`` CLI."""
+"""The HIL service along its data path: ``config`` → ``log`` → ``run`` (loop, estimation) → ``analysis`` → ``cli``.
+
+May import ``drivers`` and ``observer``; ``sim_plant`` only where the emulator is started (``hil.run.emulate``).
+"""

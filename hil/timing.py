@@ -51,7 +51,7 @@ GIL_SWITCH_INTERVAL = 1e-4  # s
 def prefer_the_loop_thread() -> None:
     """Real-time tuning of the loop's process: 1 ns timer slack, and a 100 µs GIL switch interval.
 
-    The log writers are processes now (``hil.logpipe``), but any thread of the process (one started by a library,
+    The log writers are processes now (``hil.log.pipe``), but any thread of the process (one started by a library,
     or the emulator's thread in an in-process test) would otherwise hold the GIL for up to
     ``sys.getswitchinterval()`` (5 ms by default) while the loop thread waits; 100 µs bounds that.
     """

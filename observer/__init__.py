@@ -1,4 +1,2 @@
-"""Observer mathematics: plant model, Lipschitz analysis, LMI gain design, discrete observers.
-
-Free of I/O. Imports numpy, scipy and cvxpy only.
-"""
+"""Observer mathematics, free of I/O: plant model, Lipschitz analysis, LMI gain design, discrete observers, and the
+root of the exception tree. Imports numpy, scipy, cvxpy and numba only (no other project package)."""

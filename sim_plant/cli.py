@@ -18,10 +18,11 @@ from types import FrameType
 
 from drivers.bus import open_bus
 from hil.config import EmulatorMode, load_config
+from hil.config.faults import parse_faults
+from hil.log.errors import LogError
 from hil.timing import freeze_the_heap
-from observer.errors import ConfigError, HilError, LogError, exit_code
+from observer.errors import ConfigError, HilError
 from sim_plant.emulator import Emulator
-from sim_plant.faults import parse_faults
 
 PROG = "sim-plant"
 
@@ -101,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run(args)
     except HilError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
-        return exit_code(exc)
+        return 2 if isinstance(exc, ConfigError) else 1  # bad input, else a run-time fault
 
 
 if __name__ == "__main__":

@@ -40,9 +40,10 @@ from drivers.units import (
     newton_metre_to_mnm,
     torque_limit_permille,
 )
+from hil.config.faults import FaultKind
 from sim_plant import cia402
 from sim_plant.encoder import Encoder
-from sim_plant.faults import FaultKind, NodeFaults, TpdoAction
+from sim_plant.faults import NodeFaults, TpdoAction
 from sim_plant.sdo import SdoServer
 
 S = Cia402State

@@ -24,14 +24,16 @@ import can
 import numpy as np
 
 from drivers.codec import Frame, FunctionCode
+from drivers.errors import BusError
 from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode
-from observer.errors import BusError, ConfigError, PlantError
+from hil.config.faults import FaultSpec, parse_faults
+from hil.log.truth import TruthLog
+from observer.errors import ConfigError
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
-from sim_plant.faults import FaultSpec, NodeFaults, parse_faults
-from sim_plant.plant import Plant, Tolerance
-from sim_plant.truth import TruthLog
+from sim_plant.faults import NodeFaults
+from sim_plant.plant import Plant, PlantError, Tolerance
 
 STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
 # Without SYNC the plant does not advance, so a SYNC-counting RPDO watchdog would never fire once the master is

@@ -37,10 +37,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from observer.errors import PlantError
+from observer.errors import HilError
 from observer.model import friction_coefficients, phi_coefficients
 from observer.params import PlantParams
 from sim_plant import rodas4
+
+
+class PlantError(HilError, ArithmeticError):
+    """The emulated plant could not be integrated (step size underflow, non-finite state)."""
 
 State = tuple[float, float, float, float]
 JacobianRows = tuple[float, float, float, float, float, float, float, float]

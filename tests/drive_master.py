@@ -12,8 +12,8 @@ import can
 from drivers import codec
 from drivers.codec import Frame, NmtCommand
 from hil.config import Config, EmulatorMode, load_config
+from hil.config.faults import FaultSpec, parse_fault
 from sim_plant.emulator import Emulator
-from sim_plant.faults import FaultSpec, parse_fault
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"

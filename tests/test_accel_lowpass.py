@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.accel import LowPassFir
+from hil.analysis.replay import scales
 from hil.config import AccelFilter, Config, load_config, parse_config, with_overrides
-from hil.pipeline import EstimationPipeline, build_observers, make_lowpass
-from hil.replay import scales
+from hil.run.acceleration import LowPassFir
+from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
 from observer.errors import ConfigError
 from tests.data.make_reference import load
 

@@ -15,9 +15,9 @@ import pytest
 import yaml
 
 from drivers.bus import open_bus
-from hil.cli import main
+from hil.cli.main import main
 from hil.config import load_config
-from hil.emulate import free_udp_port
+from hil.run.emulate import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"

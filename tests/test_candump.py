@@ -8,9 +8,9 @@ import can
 import pytest
 
 from drivers.monitor import FrameRecord
-from hil.candump import export_candump
-from hil.logread import RunLogReader
-from hil.mcaplog import RunLog
+from hil.log.candump import export_candump
+from hil.log.read import RunLogReader
+from hil.log.runlog import RunLog
 
 
 @pytest.fixture

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli import main
-from hil.cmd_design import parse_gain
+from hil.cli.design import parse_gain
+from hil.cli.main import main
 from observer.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hil.config import parse_config
-from hil.controller import Pid, make_load_torque
+from hil.run.controller import Pid, make_load_torque
 from observer.errors import ConfigError
 from observer.params import PlantParams
 from tests import reference

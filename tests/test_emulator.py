@@ -15,13 +15,13 @@ from mcap.reader import make_reader
 
 from drivers import codec
 from drivers.codec import Frame, NmtCommand
-from hil.columns import decode_columns
 from hil.config import EmulatorMode
+from hil.config.faults import UNLIMITED, FaultKind, FaultSpec, parse_fault
+from hil.log.columns import decode_columns
+from hil.log.truth import FIELDS, read_truth
 from observer.errors import ConfigError
 from sim_plant.emulator import Emulator
-from sim_plant.faults import UNLIMITED, FaultKind, FaultSpec, parse_fault
 from sim_plant.plant import Plant
-from sim_plant.truth import FIELDS, read_truth
 from tests.drive_master import Rig, paper_config, tpdos
 
 COUNTS = 2**23 / (2 * math.pi)

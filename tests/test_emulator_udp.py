@@ -18,8 +18,8 @@ from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
 from drivers.settings import BusConfig
+from hil.log.truth import read_truth
 from sim_plant.cli import main
-from sim_plant.truth import read_truth
 from tests.drive_master import PAPER, ROOT
 
 GROUP = "239.74.163.2"

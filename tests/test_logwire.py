@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil import logwire
-from hil.columns import ColumnBuffer, decode_columns
-from hil.logwire import Kind
-from hil.schemas import EventKind, cycle_fields
+from hil.log import wire as logwire
+from hil.log.columns import ColumnBuffer, decode_columns
+from hil.log.schemas import EventKind, cycle_fields
+from hil.log.wire import Kind
 
 FIELDS = cycle_fields(("proposed", "rigid"))
 I64 = st.integers(-(2**63), 2**63 - 1)

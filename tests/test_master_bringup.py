@@ -9,8 +9,9 @@ import uuid
 import can
 import pytest
 
+from drivers.errors import BusError, DriveError, DriveTimeoutError
 from drivers.master import Master, master_can_ids
-from observer.errors import BusError, ConfigError, DriveError, DriveTimeoutError
+from observer.errors import ConfigError
 from tests.test_master_peer import (
     RESOLUTION,
     SHUTDOWN_WIRE,

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from observer.errors import DriveError, DriveFault, DriveTimeoutError
+from drivers.errors import DriveError, DriveFault, DriveTimeoutError
 from tests.test_master_peer import (
     RESOLUTION,
     Step,

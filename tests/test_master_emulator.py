@@ -19,11 +19,11 @@ import can
 import pytest
 
 from drivers.codec import Cia402State, NmtState, decode_statusword
+from drivers.errors import DriveFault, DriveTimeoutError
 from drivers.master import CycleSample, FrameRecord, Master
 from hil.config import Config, load_config
-from observer.errors import DriveFault, DriveTimeoutError
+from hil.config.faults import parse_faults
 from sim_plant.emulator import Emulator
-from sim_plant.faults import parse_faults
 from tests.test_master_peer import SHUTDOWN_WIRE
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
+from drivers.errors import DriveTimeoutError
 from drivers.master import Master
 from drivers.settings import DriveConfig, DrivesConfig
-from observer.errors import DriveTimeoutError
 
 RESOLUTION = 1 << 23
 

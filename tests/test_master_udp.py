@@ -20,9 +20,9 @@ import pytest
 
 from drivers.bus import open_bus
 from drivers.codec import Cia402State, decode_statusword
+from drivers.errors import BusError, DriveFault
 from drivers.master import FrameRecord, Master, master_can_ids
 from hil.config import Config, load_config
-from observer.errors import BusError, DriveFault
 from tests.test_master_peer import SHUTDOWN_WIRE
 
 ROOT = Path(__file__).resolve().parents[1]

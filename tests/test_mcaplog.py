@@ -22,17 +22,17 @@ from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.writer import Writer
 
-from hil.columns import BLOCK, TOPIC_COLUMNS, decode_columns
-from hil.logread import ReadMode, RunLogReader
-from hil.mcaplog import RunLog, config_metadata
-from hil.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
-from observer.errors import LogError
+from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
+from hil.log.errors import LogError
+from hil.log.read import ReadMode, RunLogReader
+from hil.log.runlog import RunLog, config_metadata
+from hil.log.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
 
 ROOT = Path(__file__).resolve().parents[1]
 OBSERVERS = ("proposed", "conventional", "rigid")
 N_CYCLES = 3000
 FRAMES_PER_CYCLE = 5
-BASE_NS = 1_000_000_000_000
+BASE_NS = 1_000_000_000  # below any monotonic reading: the writer stamps its closing events with the monotonic clock
 
 
 @dataclass(frozen=True)
@@ -270,7 +270,7 @@ def test_chunks_reach_the_disk_within_the_flush_interval(tmp_path: Path) -> None
 CRASH = textwrap.dedent("""
     import os, sys, time
     from pathlib import Path
-    from hil.mcaplog import RunLog
+    from hil.log.runlog import RunLog
     log = RunLog(Path(sys.argv[1]), ["proposed"], {"config": {"yaml": "x"}}, flush_interval=0.1)
     est = [(0.1, 0.2, 0.3, 0.4)]
     for k in range(1500):
@@ -304,8 +304,8 @@ def test_crash_leaves_a_readable_file(tmp_path: Path) -> None:
 FULL_DISK = textwrap.dedent("""
     import json, resource, signal, sys, time
     from pathlib import Path
-    from hil.mcaplog import RunLog
-    from observer.errors import LogError
+    from hil.log.runlog import RunLog
+    from hil.log.errors import LogError
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit then fail with EFBIG
     resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
     out = {}

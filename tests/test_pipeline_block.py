@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.accel import SecondDifference
+from hil.analysis.replay import scales
 from hil.config import load_config
-from hil.pipeline import EstimationPipeline, build_observers
-from hil.replay import scales
+from hil.run.acceleration import SecondDifference
+from hil.run.pipeline import EstimationPipeline, build_observers
 
 ROOT = Path(__file__).resolve().parent.parent
 CFG = load_config(ROOT / "configs/paper.yaml")

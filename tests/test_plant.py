@@ -14,10 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hil.config import load_config
-from observer.errors import PlantError
 from observer.model import friction_slope, gravity_slope, plant_rhs, stiffness_slope
 from observer.params import PlantParams
-from sim_plant.plant import Plant, Tolerance, derivatives, jacobian_rows, rodas4_step
+from sim_plant.plant import Plant, PlantError, Tolerance, derivatives, jacobian_rows, rodas4_step
 from tests.reference import pid_sine_track, radau_step_deflection
 
 ROOT = Path(__file__).resolve().parents[1]

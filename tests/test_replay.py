@@ -12,11 +12,11 @@ import pytest
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from hil.cli import main
-from hil.columns import TOPIC_COLUMNS
-from hil.logread import RunLogReader
-from hil.replay import replay
-from hil.scoring import TRUTH_TOPIC, score
+from hil.analysis.replay import replay
+from hil.analysis.scoring import TRUTH_TOPIC, score
+from hil.cli.main import main
+from hil.log.columns import TOPIC_COLUMNS
+from hil.log.read import RunLogReader
 
 ROOT = Path(__file__).resolve().parent.parent
 DURATION = 3.0
@@ -224,8 +224,8 @@ def test_truth_columns_match_the_record_aligner(run_log: Path, tmp_path: Path) -
     """The batched truth reader gives the θl of TruthAligner (record at a time), batch boundaries anywhere."""
     import numpy as np
 
-    from hil.replay import TruthColumns, open_truth
-    from hil.scoring import TruthAligner
+    from hil.analysis.replay import TruthColumns, open_truth
+    from hil.analysis.scoring import TruthAligner
 
     truth = run_log.with_name("run.truth.mcap")
     cycles = np.array([0, 1, 2, 5, 6, 7, 8, 100, 101, 102, *range(500, 620), 2999, 3000, 3050, 10**6])

@@ -12,10 +12,12 @@ from mcap.reader import NonSeekingReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
-from hil.cli import main
-from hil.cmd_replay import parse_gains
-from hil.mcaplog import RunLog
-from observer.errors import BadLogError, ConfigError, LogError, exit_code
+from hil.cli.exitcodes import exit_code
+from hil.cli.main import main
+from hil.cli.replay import parse_gains
+from hil.log.errors import BadLogError, LogError
+from hil.log.runlog import RunLog
+from observer.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS = ("proposed", "rigid")

@@ -15,10 +15,10 @@ import can
 import pytest
 
 from drivers.codec import ControlWord, parse_rpdo1, parse_tpdo1
+from hil.analysis.scoring import TRUTH_TOPIC, score
 from hil.config import load_config
-from hil.logread import ReadMode, RunLogReader
-from hil.schemas import EventKind
-from hil.scoring import TRUTH_TOPIC, score
+from hil.log.read import ReadMode, RunLogReader
+from hil.log.schemas import EventKind
 
 ROOT = Path(__file__).resolve().parent.parent
 DURATION = 3.0

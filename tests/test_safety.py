@@ -7,8 +7,8 @@ import dataclasses
 import signal
 from pathlib import Path
 
-from hil.loop import StopReason
-from hil.signals import SignalGuard
+from hil.run.loop import StopReason
+from hil.run.signals import SignalGuard
 from tests.faults.harness import assert_safe_state, campaign_config, run_in_process, safe_stop_event
 
 

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hil.config import TrajectoryConfig, TrajectoryKind, parse_config
-from hil.trajectory import Constant, Sines, Steps, Trapezoid, make_trajectory, quintic
+from hil.run.trajectory import Constant, Sines, Steps, Trapezoid, make_trajectory, quintic
 from observer.errors import ConfigError
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"

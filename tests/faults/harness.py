@@ -1,4 +1,4 @@
-"""The fault campaign's rig and its checks: ``hil.cmd_run.run_session`` (the body of ``hil run``) against the
+"""The fault campaign's rig and its checks: ``hil.run.session.run_session`` (the body of ``hil run``) against the
 emulator over python-can ``virtual`` in a thread (in-process cases), or ``hil run --emulate`` as a process.
 
 A safe stop is checked on the wire and in the truth log, never only in the loop's own words:
@@ -27,15 +27,16 @@ from typing import Any
 import can
 
 from drivers.codec import Cia402State, NmtState, decode_statusword
-from hil.cmd_run import SessionResult, run_session, truth_path_for
+from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, WaitStrategy, load_config
-from hil.logread import EventRow, FrameRow, ReadMode, RunLogReader
-from hil.loop import EXIT_CODES, StopReason
-from hil.mcaplog import config_metadata
-from hil.signals import SignalGuard
+from hil.config.faults import parse_faults
+from hil.log.read import EventRow, FrameRow, ReadMode, RunLogReader
+from hil.log.runlog import config_metadata
+from hil.log.truth import TOPIC as TRUTH_TOPIC
+from hil.run.loop import StopReason
+from hil.run.session import SessionResult, run_session, truth_path_for
+from hil.run.signals import SignalGuard
 from sim_plant.emulator import Emulator
-from sim_plant.faults import parse_faults
-from sim_plant.truth import TOPIC as TRUTH_TOPIC
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "paper.yaml"
@@ -223,7 +224,7 @@ def safe_stop_event(o: Outcome, reason: StopReason) -> EventRow:
 
 def replay_ok(o: Outcome, out: Path) -> int:
     """``hil replay LOG --out DIR`` in this process (the CLI's own entry point); returns its exit code."""
-    from hil.cli import main
+    from hil.cli.main import main
 
     code = main(["replay", str(o.log), "--out", str(out)])
     assert (out / "report.json").exists()

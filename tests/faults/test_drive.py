@@ -6,7 +6,7 @@ from pathlib import Path
 
 import can
 
-from hil.loop import StopReason
+from hil.run.loop import StopReason
 from tests.faults.harness import assert_safe_state, campaign_config, run_in_process, safe_stop_event
 
 

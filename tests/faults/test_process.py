@@ -8,8 +8,9 @@ import signal
 import time
 from pathlib import Path
 
-from hil.logread import ReadMode, RunLogReader
-from hil.loop import EXIT_CODES, StopReason
+from hil.cli.exitcodes import EXIT_CODES
+from hil.log.read import ReadMode, RunLogReader
+from hil.run.loop import StopReason
 from tests.faults.harness import (
     Outcome,
     assert_safe_state,

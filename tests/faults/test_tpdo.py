@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 
 from hil.config import Config, EmulatorMode
-from hil.loop import StopReason
+from hil.run.loop import StopReason
 from tests.faults.harness import assert_safe_state, campaign_config, replay_ok, run_in_process, safe_stop_event
 
 

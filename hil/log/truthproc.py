@@ -1,9 +1,9 @@
-"""The truth log's writer process (``python -m sim_plant.truthproc``): TRUTH records in, ``/plant/truth`` MCAP out.
+"""The truth log's writer process (``python -m hil.log.truthproc``): TRUTH records in, ``/plant/truth`` MCAP out.
 
 Besides ``/plant/truth`` (one JSON message per SYNC) it writes ``/plant/truth_columns``: the same records, a block
-of ``hil.columns.BLOCK`` per message as base64 columns (``hil.columns``), which replay reads. The plumbing is the
-run log's (:func:`hil.logproc.serve`: header, ``ok``/``error``/``done`` status lines,
-SCHED_IDLE, signals ignored); the file is described in :mod:`sim_plant.truth`. Chunks close at ``chunk_size`` or
+of ``hil.log.columns.BLOCK`` per message as base64 columns (``hil.log.columns``), which replay reads. The plumbing is the
+run log's (:func:`hil.log.writer.serve`: header, ``ok``/``error``/``done`` status lines,
+SCHED_IDLE, signals ignored); the file is described in :mod:`hil.log.truth`. Chunks close at ``chunk_size`` or
 when their oldest record is ``flush_interval`` old, so a crash loses at most that; if the emulator dies, the file
 is finished with what it had handed over.
 """
@@ -17,16 +17,16 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
-from hil import logwire
-from hil.columns import BLOCK, ColumnBuffer, columns_schema
-from hil.logproc import Chunks, run_writer
-from hil.logwire import Kind
-from observer.errors import LogError
-from sim_plant.truth import FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
+from hil.log import wire as logwire
+from hil.log.columns import BLOCK, ColumnBuffer, columns_schema
+from hil.log.errors import LogError
+from hil.log.truth import FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
+from hil.log.wire import Kind
+from hil.log.writer import Chunks, run_writer
 
 
 class TruthFile:
-    """The MCAP file of one truth log (see :class:`hil.logproc.RecordFile`)."""
+    """The MCAP file of one truth log (see :class:`hil.log.writer.RecordFile`)."""
 
     def __init__(self, header: dict[str, Any]) -> None:
         self.path = Path(header["path"])

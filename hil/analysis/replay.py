@@ -2,12 +2,12 @@
 
 Inputs of cycle k, as logged by the loop: the unwrapped encoder counts ``counts_m``, ``counts_l`` and the motor
 torque actually sent ``tau_cmd`` [N m] (after saturation and ‰ quantisation). They go through
-:class:`hil.pipeline.EstimationPipeline` exactly as online — ``estimate(counts_m, counts_l)`` then
+:class:`hil.run.pipeline.EstimationPipeline` exactly as online — ``estimate(counts_m, counts_l)`` then
 ``commanded(tau_cmd)`` — so with the recorded configuration every estimate is bit-identical to the logged one
 (checked here, per observer, on every cycle).
 
 The observers always run from the first cycle (their state at the start of a window depends on everything
-before it); ``window`` only selects which cycles are scored. The errors are those of :func:`hil.scoring.score`:
+before it); ``window`` only selects which cycles are scored. The errors are those of :func:`hil.analysis.scoring.score`:
 
 .. math:: e_k = \\hat\\theta_{l,k} - \\theta_{l,k}, \\qquad
           \\mathrm{RMSE} = \\sqrt{\\tfrac{1}{N}\\textstyle\\sum_{k \\in W} e_k^2}
@@ -30,15 +30,16 @@ import numpy as np
 import yaml
 
 from drivers.units import AxisScale, counts_per_rad
-from hil.columns import BLOCK, TOPIC_COLUMNS, decode_columns
+from hil.analysis.scoring import TRUTH_COLUMNS_TOPIC, TRUTH_TOPIC, Scores
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
-from hil.logread import ReadMode, RunLogReader
-from hil.mcaplog import LOG_FORMAT
-from hil.metrics import ErrorStats, percentiles_us
-from hil.pipeline import EstimationPipeline, build_observers, make_lowpass
-from hil.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.scoring import TRUTH_COLUMNS_TOPIC, TRUTH_TOPIC, Scores
-from observer.errors import BadLogError, ConfigError, HilError, LogError
+from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
+from hil.log.errors import BadLogError, LogError
+from hil.log.read import ReadMode, RunLogReader
+from hil.log.runlog import LOG_FORMAT
+from hil.log.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
+from hil.run.metrics import ErrorStats, percentiles_us
+from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
+from observer.errors import ConfigError, HilError
 
 Gain = tuple[float, float, float, float]
 _NEEDED_FIELDS = ("cycle", "t", "counts_m", "counts_l", "theta_l", "tau_cmd", "late_us", "compute_us")
@@ -273,7 +274,7 @@ def open_truth(path: Path) -> RunLogReader:
 class TruthColumns:
     """θl of the truth log by SYNC index, read in batches as the replay asks for increasing cycles (streamed).
 
-    Truth record i is SYNC i and cycle k was sampled at SYNC k (see :class:`hil.scoring.TruthAligner`, the
+    Truth record i is SYNC i and cycle k was sampled at SYNC k (see :class:`hil.analysis.scoring.TruthAligner`, the
     record-at-a-time version). The records come from the truth log's column blocks, or, in a log without them,
     ``batch`` JSON records at a time through one ``json.loads``.
     """

@@ -16,12 +16,12 @@ import numpy as np
 from drivers.cycle import AxisSample
 from drivers.master import CycleSample, Master
 from hil.config import Config
-from hil.controller import Pid
-from hil.mcaplog import EventKind, NullLog, RunLog
-from hil.metrics import ErrorStats
-from hil.pipeline import EstimationPipeline, make_lowpass
+from hil.log.runlog import EventKind, NullLog, RunLog
+from hil.run.controller import Pid
+from hil.run.metrics import ErrorStats
+from hil.run.pipeline import EstimationPipeline, make_lowpass
+from hil.run.trajectory import Trajectory
 from hil.timing import wait_until
-from hil.trajectory import Trajectory
 from observer.discrete import Observer
 from observer.errors import HilError
 
@@ -40,18 +40,6 @@ class StopReason(enum.IntEnum):
     DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
 
 
-# Exit codes of `hil run` per stop reason (documented in the README).
-EXIT_CODES = {
-    StopReason.COMPLETED: 0,
-    StopReason.SIGINT: 130,
-    StopReason.SIGTERM: 143,
-    StopReason.DRIVE_FAULT: 1,
-    StopReason.TPDO_LOST: 1,
-    StopReason.FOLLOWING_ERROR: 1,
-    StopReason.BUS_ERROR: 1,
-    StopReason.LOG_ERROR: 1,
-    StopReason.DRIVE_LOST: 1,
-}
 
 
 class SafeStop(HilError):

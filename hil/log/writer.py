@@ -1,6 +1,6 @@
-"""The run log's writer process: records from the loop (``hil.logwire``) in, an indexed zstd MCAP file out.
+"""The run log's writer process: records from the loop (``hil.log.wire``) in, an indexed zstd MCAP file out.
 
-``python -m hil.logproc`` reads, on stdin, a header (u32 length + JSON: path, overwrite, observers, fields,
+``python -m hil.log.writer`` reads, on stdin, a header (u32 length + JSON: path, overwrite, observers, fields,
 metadata, t0_ns, chunk_size, flush_interval) and then records until CLOSE or end of file. It answers on stdout
 with one line: ``ok`` once the file is open with its metadata on disk, or ``error <message>`` (then exits 1);
 at the end ``done <JSON>`` (counts and chunk-close times).
@@ -34,10 +34,10 @@ from typing import IO, Any, Protocol
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
-from hil import logwire
-from hil.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
-from hil.logwire import Kind
-from hil.schemas import (
+from hil.log import wire as logwire
+from hil.log.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil.log.errors import LogError
+from hil.log.schemas import (
     EVENT_SCHEMA,
     FRAME_SCHEMA,
     META_LOG,
@@ -48,7 +48,7 @@ from hil.schemas import (
     EventKind,
     cycle_schema,
 )
-from observer.errors import LogError
+from hil.log.wire import Kind
 
 LOG_FORMAT = 2  # the "format" of the "log" metadata record; bump it when the layout of a log changes (2: /hil/columns)
 _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
@@ -230,7 +230,7 @@ def _read_exactly(fd: int, n: int) -> bytes:
 
 
 class RecordFile(Protocol):
-    """What :func:`serve` writes to: :class:`LogFile` here, ``sim_plant.truthproc.TruthFile`` for the emulator."""
+    """What :func:`serve` writes to: :class:`LogFile` here, ``hil.log.truthproc.TruthFile`` for the emulator."""
 
     path: Path
     written: dict[str, int]

@@ -12,11 +12,11 @@ import math
 import sys
 from pathlib import Path
 
-from hil.cmd_run import truth_path_for
+from hil.analysis.plots import write_plots
+from hil.analysis.replay import Gain, apply_recorded_overrides, check_config, open_log, open_truth, progress_line, replay
+from hil.analysis.report import write_report
 from hil.config import OBSERVER_NAMES, load_config
-from hil.plots import write_plots
-from hil.replay import Gain, apply_recorded_overrides, check_config, open_log, open_truth, progress_line, replay
-from hil.report import write_report
+from hil.run.session import truth_path_for
 from observer.errors import ConfigError
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import can
 
-from hil.logread import RunLogReader
-from observer.errors import LogError
+from hil.log.errors import LogError
+from hil.log.read import RunLogReader
 
 
 def export_candump(log: Path, out: Path, channel: str = "can0") -> int:

@@ -1,4 +1,4 @@
-"""Topics, event kinds, JSON Schemas and metadata records of the run log, shared by its writer (``hil.mcaplog``) and reader.
+"""Topics, event kinds, JSON Schemas and metadata records of the run log, shared by its writer (``hil.log.runlog``) and reader.
 
 Every message is a flat JSON object of numbers (plus a few strings/booleans) so that Foxglove plots each
 numeric field directly. Non-finite floats are written as ``null`` (JSON has no NaN), hence the

@@ -11,9 +11,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from hil.metrics import ErrorStats
-from sim_plant.truth import TOPIC as TRUTH_TOPIC  # the emulator's truth log names its topics
-from sim_plant.truth import TOPIC_COLUMNS as TRUTH_COLUMNS_TOPIC
+from hil.log.truth import TOPIC as TRUTH_TOPIC  # the emulator's truth log names its topics
+from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS_TOPIC
+from hil.run.metrics import ErrorStats
 
 __all__ = ["TRUTH_COLUMNS_TOPIC", "TRUTH_TOPIC", "Scores", "TruthAligner", "score"]
 

@@ -1,4 +1,4 @@
-"""Streaming reader of run logs written by :class:`hil.mcaplog.RunLog` (never loads a whole file).
+"""Streaming reader of run logs written by :class:`hil.log.runlog.RunLog` (never loads a whole file).
 
 Two ways through a file, both through the ``mcap`` library:
 
@@ -31,8 +31,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from hil.schemas import META_LOG, META_SUMMARY, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
-from observer.errors import LogError
+from hil.log.errors import LogError
+from hil.log.schemas import META_LOG, META_SUMMARY, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
 
 _MAGIC = b"\x89MCAP0\r\n"
 # What the mcap library raises on a damaged or cut file (chunks are zstd: a damaged one raises ZstdError).

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from drivers.units import ARCSEC_PER_RAD
-from hil.replay import ReplayResult
+from hil.analysis.replay import ReplayResult
 
 _COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple"}
 _HALF_WIDTH = 0.05  # s, half the width of an enlarged window

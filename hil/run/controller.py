@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from hil.config import ControllerConfig
-from hil.trajectory import Trajectory, make_trajectory
+from hil.run.trajectory import Trajectory, make_trajectory
 from observer.errors import ConfigError
 
 

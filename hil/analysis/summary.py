@@ -7,12 +7,12 @@ from typing import Any
 
 from drivers.budget import Budget
 from drivers.units import counts_per_rad
+from hil.analysis.scoring import TRUTH_TOPIC, score
 from hil.config import Config
-from hil.logread import RunLogReader
-from hil.loop import LoopStats, StopReason
-from hil.metrics import percentiles_us
-from hil.scoring import TRUTH_TOPIC, score
-from observer.errors import LogError
+from hil.log.errors import LogError
+from hil.log.read import RunLogReader
+from hil.run.loop import LoopStats, StopReason
+from hil.run.metrics import percentiles_us
 
 
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,

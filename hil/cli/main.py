@@ -9,7 +9,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from observer.errors import HilError, exit_code
+from hil.cli.exitcodes import exit_code
+from observer.errors import HilError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -20,7 +21,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hil", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    from hil import cmd_design, cmd_replay, cmd_run
+    from hil.cli import design as cmd_design
+    from hil.cli import replay as cmd_replay
+    from hil.cli import run as cmd_run
 
     cmd_design.add_parser(sub)
     cmd_run.add_parser(sub)

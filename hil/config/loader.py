@@ -1,266 +1,41 @@
-"""YAML configuration → frozen, validated dataclasses in SI units.
+"""YAML configuration → frozen, validated dataclasses in SI units (:mod:`hil.config.model`).
 
-This module is the one configuration loader of the project; ``sim_plant`` imports it too, so it depends on
-nothing else in ``hil``. Every error is a one-line :class:`ConfigError` naming the file and the key.
-
-Physical values are written ``"<number> <unit>"`` (see ``drivers.units.UNITS``); they are converted here and
-nowhere else.
+The one configuration loader of the project; ``sim_plant`` imports it too, so it depends on nothing else in
+``hil``. Every error is a one-line :class:`ConfigError` naming the file and the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import enum
-from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import yaml
 
 from drivers.settings import BusConfig, DriveConfig, DrivesConfig
 from drivers.units import parse_quantity
+from hil.config.model import (
+    OBSERVER_NAMES,
+    AccelFilter,
+    Config,
+    ControllerConfig,
+    CpuPin,
+    EmulatorConfig,
+    EmulatorMode,
+    EncoderConfig,
+    LoopConfig,
+    ObserverConfig,
+    SafetyConfig,
+    TrajectoryConfig,
+    TrajectoryKind,
+    WaitStrategy,
+)
+from hil.config.section import Section
 from observer.errors import ConfigError
 from observer.params import PlantParams
 
 
-class WaitStrategy(enum.IntEnum):
-    """How the loop waits for its next absolute deadline."""
-
-    SLEEP = 0
-    SLEEP_SPIN = 1
-    SPIN = 2
-
-
-class CpuPin(enum.IntEnum):
-    """Where the loop's process runs (``loop.cpu``): its helpers — the emulator, the log writer — get the others."""
-
-    AUTO = 0  # the highest-numbered CPU this process may use, when it may use two or more; else no pinning
-    NONE = 1  # no pinning
-    CPU = 2  # the CPU ``loop.cpu`` names
-
-
-class AccelFilter(enum.IntEnum):
-    """How the link acceleration is taken from the load encoder."""
-
-    SECOND_DIFFERENCE = 0
-    LOWPASS = 1
-
-
-class EmulatorMode(enum.IntEnum):
-    LOCKSTEP = 0
-    WALL_CLOCK = 1
-
-
-class TrajectoryKind(enum.IntEnum):
-    NONE = 0
-    SINE = 1
-    MULTISINE = 2
-    STEPS = 3
-    TRAPEZOID = 4
-
-
-OBSERVER_NAMES = ("proposed", "conventional", "rigid", "luenberger")
-
-
-@dataclass(frozen=True, slots=True)
-class EncoderConfig:
-    resolution: int  # counts/rev
-    noise: float  # standard deviation [counts], emulator only
-
-
-@dataclass(frozen=True, slots=True)
-class ObserverConfig:
-    epsilon: float
-    gain: tuple[float, float, float, float]  # L [1/s, 1/s^2, 1/s, 1/s^2]
-    run: tuple[str, ...]
-    acceleration: AccelFilter
-    lowpass_cutoff: float  # Hz
-
-
-@dataclass(frozen=True, slots=True)
-class LoopConfig:
-    rate: float  # Hz
-    duration: float  # s
-    wait: WaitStrategy
-    spin_margin: float  # s, SLEEP_SPIN sleeps until deadline − margin, then spins
-    tpdo_deadline: float  # s after SYNC by which both TPDOs must be in
-    pin: CpuPin = CpuPin.AUTO  # see CpuPin
-    cpu: int = 0  # the loop's CPU when pin is CpuPin.CPU
-
-
-@dataclass(frozen=True, slots=True)
-class TrajectoryConfig:
-    """Reference for the motor position (or a load torque profile).
-
-    SINE: offset + Σ amplitude·sin(2π f t); MULTISINE uses ``amplitudes``/``frequencies``;
-    STEPS: ``levels`` held for ``dwell`` each, joined by smooth (quintic) transitions of ``transition``;
-    TRAPEZOID: moves of ``distance`` at ``v_max``/``a_max``, back and forth, with ``dwell`` between.
-    Angles in rad (torques in N m for a load profile), frequencies in Hz, times in s.
-    """
-
-    kind: TrajectoryKind
-    offset: float = 0.0
-    amplitudes: tuple[float, ...] = ()
-    frequencies: tuple[float, ...] = ()
-    levels: tuple[float, ...] = ()
-    dwell: float = 0.0
-    transition: float = 0.0
-    distance: float = 0.0
-    v_max: float = 0.0
-    a_max: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerConfig:
-    kp: float  # N m/rad
-    ki: float  # N m/(rad s)
-    kd: float  # N m s/rad
-    torque_limit: float  # N m
-    trajectory: TrajectoryConfig
-    load_torque: TrajectoryConfig
-
-
-@dataclass(frozen=True, slots=True)
-class SafetyConfig:
-    following_error: float  # rad
-    tpdo_holdover: int  # cycles
-
-
-@dataclass(frozen=True, slots=True)
-class EmulatorConfig:
-    mode: EmulatorMode
-    faults: tuple[str, ...]
-    seed: int
-
-
-@dataclass(frozen=True, slots=True)
-class Config:
-    source: str
-    plant: PlantParams
-    encoder: EncoderConfig
-    observer: ObserverConfig
-    loop: LoopConfig
-    controller: ControllerConfig
-    safety: SafetyConfig
-    bus: BusConfig
-    drives: DrivesConfig
-    emulator: EmulatorConfig
-
-
-class _Section:
-    """Reads one mapping; remembers which keys were used so unknown ones can be reported."""
-
-    def __init__(self, src: str, path: str, data: object) -> None:
-        self.src = src
-        self.path = path
-        if not isinstance(data, Mapping):
-            self.fail(path or "<top>", f"expected a mapping, got {type(data).__name__}")
-        self.data: Mapping[Any, Any] = data
-        self.used: set[str] = set()
-
-    def fail(self, key: str, why: str) -> NoReturn:
-        # One line always: a key or value from the file may itself contain newlines.
-        raise ConfigError(f"{self.src}: {key}: {why}".replace("\n", "\\n"))
-
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: object = ...) -> Any:
-        self.used.add(name)
-        if name not in self.data:
-            if default is ...:
-                # a misspelt key is reported as what it is (with the key it was meant to be), not as "missing"
-                typo = difflib.get_close_matches(name, [str(k) for k in self.data if k not in self.used], n=1)
-                if typo:
-                    self.fail(self.key(typo[0]), f"unknown key (did you mean {name!r}?)")
-                self.fail(self.key(name), "missing key")
-            return default
-        return self.data[name]
-
-    def quantity(self, name: str, dim: str, default: str | None = None, positive: bool = False,
-                 nonneg: bool = False) -> float:
-        value = self.raw(name, ... if default is None else default)
-        try:
-            si, got = parse_quantity(value)
-        except ValueError as exc:
-            self.fail(self.key(name), str(exc))
-        if got != dim:
-            self.fail(self.key(name), f"unit of {value!r} is a {got}, expected a {dim}")
-        if positive and not si > 0:
-            self.fail(self.key(name), f"must be > 0, got {value!r}")
-        if nonneg and si < 0:
-            self.fail(self.key(name), f"must be >= 0, got {value!r}")
-        return si
-
-    def number(self, name: str, default: float | None = None) -> float:
-        value = self.raw(name, ... if default is None else default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(self.key(name), f"expected a number, got {value!r}")
-        return float(value)
-
-    def integer(self, name: str, default: int | None = None, lo: int | None = None, hi: int | None = None) -> int:
-        value = self.raw(name, ... if default is None else default)
-        if isinstance(value, str):
-            try:
-                si, dim = parse_quantity(value)
-            except ValueError as exc:
-                self.fail(self.key(name), str(exc))
-            if dim not in ("counts", "cycles", "resolution", "dimensionless") or si != int(si):
-                self.fail(self.key(name), f"expected a whole number of counts/cycles, got {value!r}")
-            value = int(si)
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(self.key(name), f"expected an integer, got {value!r}")
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            self.fail(self.key(name), f"must be in [{lo}, {hi}], got {value}")
-        return value
-
-    def string(self, name: str, default: str | None = None) -> str:
-        value = self.raw(name, ... if default is None else default)
-        if not isinstance(value, str):
-            self.fail(self.key(name), f"expected a string, got {value!r}")
-        return value
-
-    def choice(self, name: str, enum_type: type[enum.IntEnum], default: str | None = None) -> Any:
-        value = self.string(name, default)
-        try:
-            return enum_type[value.upper()]
-        except KeyError:
-            options = ", ".join(m.name.lower() for m in enum_type)
-            self.fail(self.key(name), f"unknown value {value!r} (one of: {options})")
-
-    def quantities(self, name: str, dim: str) -> tuple[float, ...]:
-        value = self.raw(name)
-        if not isinstance(value, list) or not value:
-            self.fail(self.key(name), f"expected a non-empty list, got {value!r}")
-        out = []
-        for i, item in enumerate(value):
-            try:
-                si, got = parse_quantity(item)
-            except ValueError as exc:
-                self.fail(f"{self.key(name)}[{i}]", str(exc))
-            if got != dim:
-                self.fail(f"{self.key(name)}[{i}]", f"unit of {item!r} is a {got}, expected a {dim}")
-            out.append(si)
-        return tuple(out)
-
-    def section(self, name: str, default: object = ...) -> _Section:
-        return _Section(self.src, self.key(name), self.raw(name, default))
-
-    def done(self) -> None:
-        for k in self.data:
-            if k not in self.used:
-                hint = difflib.get_close_matches(str(k), sorted(self.used), n=1)
-                extra = f" (did you mean {hint[0]!r}?)" if hint else ""
-                name = k if isinstance(k, str) and k.isidentifier() else repr(k)
-                self.fail(self.key(name), f"unknown key{extra}")
-
-
-def _plant(s: _Section) -> PlantParams:
+def _plant(s: Section) -> PlantParams:
     mu_k = s.number("mu_k")
     if not 0.0 < mu_k < 1.0:
         s.fail(s.key("mu_k"), f"must be in (0, 1), got {mu_k}")
@@ -282,7 +57,7 @@ def _plant(s: _Section) -> PlantParams:
     return p
 
 
-def _trajectory(s: _Section, unit_dim: str) -> TrajectoryConfig:
+def _trajectory(s: Section, unit_dim: str) -> TrajectoryConfig:
     kind = s.choice("kind", TrajectoryKind)
     offset = s.quantity("offset", unit_dim, default=f"0 {'rad' if unit_dim == 'angle' else 'N*m'}")
     t: TrajectoryConfig
@@ -310,7 +85,7 @@ def _trajectory(s: _Section, unit_dim: str) -> TrajectoryConfig:
     return t
 
 
-def _drive(s: _Section) -> DriveConfig:
+def _drive(s: Section) -> DriveConfig:
     d = DriveConfig(
         node_id=s.integer("node_id", lo=1, hi=127),
         rated_torque=s.quantity("rated_torque", "torque", positive=True),
@@ -328,7 +103,7 @@ def _drive(s: _Section) -> DriveConfig:
 
 def parse_config(data: object, source: str = "<config>") -> Config:
     """Validate an already-parsed YAML document (see :func:`load_config`)."""
-    top = _Section(source, "", data)
+    top = Section(source, "", data)
     plant = _plant(top.section("plant"))
 
     s = top.section("encoder")
@@ -422,7 +197,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
 
 
-def _cpu(s: _Section) -> dict[str, Any]:
+def _cpu(s: Section) -> dict[str, Any]:
     """``loop.cpu``: auto, none, or a CPU number."""
     value = s.raw("cpu", "auto")
     if isinstance(value, str) and value.lower() in ("auto", "none"):
@@ -439,7 +214,7 @@ def _check_lowpass(observer: ObserverConfig, rate: float, source: str) -> None:
                           f"Nyquist frequency {rate / 2:g} Hz of loop.rate {rate:g} Hz")
 
 
-def _gain(s: _Section) -> tuple[float, float, float, float]:
+def _gain(s: Section) -> tuple[float, float, float, float]:
     value = s.raw("gain")
     dims = ("rate", "rate2", "rate", "rate2")
     if not isinstance(value, list) or len(value) != 4:

@@ -19,10 +19,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from drivers.errors import DriveError
 from hil.config import EmulatorMode
-from hil.signals import StopRequested
+from hil.run.signals import StopRequested
 from hil.timing import place
-from observer.errors import DriveError
 
 _PR_SET_PDEATHSIG = 1
 

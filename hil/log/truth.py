@@ -3,7 +3,7 @@
 Topic ``/plant/truth``; one message per SYNC with ``t``, ``theta_l``, ``omega_l``, ``theta_m``, ``omega_m`` (state
 at that SYNC) and ``tau_m``, ``tau_l`` (torques applied from that SYNC to the next), SI units. ``log_time`` is the
 plant time in integer ns, ``publish_time`` the monotonic clock at the SYNC. Encoding and writing run in a writer
-process (``sim_plant.truthproc``) fed through a pipe: JSON and MCAP work on the emulator's GIL delayed its TPDOs
+process (``hil.log.truthproc``) fed through a pipe: JSON and MCAP work on the emulator's GIL delayed its TPDOs
 (at 1.5 kHz wall-clock: the first 150 of 240 cycles held over, then a safe stop).
 """
 
@@ -15,12 +15,12 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from hil import logwire
-from hil.logpipe import PIPE_MAX, RecordPipe
-from observer.errors import LogError
+from hil.log import wire as logwire
+from hil.log.errors import LogError
+from hil.log.pipe import PIPE_MAX, RecordPipe
 
 TOPIC = "/plant/truth"
-TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as base64 columns (hil.columns)
+TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as base64 columns (hil.log.columns)
 FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l")
 UNITS = {"t": "s", "theta_l": "rad", "omega_l": "rad/s", "theta_m": "rad", "omega_m": "rad/s", "tau_m": "N*m",
          "tau_l": "N*m"}
@@ -33,7 +33,7 @@ SCHEMA = {
 
 
 class TruthLog:
-    """Hands truth records to its writer process (``sim_plant.truthproc``) without blocking the emulator's loop;
+    """Hands truth records to its writer process (``hil.log.truthproc``) without blocking the emulator's loop;
     :meth:`close` (idempotent) waits for the file to be finished. Records the pipe cannot take are counted
     (metadata ``truth.dropped_records``) — never waited for."""
 
@@ -42,7 +42,7 @@ class TruthLog:
         self.dropped = 0
         header = {"path": str(self.path.absolute()), "chunk_size": int(chunk_size),
                   "flush_interval": float(flush_interval)}
-        self._pipe = RecordPipe("sim_plant.truthproc", header, PIPE_MAX)
+        self._pipe = RecordPipe("hil.log.truthproc", header, PIPE_MAX)
 
     def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
         """Log one record: ``values`` = (t, θl, ωl, θm, ωm, τm, τl)."""

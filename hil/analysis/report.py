@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from hil.replay import ReplayResult
+from hil.analysis.replay import ReplayResult
 
 PAPER = {"conventional": 124.84, "proposed": 7.8889, "units": "not given"}
 PAPER_RATIO = PAPER["conventional"] / PAPER["proposed"]  # type: ignore[operator]

@@ -5,7 +5,7 @@ Torque timing (CiA 402 synchronous semantics): the command sent after SYNC j is 
 the torque that acted over [t_{k−1}, t_k) — what the observers take at sample k — is the command of cycle k−2.
 
 Acceleration (``observer.acceleration``): the plain second difference a_k, whose inverse the observers' link side
-is; or :class:`hil.accel.LowPassFir`, whose output ã_k estimates a_{k−d}. The delay is accounted for, not
+is; or :class:`hil.run.acceleration.LowPassFir`, whose output ã_k estimates a_{k−d}. The delay is accounted for, not
 ignored: the observers run d samples behind, stepping sample j = k − d with θm_j, ã_k and the torque of sample j
 (inputs of one instant), and the estimate at t_k is that state carried forward over samples j+1..k with the
 measured θm_i, their torques and ã_k held (a prediction; the observers' own state stays at sample j).
@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.units import AxisScale
-from hil.accel import LowPassFir, SecondDifference
 from hil.config import AccelFilter, Config
+from hil.run.acceleration import LowPassFir, SecondDifference
 from observer.discrete import Estimate, Observer, ObserverKind, make_observer
 
 

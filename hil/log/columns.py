@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from hil.schemas import INTEGER_FIELDS, field_schema, object_schema
+from hil.log.schemas import INTEGER_FIELDS, field_schema, object_schema
 
 TOPIC_COLUMNS = "/hil/columns"
 BLOCK = 100  # cycles per message: 0.1 s at 1 kHz

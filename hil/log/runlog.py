@@ -1,12 +1,12 @@
 """The run log: an indexed, zstd-compressed MCAP file written by a child process, never by the control loop.
 
 The producer (the loop) calls :meth:`RunLog.cycle`, :meth:`RunLog.frame` and :meth:`RunLog.event`: each packs one
-binary record (``hil.logwire``, ≈ 1 µs) into a buffer; :meth:`RunLog.cycle` (the last call of a cycle) and
-:meth:`RunLog.event` hand the buffer to the writer process (``hil.logproc``) with one non-blocking ``write`` on a
+binary record (``hil.log.wire``, ≈ 1 µs) into a buffer; :meth:`RunLog.cycle` (the last call of a cycle) and
+:meth:`RunLog.event` hand the buffer to the writer process (``hil.log.writer``) with one non-blocking ``write`` on a
 pipe of up to 1 MiB. Nothing blocks: what the pipe cannot take waits in the buffer (up to the pipe's size again),
 and beyond that the new record is dropped and counted — events have a reserve of their own, so a fault is still
 recorded while cycles are being dropped, and a DROPPED event says how many went. The writer process does the JSON
-and the MCAP work on the other core, off this process's GIL (see ``hil.logproc`` for why and for what a crash
+and the MCAP work on the other core, off this process's GIL (see ``hil.log.writer`` for why and for what a crash
 leaves behind).
 
 A write error in the writer process (disk full …) ends it; the next hand-over fails, :attr:`RunLog.failed` is
@@ -24,10 +24,10 @@ from typing import Any, Protocol
 
 import can
 
-from hil import logwire
-from hil.logpipe import RecordPipe
-from hil.logproc import LOG_FORMAT
-from hil.schemas import (
+from hil.log import wire as logwire
+from hil.log.errors import LogError
+from hil.log.pipe import RecordPipe
+from hil.log.schemas import (
     CYCLE_HEAD,
     META_HOST,
     META_LOG,
@@ -39,7 +39,7 @@ from hil.schemas import (
     host,
     versions,
 )
-from observer.errors import LogError
+from hil.log.writer import LOG_FORMAT
 
 __all__ = ["LOG_FORMAT", "EventKind", "FrameLike", "NullLog", "RunLog", "config_metadata", "host", "versions"]
 
@@ -118,7 +118,7 @@ class RunLog:
                   "flush_interval": float(flush_interval), "queue_size": int(queue_size),
                   "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
                   "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta}}
-        self._pipe = RecordPipe("hil.logproc", header, 256 * int(queue_size), _EVENT_RESERVE, cpus)
+        self._pipe = RecordPipe("hil.log.writer", header, 256 * int(queue_size), _EVENT_RESERVE, cpus)
 
     # ---------------------------------------------------------------- producer side (the loop thread)
 

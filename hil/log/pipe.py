@@ -1,8 +1,8 @@
 """The producer's end of a log-writer process: spawn it, hand it records without ever blocking, close it.
 
-Shared by the run log (:class:`hil.mcaplog.RunLog`, child ``hil.logproc``) and the emulator's truth log
-(:class:`sim_plant.truth.TruthLog`, child ``sim_plant.truthproc``): a real-time loop must not do JSON or MCAP work
-on its own GIL. Records (``hil.logwire``) gather in a buffer; :meth:`RecordPipe.handover` gives the buffer to a
+Shared by the run log (:class:`hil.log.runlog.RunLog`, child ``hil.log.writer``) and the emulator's truth log
+(:class:`hil.log.truth.TruthLog`, child ``hil.log.truthproc``): a real-time loop must not do JSON or MCAP work
+on its own GIL. Records (``hil.log.wire``) gather in a buffer; :meth:`RecordPipe.handover` gives the buffer to a
 non-blocking pipe of up to 1 MiB in one ``write``. What the pipe cannot take waits in the buffer (up to the pipe's
 size again, a record possibly split: the child reassembles the byte stream); beyond that a new record is refused
 and counted. The child answers on its stdout with one line: ``ok`` once its file is open, ``error <message>``
@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hil.log.errors import LogError
 from hil.timing import place
-from observer.errors import LogError
 
 PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
 _F_SETPIPE_SZ = 1031

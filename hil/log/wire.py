@@ -5,7 +5,7 @@ A record is ``kind`` (u8) and the payload length (u32), then the payload, little
 - CYCLE: ``t_ns`` (i64), then one value per /hil/cycle field — i64 for ``INTEGER_FIELDS``, f64 for the rest —
   exactly the values that become the JSON message (packing an f64 is exact);
 - FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``rx`` (u8), ``n`` (u8), ``data[n]``;
-- EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.schemas.EventKind`), the message in UTF-8;
+- EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.log.schemas.EventKind`), the message in UTF-8;
 - CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary;
 - TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), seven f64 (t, θl, ωl, θm,
   ωm, τm, τl).
@@ -22,7 +22,7 @@ import struct
 from collections.abc import Sequence
 from typing import Any
 
-from hil.schemas import INTEGER_FIELDS, EventKind
+from hil.log.schemas import INTEGER_FIELDS, EventKind
 
 HEAD = struct.Struct("<BI")
 _FRAME = struct.Struct("<qdIBBB")

@@ -1,8 +1,8 @@
-"""``hil run``: bring the drives up, run the fixed-rate loop, shut down safely, print the summary.
+"""``hil run``: the command line of a run — arguments, the emulator, the summary and the exit code.
 
-Order matters: the bus budget is checked before any bus I/O; the bus is opened before the log file is created
-(so a missing interface leaves nothing behind); on any fault the drives are brought to zero torque and disabled
-before anything else happens (logging the reason comes after).
+The session itself (bring-up, loop, safe shutdown) is :func:`hil.run.session.run_session`. Order matters: the
+bus budget is checked before any bus I/O; the bus is opened before the log file is created (so a missing
+interface leaves nothing behind).
 """
 
 from __future__ import annotations
@@ -12,41 +12,25 @@ import datetime
 import json
 import os
 import sys
-import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from contextlib import ExitStack
-from dataclasses import dataclass
 from pathlib import Path
-
-import can
 
 from drivers.budget import check_budget
 from drivers.bus import open_bus
-from drivers.master import Master, master_can_ids
-from drivers.monitor import FrameRecord
-from hil.candump import export_candump
+from drivers.master import master_can_ids
+from hil.analysis.summary import print_summary, summarise
+from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, load_config, with_overrides
-from hil.controller import Pid, make_load_torque
-from hil.emulate import EmulatorProcess, free_udp_port
-from hil.loop import EXIT_CODES, HilLoop, LoopStats, SafeStop, StopReason
-from hil.mcaplog import EventKind, NullLog, RunLog, config_metadata
-from hil.pipeline import build_observers
-from hil.signals import SignalGuard, StopRequested
-from hil.summary import print_summary, summarise
+from hil.config.faults import parse_faults
+from hil.log.candump import export_candump
+from hil.log.runlog import config_metadata
+from hil.run.emulate import EmulatorProcess, free_udp_port
+from hil.run.loop import StopReason
+from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
+from hil.run.signals import SignalGuard, StopRequested
 from hil.timing import freeze_the_heap, pin_loop, prefer_the_loop_thread
-from hil.trajectory import make_trajectory
-from observer.errors import (
-    ConfigError,
-    DriveError,
-    DriveFault,
-    DriveTimeoutError,
-    HilError,
-    LogError,
-    ObserverDesignError,
-)
-from sim_plant.faults import parse_faults
-
-LOCKSTEP_DEADLINE = 1.0  # s: TPDO window against a lockstep emulator (it never loses frames, only delays them)
+from observer.errors import ConfigError, ObserverDesignError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -98,89 +82,6 @@ def _log_path(args: argparse.Namespace) -> Path:
     return path
 
 
-def truth_path_for(log: Path) -> Path:
-    """Where the emulator's truth log of a run sits: beside the run log."""
-    return log.with_name(log.stem + ".truth.mcap")
-
-
-@dataclass(frozen=True, slots=True)
-class SessionResult:
-    """How one run ended: the stop reason, its message, the loop's statistics, and a log failure if any."""
-
-    reason: StopReason
-    message: str
-    stats: LoopStats
-    log_error: str = ""
-
-
-def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
-                guard: SignalGuard, *, lockstep: bool, tpdo_deadline: float, overwrite: bool = False,
-                peer_exit: Callable[[], int | None] | None = None,
-                progress: Callable[[float, int, int], None] | None = None,
-                announce: Callable[[str], None] | None = None,
-                helper_cpus: frozenset[int] | None = None) -> SessionResult:
-    """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
-
-    On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
-    (:meth:`Master.shutdown`) before the reason is logged; the log is then closed. Signals are polled through
-    ``guard`` (they raise only during bring-up). ``peer_exit`` returns the emulator's exit code once it has died.
-    """
-    dt = 1.0 / cfg.loop.rate
-    observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
-    log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
-                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite, cpus=helper_cpus))
-
-    def sink(r: FrameRecord) -> None:
-        log.frame(r.t_ns, r, r.is_rx)
-
-    master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, frame_sink=sink,
-                    lockstep=lockstep)
-    loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
-                   make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
-                   lockstep=lockstep, stop_requested=lambda: _signal_reason(guard.received), progress=progress)
-    reason, message = StopReason.COMPLETED, ""
-    log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
-              f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
-    try:
-        if guard.received is not None:  # a signal during set-up: never start the drives
-            raise StopRequested(guard.received)
-        guard.raising = True
-        if announce is not None:
-            announce("bring-up")
-        master.bring_up()
-        guard.raising = False
-        log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
-        reason = loop.run(cfg.loop.duration)
-    except StopRequested as exc:
-        reason, message = _signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
-    except SafeStop as exc:
-        reason, message = exc.reason, str(exc)
-    except DriveTimeoutError as exc:
-        reason, message = StopReason.DRIVE_LOST, str(exc)
-    except DriveFault as exc:
-        reason, message = StopReason.DRIVE_FAULT, str(exc)
-    except DriveError as exc:  # BusError included: python-can raised
-        reason, message = StopReason.BUS_ERROR, str(exc)
-    finally:
-        guard.raising = False
-        master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
-    code = peer_exit() if peer_exit is not None else None
-    if code is not None and reason is not StopReason.COMPLETED:
-        message += f" (the emulator process exited with code {code})"
-    if reason is StopReason.COMPLETED:
-        log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
-    else:
-        message = message or f"stopped by {reason.name}"
-        log.event(time.monotonic_ns(), EventKind.SAFE_STOP,
-                  f"{reason.name}: {message}; shutdown statuswords {_hex(master.shutdown_statuswords)}")
-    log_error = ""
-    try:
-        log.close()
-    except LogError as exc:
-        log_error = str(exc)
-    return SessionResult(reason, message, loop.stats, log_error)
-
-
 def run(args: argparse.Namespace) -> int:
     cfg = _resolve(args)
     budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
@@ -219,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             result = _run_with_emulator(args, cfg, log_path, truth_path, metadata, guard, lockstep, helper_cpus)
         except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
             print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
-            return EXIT_CODES[_signal_reason(exc.signum) or StopReason.SIGINT]
+            return EXIT_CODES[signal_reason(exc.signum) or StopReason.SIGINT]
     reason, message = result.reason, result.message
     if result.log_error:
         if reason is StopReason.COMPLETED:
@@ -267,18 +168,6 @@ def _announce(phase: str) -> None:
     sys.stderr.flush()
 
 
-def _hex(words: tuple[int | None, int | None]) -> str:
-    return ", ".join("none" if w is None else f"0x{w:04X}" for w in words)
-
-
-def _signal_reason(signum: int | None) -> StopReason | None:
-    import signal
-
-    if signum is None:
-        return None
-    return StopReason.SIGTERM if signum == signal.SIGTERM else StopReason.SIGINT
-
-
 def _progress(duration: float):  # type: ignore[no-untyped-def]
     def show(t: float, cycles: int, missed: int) -> None:
         sys.stderr.write(f"\rhil run: {t:6.1f} / {duration:.1f} s  cycles {cycles}  missed {missed}")
@@ -287,4 +176,4 @@ def _progress(duration: float):  # type: ignore[no-untyped-def]
     return show
 
 
-__all__ = ["LOCKSTEP_DEADLINE", "HilError", "SessionResult", "add_parser", "run", "run_session", "truth_path_for"]
+__all__ = ["add_parser", "run"]

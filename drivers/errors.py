@@ -1,0 +1,27 @@
+"""Errors of the drives and the CAN bus, raised by the master, its bring-up and the SDO client."""
+
+from __future__ import annotations
+
+from observer.errors import HilError
+
+
+class DriveError(HilError, RuntimeError):
+    """A drive or the CAN bus misbehaved at run time."""
+
+
+class DriveTimeoutError(DriveError, TimeoutError):
+    """A drive did not answer in time (boot-up, SDO, state transition, heartbeat)."""
+
+
+class DriveFault(DriveError):
+    """A drive reported a fault (EMCY, statusword) or left *operation enabled*."""
+
+    def __init__(self, message: str, node: int, error_code: int = 0, error_register: int = 0) -> None:
+        super().__init__(message)
+        self.node = node
+        self.error_code = error_code
+        self.error_register = error_register
+
+
+class BusError(DriveError, OSError):
+    """The CAN interface itself failed (python-can raised, or the interface does not exist)."""

@@ -1,0 +1,42 @@
+"""The configuration: YAML loading and validation into frozen dataclasses (SI units), and the fault-spec grammar.
+
+Imports ``drivers`` and ``observer`` only (no other ``hil`` package): the emulator shares it with the service.
+"""
+
+from hil.config.loader import load_config, parse_config, with_overrides
+from hil.config.model import (
+    OBSERVER_NAMES,
+    AccelFilter,
+    Config,
+    ControllerConfig,
+    CpuPin,
+    EmulatorConfig,
+    EmulatorMode,
+    EncoderConfig,
+    LoopConfig,
+    ObserverConfig,
+    SafetyConfig,
+    TrajectoryConfig,
+    TrajectoryKind,
+    WaitStrategy,
+)
+
+__all__ = [
+    "OBSERVER_NAMES",
+    "AccelFilter",
+    "Config",
+    "ControllerConfig",
+    "CpuPin",
+    "EmulatorConfig",
+    "EmulatorMode",
+    "EncoderConfig",
+    "LoopConfig",
+    "ObserverConfig",
+    "SafetyConfig",
+    "TrajectoryConfig",
+    "TrajectoryKind",
+    "WaitStrategy",
+    "load_config",
+    "parse_config",
+    "with_overrides",
+]

@@ -1,0 +1,136 @@
+"""The configuration as frozen dataclasses in SI units, and the enums of its choices.
+
+Built once by :func:`hil.config.load_config` and passed down; nothing mutates it.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from drivers.settings import BusConfig, DrivesConfig
+from observer.params import PlantParams
+
+
+class WaitStrategy(enum.IntEnum):
+    """How the loop waits for its next absolute deadline."""
+
+    SLEEP = 0
+    SLEEP_SPIN = 1
+    SPIN = 2
+
+
+class CpuPin(enum.IntEnum):
+    """Where the loop's process runs (``loop.cpu``): its helpers — the emulator, the log writer — get the others."""
+
+    AUTO = 0  # the highest-numbered CPU this process may use, when it may use two or more; else no pinning
+    NONE = 1  # no pinning
+    CPU = 2  # the CPU ``loop.cpu`` names
+
+
+class AccelFilter(enum.IntEnum):
+    """How the link acceleration is taken from the load encoder."""
+
+    SECOND_DIFFERENCE = 0
+    LOWPASS = 1
+
+
+class EmulatorMode(enum.IntEnum):
+    LOCKSTEP = 0
+    WALL_CLOCK = 1
+
+
+class TrajectoryKind(enum.IntEnum):
+    NONE = 0
+    SINE = 1
+    MULTISINE = 2
+    STEPS = 3
+    TRAPEZOID = 4
+
+
+OBSERVER_NAMES = ("proposed", "conventional", "rigid", "luenberger")
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderConfig:
+    resolution: int  # counts/rev
+    noise: float  # standard deviation [counts], emulator only
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverConfig:
+    epsilon: float
+    gain: tuple[float, float, float, float]  # L [1/s, 1/s^2, 1/s, 1/s^2]
+    run: tuple[str, ...]
+    acceleration: AccelFilter
+    lowpass_cutoff: float  # Hz
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    rate: float  # Hz
+    duration: float  # s
+    wait: WaitStrategy
+    spin_margin: float  # s, SLEEP_SPIN sleeps until deadline − margin, then spins
+    tpdo_deadline: float  # s after SYNC by which both TPDOs must be in
+    pin: CpuPin = CpuPin.AUTO  # see CpuPin
+    cpu: int = 0  # the loop's CPU when pin is CpuPin.CPU
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectoryConfig:
+    """Reference for the motor position (or a load torque profile).
+
+    SINE: offset + Σ amplitude·sin(2π f t); MULTISINE uses ``amplitudes``/``frequencies``;
+    STEPS: ``levels`` held for ``dwell`` each, joined by smooth (quintic) transitions of ``transition``;
+    TRAPEZOID: moves of ``distance`` at ``v_max``/``a_max``, back and forth, with ``dwell`` between.
+    Angles in rad (torques in N m for a load profile), frequencies in Hz, times in s.
+    """
+
+    kind: TrajectoryKind
+    offset: float = 0.0
+    amplitudes: tuple[float, ...] = ()
+    frequencies: tuple[float, ...] = ()
+    levels: tuple[float, ...] = ()
+    dwell: float = 0.0
+    transition: float = 0.0
+    distance: float = 0.0
+    v_max: float = 0.0
+    a_max: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    kp: float  # N m/rad
+    ki: float  # N m/(rad s)
+    kd: float  # N m s/rad
+    torque_limit: float  # N m
+    trajectory: TrajectoryConfig
+    load_torque: TrajectoryConfig
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    following_error: float  # rad
+    tpdo_holdover: int  # cycles
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorConfig:
+    mode: EmulatorMode
+    faults: tuple[str, ...]
+    seed: int
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    source: str
+    plant: PlantParams
+    encoder: EncoderConfig
+    observer: ObserverConfig
+    loop: LoopConfig
+    controller: ControllerConfig
+    safety: SafetyConfig
+    bus: BusConfig
+    drives: DrivesConfig
+    emulator: EmulatorConfig

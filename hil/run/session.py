@@ -1,0 +1,123 @@
+"""One run on an open bus: the run log, bring-up, the loop, the safe shutdown — the body of ``hil run``.
+
+Order matters: on any fault the drives are brought to zero torque and disabled before anything else happens
+(logging the reason comes after). Tests run it in process against an emulator on a ``virtual`` bus.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from drivers.errors import DriveError, DriveFault, DriveTimeoutError
+from drivers.master import Master
+from drivers.monitor import FrameRecord
+from hil.config import Config
+from hil.log.errors import LogError
+from hil.log.runlog import EventKind, NullLog, RunLog
+from hil.run.controller import Pid, make_load_torque
+from hil.run.loop import HilLoop, LoopStats, SafeStop, StopReason
+from hil.run.pipeline import build_observers
+from hil.run.signals import SignalGuard, StopRequested
+from hil.run.trajectory import make_trajectory
+
+LOCKSTEP_DEADLINE = 1.0  # s: TPDO window against a lockstep emulator (it never loses frames, only delays them)
+
+
+def truth_path_for(log: Path) -> Path:
+    """Where the emulator's truth log of a run sits: beside the run log."""
+    return log.with_name(log.stem + ".truth.mcap")
+
+
+@dataclass(frozen=True, slots=True)
+class SessionResult:
+    """How one run ended: the stop reason, its message, the loop's statistics, and a log failure if any."""
+
+    reason: StopReason
+    message: str
+    stats: LoopStats
+    log_error: str = ""
+
+
+def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
+                guard: SignalGuard, *, lockstep: bool, tpdo_deadline: float, overwrite: bool = False,
+                peer_exit: Callable[[], int | None] | None = None,
+                progress: Callable[[float, int, int], None] | None = None,
+                announce: Callable[[str], None] | None = None,
+                helper_cpus: frozenset[int] | None = None) -> SessionResult:
+    """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
+
+    On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
+    (:meth:`Master.shutdown`) before the reason is logged; the log is then closed. Signals are polled through
+    ``guard`` (they raise only during bring-up). ``peer_exit`` returns the emulator's exit code once it has died.
+    """
+    dt = 1.0 / cfg.loop.rate
+    observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
+    log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
+                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite, cpus=helper_cpus))
+
+    def sink(r: FrameRecord) -> None:
+        log.frame(r.t_ns, r, r.is_rx)
+
+    master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, frame_sink=sink,
+                    lockstep=lockstep)
+    loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
+                   make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
+                   lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
+    reason, message = StopReason.COMPLETED, ""
+    log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
+              f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
+    try:
+        if guard.received is not None:  # a signal during set-up: never start the drives
+            raise StopRequested(guard.received)
+        guard.raising = True
+        if announce is not None:
+            announce("bring-up")
+        master.bring_up()
+        guard.raising = False
+        log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
+        reason = loop.run(cfg.loop.duration)
+    except StopRequested as exc:
+        reason, message = signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
+    except SafeStop as exc:
+        reason, message = exc.reason, str(exc)
+    except DriveTimeoutError as exc:
+        reason, message = StopReason.DRIVE_LOST, str(exc)
+    except DriveFault as exc:
+        reason, message = StopReason.DRIVE_FAULT, str(exc)
+    except DriveError as exc:  # BusError included: python-can raised
+        reason, message = StopReason.BUS_ERROR, str(exc)
+    finally:
+        guard.raising = False
+        master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+    code = peer_exit() if peer_exit is not None else None
+    if code is not None and reason is not StopReason.COMPLETED:
+        message += f" (the emulator process exited with code {code})"
+    if reason is StopReason.COMPLETED:
+        log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
+    else:
+        message = message or f"stopped by {reason.name}"
+        log.event(time.monotonic_ns(), EventKind.SAFE_STOP,
+                  f"{reason.name}: {message}; shutdown statuswords {_hex(master.shutdown_statuswords)}")
+    log_error = ""
+    try:
+        log.close()
+    except LogError as exc:
+        log_error = str(exc)
+    return SessionResult(reason, message, loop.stats, log_error)
+
+
+def _hex(words: tuple[int | None, int | None]) -> str:
+    return ", ".join("none" if w is None else f"0x{w:04X}" for w in words)
+
+
+def signal_reason(signum: int | None) -> StopReason | None:
+    import signal
+
+    if signum is None:
+        return None
+    return StopReason.SIGTERM if signum == signal.SIGTERM else StopReason.SIGINT
