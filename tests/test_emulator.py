@@ -18,11 +18,12 @@ from drivers.codec import Frame, NmtCommand
 from hil.config import EmulatorMode
 from hil.config.faults import UNLIMITED, FaultKind, FaultSpec, parse_fault
 from hil.log.columns import decode_columns
-from hil.log.truth import FIELDS, read_truth
+from hil.log.truth import FIELDS
 from observer.errors import ConfigError
 from sim_plant.emulator import Emulator
 from sim_plant.plant import Plant
 from tests.drive_master import Rig, paper_config, tpdos
+from tests.scoring_ref import read_truth
 
 COUNTS = 2**23 / (2 * math.pi)
 

@@ -18,9 +18,9 @@ from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
 from drivers.settings import BusConfig
-from hil.log.truth import read_truth
 from sim_plant.cli import main
 from tests.drive_master import PAPER, ROOT
+from tests.scoring_ref import read_truth
 
 GROUP = "239.74.163.2"
 

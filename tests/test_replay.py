@@ -13,10 +13,12 @@ from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from hil.analysis.replay import replay
-from hil.analysis.scoring import TRUTH_TOPIC, score
+from hil.analysis.scoring import score_log
 from hil.cli.main import main
 from hil.log.columns import TOPIC_COLUMNS
+from hil.log.columns_read import TruthByCycle, open_truth
 from hil.log.read import RunLogReader
+from tests.scoring_ref import TRUTH_TOPIC, TruthAligner, score
 
 ROOT = Path(__file__).resolve().parent.parent
 DURATION = 3.0
@@ -68,6 +70,26 @@ def test_scores_match_the_logged_estimates(run_log: Path, recorded) -> None:  # 
             assert mine.n == theirs.n == CYCLES - 1000
             assert mine.rmse == pytest.approx(theirs.rmse, rel=1e-12)
             assert mine.max_abs == theirs.max_abs
+
+
+def test_summary_scores_match_the_json_records(run_log: Path, tmp_path: Path) -> None:
+    """The ``hil run`` summary's scores (column reader) equal score() over the JSON records, one at a time, on the
+    log as written (column blocks) and as format 1 wrote it (JSON only, decoded in batches)."""
+    truth = run_log.with_name("run.truth.mcap")
+    ref = score(RunLogReader(run_log).cycles(), OBSERVERS, 1.0,
+                (r for _t, r in RunLogReader(truth).messages(TRUTH_TOPIC)))
+    old, old_truth = tmp_path / "old.mcap", tmp_path / "old.truth.mcap"
+    _as_format_1(run_log, old)
+    _as_format_1(truth, old_truth, "/plant/truth_columns")
+    for log, tlog in ((run_log, truth), (old, old_truth)):
+        got = score_log(RunLogReader(log), OBSERVERS, 1.0, open_truth(tlog), batch=333)
+        assert got.truth_cycles == ref.truth_cycles == CYCLES
+        for name in OBSERVERS:
+            for mine, theirs in ((got.vs_encoder[name], ref.vs_encoder[name]),
+                                 (got.vs_truth[name], ref.vs_truth[name])):
+                assert mine.n == theirs.n == CYCLES - 1000
+                assert mine.rmse == pytest.approx(theirs.rmse, rel=1e-12)
+                assert mine.max_abs == theirs.max_abs
 
 
 def test_other_gain_changes_the_estimates_and_nothing_else(run_log: Path, recorded) -> None:  # type: ignore[no-untyped-def]
@@ -221,11 +243,8 @@ def test_log_without_columns_replays_the_same(run_log: Path, recorded, tmp_path:
 
 
 def test_truth_columns_match_the_record_aligner(run_log: Path, tmp_path: Path) -> None:
-    """The batched truth reader gives the θl of TruthAligner (record at a time), batch boundaries anywhere."""
+    """The column reader's truth gives the θl of TruthAligner (record at a time), batch boundaries anywhere."""
     import numpy as np
-
-    from hil.analysis.replay import TruthColumns, open_truth
-    from hil.analysis.scoring import TruthAligner
 
     truth = run_log.with_name("run.truth.mcap")
     cycles = np.array([0, 1, 2, 5, 6, 7, 8, 100, 101, 102, *range(500, 620), 2999, 3000, 3050, 10**6])
@@ -236,7 +255,7 @@ def test_truth_columns_match_the_record_aligner(run_log: Path, tmp_path: Path) -
     assert "/plant/truth_columns" in RunLogReader(truth).topics()
     assert "/plant/truth_columns" not in RunLogReader(json_only).topics()
     for path in (truth, json_only):  # the column blocks, and the JSON records decoded in batches of 7
-        tc = TruthColumns(open_truth(path), batch=7)
+        tc = TruthByCycle(open_truth(path), batch=7)
         got = np.concatenate([tc.theta_l(cycles[lo:hi]) for lo, hi in ((0, 3), (3, 8), (8, 9), (9, 60), (60, 134))])
         assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[-1])
         assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])

@@ -6,6 +6,7 @@ emulator's truth log (the bounds of the observer issue), and the shutdown sequen
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -15,10 +16,10 @@ import can
 import pytest
 
 from drivers.codec import ControlWord, parse_rpdo1, parse_tpdo1
-from hil.analysis.scoring import TRUTH_TOPIC, score
 from hil.config import load_config
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.schemas import EventKind
+from tests.scoring_ref import TRUTH_TOPIC, score
 
 ROOT = Path(__file__).resolve().parent.parent
 DURATION = 3.0
@@ -31,7 +32,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     log = out / "run.mcap"
     proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", str(ROOT / "configs/paper.yaml"),
                            "--emulate", "--lockstep", "--duration", str(DURATION), "--log", str(log),
-                           "--candump", str(out / "run.log")],
+                           "--candump", str(out / "run.log"), "--summary-json", str(out / "summary.json")],
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     return log, out / "run.truth.mcap", proc.stdout
@@ -41,6 +42,24 @@ def test_summary_printed(run: tuple[Path, Path, str]) -> None:
     _log, _truth, stdout = run
     assert f"cycles {CYCLES}  missed 0" in stdout
     assert "against the true link angle" in stdout and "conventional/proposed" in stdout
+
+
+def test_summary_json_scores_equal_the_json_records(run: tuple[Path, Path, str]) -> None:
+    """--summary-json: its keys, and its errors (the column reader) equal score() over the JSON records."""
+    log, truth, _ = run
+    s = json.loads(log.with_name("summary.json").read_text(encoding="utf-8"))
+    assert set(s) == {"stop", "message", "cycles", "missed", "held_over", "rate_hz", "bus_load", "late_us",
+                      "compute_us", "log", "errors", "truth_log"}
+    assert s["cycles"] == CYCLES and s["log"] == str(log) and s["truth_log"] == str(truth)
+    names = ("proposed", "conventional", "rigid", "luenberger")
+    ref = score(RunLogReader(log).cycles(), names, 1.0, (rec for _t, rec in RunLogReader(truth).messages(TRUTH_TOPIC)))
+    for key, table in (("vs_load_encoder", ref.vs_encoder), ("vs_true_link_angle", ref.vs_truth)):
+        assert list(s["errors"][key]) == list(names)
+        for n in names:
+            got = s["errors"][key][n]
+            assert got["samples"] == table[n].n == CYCLES - 1000
+            assert got["rmse_rad"] == pytest.approx(table[n].rmse, rel=1e-12)
+            assert got["max_rad"] == table[n].max_abs
 
 
 def test_every_cycle_present_and_indexed(run: tuple[Path, Path, str]) -> None:

@@ -21,7 +21,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,14 +30,14 @@ import numpy as np
 import yaml
 
 from drivers.units import AxisScale, counts_per_rad
-from hil.analysis.scoring import TRUTH_COLUMNS_TOPIC, TRUTH_TOPIC, Scores
+from hil.analysis.scoring import Scores
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
-from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
+from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks, open_truth
 from hil.log.errors import BadLogError, LogError
-from hil.log.read import ReadMode, RunLogReader
+from hil.log.read import RunLogReader
 from hil.log.runlog import LOG_FORMAT
-from hil.log.schemas import INTEGER_FIELDS, META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.run.metrics import ErrorStats, percentiles_us
+from hil.log.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
+from hil.run.metrics import percentiles_us
 from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
 from observer.errors import ConfigError, HilError
 
@@ -185,175 +185,6 @@ def scales(cfg: Config) -> tuple[AxisScale, AxisScale]:
             AxisScale(res, d.load.rated_torque, d.load.torque_limit, d.load.direction, d.load.offset))
 
 
-def _blocks(reader: RunLogReader, fields: Sequence[str],
-            events: list[dict[str, Any]]) -> Iterator[dict[str, np.ndarray]]:
-    """Every cycle of the log as column blocks (``t_ns`` and ``fields`` → array), in one pass that also collects
-    /hil/events.
-
-    Format 2 logs: the /hil/columns blocks; each follows the /hil/cycle messages it repeats, so the cycles after
-    the last block (a log cut by a crash) come from /hil/cycle. Logs without /hil/columns: /hil/cycle throughout.
-    """
-    topics = reader.topics()
-    has_columns = TOPIC_COLUMNS in topics
-    # A closed log is read through its index: the blocks alone (their total is checked against the statistics).
-    skip_cycles = has_columns and reader.mode is ReadMode.INDEXED
-    wanted = tuple(t for t in (TOPIC_CYCLE, TOPIC_COLUMNS, TOPIC_EVENTS)
-                   if t in topics and not (skip_cycles and t == TOPIC_CYCLE))
-    tail: list[bytes] = []  # /hil/cycle messages not (yet) covered by a block
-    rows = 0
-    for tag, data in reader.tagged_data(wanted):
-        if wanted[tag] == TOPIC_CYCLE:
-            tail.append(data)
-            if not has_columns and len(tail) >= BLOCK:
-                yield _rows_block(reader.path, tail, fields)
-                tail.clear()
-        elif wanted[tag] == TOPIC_EVENTS:
-            events.append(json.loads(data))
-        else:
-            try:
-                block = decode_columns(data, fields)
-            except ValueError as exc:
-                raise _bad(reader.path, str(exc)) from None
-            n = block["t_ns"].shape[0]
-            if not skip_cycles and n != len(tail):
-                raise _bad(reader.path, f"a {TOPIC_COLUMNS} block of {n} cycles follows {len(tail)} {TOPIC_CYCLE} "
-                                        "messages")
-            rows += n
-            tail.clear()
-            yield block
-    if tail:
-        yield _rows_block(reader.path, tail, fields)
-    if skip_cycles:
-        logged = reader.statistics().message_counts.get(TOPIC_CYCLE, 0)
-        if rows != logged:
-            raise _bad(reader.path, f"{TOPIC_COLUMNS} holds {rows} cycles, {TOPIC_CYCLE} {logged}")
-
-
-def _batches(blocks: Iterator[dict[str, np.ndarray]], rows: int = _BATCH) -> Iterator[dict[str, np.ndarray]]:
-    """Consecutive blocks joined into batches of at least ``rows`` cycles (fewer, larger numpy and kernel calls)."""
-    parts: list[dict[str, np.ndarray]] = []
-    n = 0
-    for b in blocks:
-        parts.append(b)
-        n += b["t_ns"].shape[0]
-        if n >= rows:
-            yield parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-            parts, n = [], 0
-    if parts:
-        yield parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-def _rows_block(path: Path, rows: Sequence[bytes], fields: Sequence[str]) -> dict[str, np.ndarray]:
-    """/hil/cycle messages (JSON) as a column block; null → NaN."""
-    try:
-        docs = [json.loads(r) for r in rows]
-        out: dict[str, np.ndarray] = {"t_ns": np.array([d["t_ns"] for d in docs], dtype=np.int64)}
-        for f in fields:
-            if f in INTEGER_FIELDS:
-                out[f] = np.array([d[f] for d in docs], dtype=np.int64)
-            else:
-                out[f] = np.array([math.nan if d[f] is None else d[f] for d in docs], dtype=np.float64)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise _bad(path, f"{TOPIC_CYCLE}: a message does not match the fields of the log ({exc})") from None
-    return out
-
-
-def open_truth(path: Path) -> RunLogReader:
-    """Open and check the emulator's truth log (a :class:`BadLogError` naming it otherwise)."""
-    try:
-        reader = RunLogReader(path)
-        if TRUTH_TOPIC not in reader.topics():
-            raise BadLogError(f"truth log {path}: no topic {TRUTH_TOPIC}")
-    except BadLogError:
-        raise
-    except LogError as exc:
-        raise BadLogError(f"truth log: {exc}") from None
-    return reader
-
-
-class TruthColumns:
-    """θl of the truth log by SYNC index, read in batches as the replay asks for increasing cycles (streamed).
-
-    Truth record i is SYNC i and cycle k was sampled at SYNC k (see :class:`hil.analysis.scoring.TruthAligner`, the
-    record-at-a-time version). The records come from the truth log's column blocks, or, in a log without them,
-    ``batch`` JSON records at a time through one ``json.loads``.
-    """
-
-    __slots__ = ("_base", "_done", "_it", "_theta", "matched")
-
-    def __init__(self, reader: RunLogReader, batch: int = 4096) -> None:
-        self._it = _truth_batches(reader, batch)
-        self._base = 0  # SYNC index of self._theta[0]
-        self._theta = np.empty(0)
-        self._done = False
-        self.matched = 0
-
-    def theta_l(self, cycles: np.ndarray) -> np.ndarray:
-        """θl at SYNC ``cycles`` (increasing, and not below an earlier call's); NaN past the log's end."""
-        if cycles.size == 0:
-            return np.empty(0)
-        while not self._done and cycles[-1] >= self._base + self._theta.shape[0]:
-            more = next(self._it, None)
-            if more is None:
-                self._done = True
-                break
-            keep = max(0, min(int(cycles[0]) - self._base, self._theta.shape[0]))  # drop what is behind
-            self._theta = np.concatenate((self._theta[keep:], more))
-            self._base += keep
-        idx = cycles - self._base
-        ok = (idx >= 0) & (idx < self._theta.shape[0])
-        out = np.full(cycles.shape[0], math.nan)
-        out[ok] = self._theta[idx[ok]]
-        self.matched += int(np.count_nonzero(ok))
-        return out
-
-
-def _truth_batches(reader: RunLogReader, batch: int) -> Iterator[np.ndarray]:
-    """θl of the truth records in order, as arrays: the /plant/truth_columns blocks where the log has them (each
-    follows the records it repeats), the JSON records (``batch`` a decode) for the rest."""
-    try:
-        known = reader.topics()
-        # a finished log with columns: the blocks alone (their total checked against the statistics below)
-        blocks_only = TRUTH_COLUMNS_TOPIC in known and reader.mode is ReadMode.INDEXED
-        topics = tuple(t for t in (TRUTH_TOPIC, TRUTH_COLUMNS_TOPIC)
-                       if t in known and not (blocks_only and t == TRUTH_TOPIC))
-        part: list[bytes] = []
-        rows = 0
-        for tag, data in reader.tagged_data(topics):
-            if topics[tag] == TRUTH_TOPIC:
-                part.append(data)
-                if len(part) >= batch and len(topics) == 1:
-                    yield _theta_l(part)
-                    part = []
-                continue
-            try:
-                block = decode_columns(data, ("theta_l",))
-            except ValueError as exc:
-                raise BadLogError(f"truth log: {exc}") from None
-            n = block["theta_l"].shape[0]
-            if not blocks_only and n != len(part):
-                raise BadLogError(f"truth log: a {TRUTH_COLUMNS_TOPIC} block of {n} records follows {len(part)} "
-                                  f"{TRUTH_TOPIC} records")
-            part = []
-            rows += n
-            yield block["theta_l"]
-        if part:
-            yield _theta_l(part)
-        if blocks_only and rows != (logged := reader.statistics().message_counts.get(TRUTH_TOPIC, 0)):
-            raise BadLogError(f"truth log: {TRUTH_COLUMNS_TOPIC} holds {rows} records, {TRUTH_TOPIC} {logged}")
-    except BadLogError:
-        raise
-    except LogError as exc:
-        raise BadLogError(f"truth log: {exc}") from None
-
-
-def _theta_l(records: list[bytes]) -> np.ndarray:
-    try:
-        return np.array([r["theta_l"] for r in json.loads(b"[" + b",".join(records) + b"]")], dtype=np.float64)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise BadLogError(f"truth log: a {TRUTH_TOPIC} record is not what the emulator writes ({exc})") from None
-
-
 def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] | None = None,
            gains: Mapping[str, Gain] | None = None, truth: Path | None = None,
            window: tuple[float, float | None] = (1.0, None),
@@ -402,26 +233,23 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     period_us = 1e6 * dt
     missed = 0
     truth_path = truth
-    aligner = TruthColumns(open_truth(truth_path)) if truth_path is not None else None
-    total = Scores(names, {n: ErrorStats() for n in names}, {n: ErrorStats() for n in names} if aligner else {})
-    events: list[dict[str, Any]] = []
+    aligner = TruthByCycle(open_truth(truth_path)) if truth_path is not None else None
+    total = Scores.empty(names, aligner is not None)
+    side: dict[str, list[bytes]] = {TOPIC_EVENTS: []}
     k = 0  # cycles replayed
     last_t = 0.0
     next_progress = time.perf_counter() + 0.5
     expected_s = rec.expected_cycles * dt
     try:
         needed = (*_NEEDED_FIELDS, *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
-        for b in _batches(_blocks(reader, needed, events)):
+        for b in batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH):
             n = b["t_ns"].shape[0]
             _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"])
             t = b["t"]
             last_t = float(t[-1])
             for i, name in logged:
                 _compare(est[i], b, name, mismatch, max_diff)
-            true_l = np.full(n, math.nan)
-            if aligner is not None:
-                true_l = aligner.theta_l(b["cycle"])
-                total.truth_cycles += int(np.count_nonzero(~np.isnan(true_l)))
+            true_l = aligner.theta_l(b["cycle"]) if aligner is not None else np.full(n, math.nan)
             traces["late"].append(b["late_us"])
             traces["compute"].append(b["compute_us"])
             missed += int(np.count_nonzero(b["late_us"] > period_us))
@@ -432,13 +260,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
             traces["truth"].append(true_l[pick])
             for name, e in zip(names, est, strict=True):
                 traces[name].append(e[pick, 0])
-            scored = (t >= t_from) & (t <= t_to)
-            if scored.any():
-                have_truth = scored & ~np.isnan(true_l)
-                for name, e in zip(names, est, strict=True):
-                    total.vs_encoder[name].add_array(e[scored, 0] - enc[scored])
-                    if aligner is not None:
-                        total.vs_truth[name].add_array(e[have_truth, 0] - true_l[have_truth])
+            total.add_block(t, enc, [e[:, 0] for e in est], true_l if aligner is not None else None, (t_from, t_to))
             k += n
             if progress is not None and time.perf_counter() >= next_progress:
                 next_progress += 0.5
@@ -457,6 +279,10 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     late, compute = tr["late"], tr["compute"]
     late_a = late * 1e3  # µs → ns for percentiles_us
     comp_a = compute * 1e3
+    try:
+        events = [json.loads(e) for e in side[TOPIC_EVENTS]]
+    except ValueError:
+        raise _bad(Path(log), f"{TOPIC_EVENTS}: a message is not JSON") from None
     ends = [e for e in events if e.get("code") in (EventKind.STOP, EventKind.SAFE_STOP)]
     loop = {"cycles": k, "missed": missed, "overrun_events": sum(e.get("code") == EventKind.OVERRUN for e in events),
             "end": ends[-1]["message"] if ends else "no stop event (the log ends early)",

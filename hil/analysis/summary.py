@@ -7,8 +7,9 @@ from typing import Any
 
 from drivers.budget import Budget
 from drivers.units import counts_per_rad
-from hil.analysis.scoring import TRUTH_TOPIC, score
+from hil.analysis.scoring import score_log
 from hil.config import Config
+from hil.log.columns_read import open_truth
 from hil.log.errors import LogError
 from hil.log.read import RunLogReader
 from hil.run.loop import LoopStats, StopReason
@@ -30,8 +31,8 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
         return out
     try:
         reader = RunLogReader(log_path)
-        truth = RunLogReader(truth_path).messages(TRUTH_TOPIC) if truth_ok and truth_path else None
-        scores = score(reader.cycles(), cfg.observer.run, 1.0, (rec for _t, rec in truth) if truth else None)
+        truth = open_truth(truth_path) if truth_ok and truth_path else None
+        scores = score_log(reader, cfg.observer.run, 1.0, truth)
         out["errors"] = scores.table(per_rad)
         out["truth_log"] = str(truth_path) if truth_ok else None
     except LogError as exc:

@@ -9,14 +9,9 @@ process (``hil.log.truthproc``) fed through a pipe: JSON and MCAP work on the em
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any
-
-from mcap.reader import make_reader
 
 from hil.log import wire as logwire
-from hil.log.errors import LogError
 from hil.log.pipe import PIPE_MAX, RecordPipe
 
 TOPIC = "/plant/truth"
@@ -52,17 +47,3 @@ class TruthLog:
 
     def close(self) -> None:
         self._pipe.close(logwire.make_close({"records": self.dropped}))
-
-
-def read_truth(path: Path) -> list[dict[str, Any]]:
-    """All ``/plant/truth`` records of an MCAP file, in order, each with its ``log_time`` [ns] added."""
-    out = []
-    try:
-        with open(path, "rb") as f:
-            for _schema, _channel, message in make_reader(f).iter_messages(topics=[TOPIC]):
-                record = json.loads(message.data)
-                record["log_time"] = message.log_time
-                out.append(record)
-    except (OSError, ValueError) as exc:
-        raise LogError(f"{path}: cannot read truth log: {exc}") from None
-    return out
