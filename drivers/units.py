@@ -6,6 +6,7 @@ Config strings → SI (``parse_quantity``), encoder counts ↔ rad, torque N·m 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,44 +17,144 @@ INT32_SPAN = 1 << 32
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
 
-# Each accepted unit spelling → (dimension, factor to SI). Dimensions are plain names so that a config key can
-# say which one it expects.
-UNITS: dict[str, tuple[str, float]] = {
-    "kg*m^2": ("inertia", 1.0),
-    "g*cm^2": ("inertia", 1e-7),
-    "N*m*s/rad": ("damping", 1.0),
-    "N*m/rad": ("stiffness", 1.0),
-    "N*m/rad^3": ("cubic_stiffness", 1.0),
-    "N*m": ("torque", 1.0),
-    "mN*m": ("torque", 1e-3),
-    "rad": ("angle", 1.0),
-    "mrad": ("angle", 1e-3),
-    "urad": ("angle", 1e-6),
-    "deg": ("angle", math.pi / 180.0),
-    "arcmin": ("angle", math.pi / (180.0 * 60.0)),
-    "arcsec": ("angle", math.pi / (180.0 * 3600.0)),
-    "rev": ("angle", TWO_PI),
-    "s/rad": ("inverse_speed", 1.0),
-    "rad/s": ("speed", 1.0),
-    "rad/s^2": ("acceleration", 1.0),
-    "Hz": ("frequency", 1.0),
-    "kHz": ("frequency", 1e3),
-    "s": ("time", 1.0),
-    "ms": ("time", 1e-3),
-    "us": ("time", 1e-6),
-    "bit/s": ("bitrate", 1.0),
-    "kbit/s": ("bitrate", 1e3),
-    "Mbit/s": ("bitrate", 1e6),
-    "counts/rev": ("resolution", 1.0),
-    "counts": ("counts", 1.0),
-    "cycles": ("cycles", 1.0),
-    "permille": ("permille", 1.0),
-    "1": ("dimensionless", 1.0),
-    "1/s": ("rate", 1.0),
-    "1/s^2": ("rate2", 1.0),
-    "N*m/rad/s": ("damping", 1.0),
-    "N*m/(rad*s)": ("integral_gain", 1.0),
+# Base dimensions of a unit expression; the angle is one of them (N·m and N·m/rad must not be confused), and so
+# are encoder counts, loop cycles and bits.
+BASES = ("kg", "m", "s", "rad", "count", "cycle", "bit")
+Exponents = tuple[int, int, int, int, int, int, int]
+
+# The dimensions a config key can expect, by name (the name is what an error message says).
+DIMENSIONS: dict[str, Exponents] = {
+    "dimensionless": (0, 0, 0, 0, 0, 0, 0),
+    "inertia": (1, 2, 0, 0, 0, 0, 0),
+    "torque": (1, 2, -2, 0, 0, 0, 0),
+    "stiffness": (1, 2, -2, -1, 0, 0, 0),
+    "cubic_stiffness": (1, 2, -2, -3, 0, 0, 0),
+    "damping": (1, 2, -1, -1, 0, 0, 0),  # N·m·s/rad
+    "integral_gain": (1, 2, -3, -1, 0, 0, 0),  # N·m/(rad·s)
+    "angle": (0, 0, 0, 1, 0, 0, 0),
+    "speed": (0, 0, -1, 1, 0, 0, 0),
+    "acceleration": (0, 0, -2, 1, 0, 0, 0),
+    "inverse_speed": (0, 0, 1, -1, 0, 0, 0),
+    "time": (0, 0, 1, 0, 0, 0, 0),
+    "frequency": (0, 0, -1, 0, 0, 0, 0),  # Hz = 1/s, also the observer gains L1, L3
+    "frequency^2": (0, 0, -2, 0, 0, 0, 0),  # 1/s^2: the observer gains L2, L4
+    "bitrate": (0, 0, -1, 0, 0, 0, 1),
+    "counts": (0, 0, 0, 0, 1, 0, 0),
+    "resolution": (0, 0, 0, -1, 1, 0, 0),  # counts/rev
+    "cycles": (0, 0, 0, 0, 0, 1, 0),
 }
+_NAMES = {e: n for n, e in DIMENSIONS.items()}
+
+
+def _dim(**exp: int) -> Exponents:
+    e = [exp.get(b, 0) for b in BASES]
+    return (e[0], e[1], e[2], e[3], e[4], e[5], e[6])
+
+
+_RAD = _dim(rad=1)
+# Unit symbols → (dimension, factor to SI). SI prefixes (_PREFIXES) apply to those in _PREFIXABLE.
+UNITS: dict[str, tuple[Exponents, float]] = {
+    "g": (_dim(kg=1), 1e-3),
+    "m": (_dim(m=1), 1.0),
+    "s": (_dim(s=1), 1.0),
+    "min": (_dim(s=1), 60.0),
+    "N": (_dim(kg=1, m=1, s=-2), 1.0),
+    "Hz": (_dim(s=-1), 1.0),
+    "rad": (_RAD, 1.0),
+    "deg": (_RAD, math.pi / 180.0),
+    "°": (_RAD, math.pi / 180.0),
+    "arcmin": (_RAD, math.pi / (180.0 * 60.0)),
+    "arcsec": (_RAD, math.pi / (180.0 * 3600.0)),
+    "rev": (_RAD, TWO_PI),
+    "rpm": (_dim(rad=1, s=-1), TWO_PI / 60.0),
+    "bit": (_dim(bit=1), 1.0),
+    "count": (_dim(count=1), 1.0),
+    "counts": (_dim(count=1), 1.0),
+    "cycle": (_dim(cycle=1), 1.0),
+    "cycles": (_dim(cycle=1), 1.0),
+    "permille": (_dim(), 1e-3),
+    "‰": (_dim(), 1e-3),
+    "1": (_dim(), 1.0),
+}
+_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "c": 1e-2, "k": 1e3, "M": 1e6}
+_PREFIXABLE = frozenset({"g", "m", "s", "N", "Hz", "rad", "bit"})
+_TOKEN = re.compile(r"(?P<sym>[A-Za-zµ°‰]+|1)|(?P<op>[*·/()])|\^(?P<pow>[-+]?\d+)")
+
+
+def dimension_name(exp: Exponents) -> str:
+    """The name of a dimension (``DIMENSIONS``), else its expression in base units (e.g. ``kg*m^-1``)."""
+    if exp in _NAMES:
+        return _NAMES[exp]
+    return "*".join(b if e == 1 else f"{b}^{e}" for b, e in zip(BASES, exp, strict=True) if e)
+
+
+def _symbol(sym: str, unit: str) -> tuple[Exponents, float]:
+    if sym in UNITS:
+        return UNITS[sym]
+    if len(sym) > 1 and sym[0] in _PREFIXES and sym[1:] in _PREFIXABLE:
+        exp, factor = UNITS[sym[1:]]
+        return exp, _PREFIXES[sym[0]] * factor
+    raise ValueError(f"unknown unit {sym!r}" if sym == unit else f"unknown unit {sym!r} in {unit!r}")
+
+
+def parse_unit(unit: str) -> tuple[Exponents, float]:
+    """Dimension and factor to SI of a unit expression.
+
+    Products are written ``*``, ``·`` or a space, quotients ``/`` (left to right: ``N*m/rad/s`` is N·m/(rad·s)),
+    powers ``^n``, groups in parentheses; a symbol may carry one SI prefix (``mN``, ``kHz``, ``us``, ``g*cm^2``).
+    """
+    # a space between two symbols is a product; around an operator it is nothing
+    text = re.sub(r"\s+", "*", re.sub(r"\s*([*·/^()])\s*", r"\1", unit.strip()))
+    tokens: list[tuple[str, str]] = []
+    pos = 0
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if m is None:
+            raise ValueError(f"cannot read the unit {unit!r} at {text[pos:]!r}")
+        pos = m.end()
+        kind = m.lastgroup or ""
+        tokens.append((kind, m.group(kind)))
+    at = 0
+
+    def product() -> tuple[list[int], float]:
+        nonlocal at
+        exp, factor = power()
+        while at < len(tokens) and tokens[at] in (("op", "*"), ("op", "·"), ("op", "/")):
+            divide = tokens[at] == ("op", "/")
+            at += 1
+            e2, f2 = power()
+            sign = -1 if divide else 1
+            exp = [a + sign * b for a, b in zip(exp, e2, strict=True)]
+            factor = factor / f2 if divide else factor * f2
+        return exp, factor
+
+    def power() -> tuple[list[int], float]:
+        nonlocal at
+        if at >= len(tokens):
+            raise ValueError(f"unit {unit!r} ends early")
+        kind, tok = tokens[at]
+        at += 1
+        if kind == "sym":
+            e0, factor = _symbol(tok, unit)
+            exp = list(e0)
+        elif tok == "(":
+            exp, factor = product()
+            if at >= len(tokens) or tokens[at] != ("op", ")"):
+                raise ValueError(f"unit {unit!r}: unbalanced parenthesis")
+            at += 1
+        else:
+            raise ValueError(f"cannot read the unit {unit!r} at {tok!r}")
+        while at < len(tokens) and tokens[at][0] == "pow":
+            n = int(tokens[at][1])
+            at += 1
+            exp = [n * a for a in exp]
+            factor = factor ** n
+        return exp, factor
+
+    exp, factor = product()
+    if at != len(tokens):
+        raise ValueError(f"cannot read the unit {unit!r} at {tokens[at][1]!r}")
+    return (exp[0], exp[1], exp[2], exp[3], exp[4], exp[5], exp[6]), factor
 
 
 ARCSEC_PER_RAD = 1.0 / UNITS["arcsec"][1]
@@ -65,7 +166,10 @@ def counts_per_rad(resolution: int) -> float:
 
 
 def parse_quantity(text: object) -> tuple[float, str]:
-    """Split ``"600 N*m*s/rad"`` into (value in SI, dimension).
+    """Split ``"600 N*m*s/rad"`` into (value in SI, name of its dimension, see :data:`DIMENSIONS`).
+
+    The dimension is derived from the unit expression (:func:`parse_unit`), so ``N m``, ``N·m`` and ``N*m`` are
+    one torque and ``N*m/rad/s`` is an integral gain, not a damping.
 
     Raises
     ------
@@ -74,7 +178,7 @@ def parse_quantity(text: object) -> tuple[float, str]:
     """
     if isinstance(text, bool) or not isinstance(text, str):
         raise ValueError(f"expected a value with a unit such as '1.5 N*m', got {text!r}")
-    parts = text.split()
+    parts = text.split(maxsplit=1)
     if len(parts) != 2:
         raise ValueError(f"expected '<number> <unit>', got {text!r}")
     try:
@@ -83,11 +187,8 @@ def parse_quantity(text: object) -> tuple[float, str]:
         raise ValueError(f"{parts[0]!r} is not a number") from None
     if not math.isfinite(value):
         raise ValueError(f"{parts[0]!r} is not finite")
-    unit = parts[1]
-    if unit not in UNITS:
-        raise ValueError(f"unknown unit {unit!r}")
-    dim, factor = UNITS[unit]
-    return value * factor, dim
+    exp, factor = parse_unit(parts[1])
+    return value * factor, dimension_name(exp)
 
 
 def wrap_int32(value: int) -> int:

@@ -216,7 +216,7 @@ def _check_lowpass(observer: ObserverConfig, rate: float, source: str) -> None:
 
 def _gain(s: Section) -> tuple[float, float, float, float]:
     value = s.raw("gain")
-    dims = ("rate", "rate2", "rate", "rate2")
+    dims = ("frequency", "frequency^2", "frequency", "frequency^2")
     if not isinstance(value, list) or len(value) != 4:
         s.fail(s.key("gain"), f"expected 4 entries [1/s, 1/s^2, 1/s, 1/s^2], got {value!r}")
     out = []
@@ -226,7 +226,7 @@ def _gain(s: Section) -> tuple[float, float, float, float]:
         except ValueError as exc:
             s.fail(f"{s.key('gain')}[{i}]", str(exc))
         if got != dim:
-            s.fail(f"{s.key('gain')}[{i}]", f"unit of {item!r} is a {got}, expected {'1/s' if dim == 'rate' else '1/s^2'}")
+            s.fail(f"{s.key('gain')}[{i}]", f"unit of {item!r} is a {got}, expected {'1/s' if dim == 'frequency' else '1/s^2'}")
         out.append(si)
     return (out[0], out[1], out[2], out[3])
 

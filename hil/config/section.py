@@ -10,7 +10,7 @@ import enum
 from collections.abc import Mapping
 from typing import Any, NoReturn
 
-from drivers.units import parse_quantity
+from drivers.units import TWO_PI, parse_quantity
 from observer.errors import ConfigError
 
 
@@ -75,6 +75,8 @@ class Section:
                 si, dim = parse_quantity(value)
             except ValueError as exc:
                 self.fail(self.key(name), str(exc))
+            if dim == "resolution":  # counts/rad in SI; a resolution is a whole number of counts per revolution
+                si = round(si * TWO_PI, 6)
             if dim not in ("counts", "cycles", "resolution", "dimensionless") or si != int(si):
                 self.fail(self.key(name), f"expected a whole number of counts/cycles, got {value!r}")
             value = int(si)
