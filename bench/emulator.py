@@ -34,7 +34,7 @@ import numpy as np
 from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
-from drivers.settings import BusConfig
+from drivers.settings import BusConfig, BusInterface
 from hil.config import Config, EmulatorMode, load_config
 from hil.timing import pin_loop, place
 from observer.errors import HilError
@@ -226,7 +226,7 @@ def _wait_tpdos(bus: can.BusABC, deadline: float) -> dict[int, tuple[int, int]]:
 
 def lockstep_udp(cfg: Config, config: Path, seconds: float) -> None:
     port = _free_port()
-    bus = open_bus(BusConfig("udp_multicast", GROUP, 1e6, 0), port=port)
+    bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     child = Child(config, port, "--lockstep")
     try:
         _bring_up(bus)
@@ -251,7 +251,7 @@ def lockstep_udp(cfg: Config, config: Path, seconds: float) -> None:
 
 def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool) -> None:
     port = _free_port()
-    bus = open_bus(BusConfig("udp_multicast", GROUP, 1e6, 0), port=port)
+    bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     child = Child(config, port, "--lag")
     period = 1.0 / cfg.loop.rate
     out = b""

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import can
 
 from drivers.errors import BusError
-from drivers.settings import BusConfig
+from drivers.settings import BusConfig, BusInterface
 
 
 def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = ()) -> can.BusABC:
@@ -32,12 +32,12 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     """
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in can_ids] or None
     kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
-    if cfg.interface == "udp_multicast":
+    if cfg.interface is BusInterface.UDP_MULTICAST:
         kwargs["port"] = port if port is not None else cfg.port
         kwargs["hop_limit"] = 0
         if not kwargs["port"]:
             raise BusError(f"udp_multicast on {cfg.channel}: no port given (each run needs a port of its own)")
-    elif cfg.interface == "socketcan":
+    elif cfg.interface is BusInterface.SOCKETCAN:
         kwargs["bitrate"] = int(cfg.bitrate)
     try:
         bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]

@@ -5,12 +5,21 @@ They live in ``drivers`` so that the master depends on nothing in ``hil``.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
+
+
+class BusInterface(enum.StrEnum):
+    """The python-can interfaces the service opens (the value is python-can's name for it)."""
+
+    VIRTUAL = "virtual"  # one process
+    UDP_MULTICAST = "udp_multicast"  # across processes on this machine (hop_limit 0)
+    SOCKETCAN = "socketcan"  # a real or vcan interface
 
 
 @dataclass(frozen=True, slots=True)
 class BusConfig:
-    interface: str
+    interface: BusInterface
     channel: str
     bitrate: float  # bit/s
     port: int  # udp_multicast only; 0 = choose one per run

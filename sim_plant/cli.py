@@ -17,6 +17,7 @@ from pathlib import Path
 from types import FrameType
 
 from drivers.bus import open_bus
+from drivers.settings import BusInterface
 from hil.config import EmulatorMode, load_config
 from hil.config.faults import parse_faults
 from hil.log.errors import LogError
@@ -35,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Emulated CiA 402 two-drive elastic-joint rig on a CAN bus.")
     p.add_argument("--config", required=True, type=Path, help="YAML configuration (plant, drives, encoder, loop)")
-    p.add_argument("--can-interface", choices=("virtual", "udp_multicast", "socketcan"),
+    p.add_argument("--can-interface", choices=tuple(BusInterface),
                    help="python-can interface (default: bus.interface of the config)")
     p.add_argument("--can-channel", help="channel (default: bus.channel of the config)")
     p.add_argument("--can-port", type=int, help="UDP port for udp_multicast (one per run)")
@@ -55,13 +56,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     bus_cfg = cfg.bus
     if args.can_interface is not None:
-        bus_cfg = dataclasses.replace(bus_cfg, interface=args.can_interface)
+        bus_cfg = dataclasses.replace(bus_cfg, interface=BusInterface(args.can_interface))
     if args.can_channel is not None:
         bus_cfg = dataclasses.replace(bus_cfg, channel=args.can_channel)
     port = args.can_port if args.can_port is not None else bus_cfg.port
     if not 0 <= port <= 65535:
         raise ConfigError(f"--can-port: must be in [0, 65535], got {port}")
-    if bus_cfg.interface == "udp_multicast" and port == 0:
+    if bus_cfg.interface is BusInterface.UDP_MULTICAST and port == 0:
         raise ConfigError("--can-port: udp_multicast needs a port of its own for every run")
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate: must be > 0 Hz, got {args.rate}")

@@ -27,7 +27,7 @@ from drivers.codec import Frame, FunctionCode
 from drivers.errors import BusError
 from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode
-from hil.config.faults import FaultSpec, parse_faults
+from hil.config.faults import FaultSpec
 from hil.log.truth import TruthLog
 from observer.errors import ConfigError
 from sim_plant.drive import DriveNode
@@ -76,7 +76,7 @@ class Emulator:
         if not rate > 0:
             raise ConfigError(f"emulator rate must be > 0 Hz, got {rate!r}")
         self.period_ns = round(1e9 / rate)
-        specs = parse_faults(cfg.emulator.faults) + tuple(faults)
+        specs = cfg.emulator.faults + tuple(faults)
         ids = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
         for s in specs:
             if s.node not in ids:

@@ -25,7 +25,7 @@ def paper_config(watchdog_cycles: int | None = None, faults: Sequence[str] = ())
     drives = cfg.drives if watchdog_cycles is None else dataclasses.replace(cfg.drives,
                                                                             watchdog_cycles=watchdog_cycles)
     return dataclasses.replace(cfg, drives=drives,
-                               emulator=dataclasses.replace(cfg.emulator, faults=tuple(faults)))
+                               emulator=dataclasses.replace(cfg.emulator, faults=tuple(parse_fault(f) for f in faults)))
 
 
 class Rig:

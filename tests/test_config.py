@@ -195,3 +195,24 @@ def test_pin_loop_takes_one_cpu_and_leaves_the_others_to_the_helpers() -> None:
     bad = json.loads(subprocess.run([sys.executable, "-c", PIN, str(PAPER), "4096"], capture_output=True, text=True,
                                     check=True, cwd=PAPER.parent.parent).stdout)
     assert bad["error"].startswith("loop.cpu: CPU 4096 is not available to this process")
+
+
+def test_the_typed_domain_of_the_config() -> None:
+    """Observers, bus interface and fault specs come out of the loader as enums and FaultSpec records."""
+    from drivers.settings import BusInterface
+    from hil.config.faults import FaultKind, FaultSpec
+    from observer.discrete import ObserverKind
+
+    doc = paper_doc()
+    doc["emulator"]["faults"] = ["drop_tpdo:node=1,at=2.0,count=5"]
+    c = parse_config(doc, "t.yaml")
+    assert c.observer.run == tuple(ObserverKind) and all(type(k) is ObserverKind for k in c.observer.run)
+    assert c.bus.interface is BusInterface.UDP_MULTICAST
+    assert c.emulator.faults == (FaultSpec(FaultKind.DROP_TPDO, 1, 2.0, 5, text="drop_tpdo:node=1,at=2.0,count=5"),)
+    doc["emulator"]["faults"] = ["drop_tpdo:node=1", "warp:node=1"]
+    with pytest.raises(ConfigError, match=r"t\.yaml: emulator\.faults\[1\]: fault 'warp:node=1': unknown kind"):
+        parse_config(doc, "t.yaml")
+    doc["emulator"]["faults"] = []
+    doc["bus"]["interface"] = "pcan"
+    with pytest.raises(ConfigError, match=r"bus\.interface: unsupported interface 'pcan' \(virtual, udp_multicast"):
+        parse_config(doc, "t.yaml")

@@ -17,7 +17,7 @@ import pytest
 from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
-from drivers.settings import BusConfig
+from drivers.settings import BusConfig, BusInterface
 from sim_plant.cli import main
 from tests.drive_master import PAPER, ROOT
 from tests.scoring_ref import read_truth
@@ -63,7 +63,7 @@ class Master:
 def test_sim_plant_child_process_over_udp_multicast(tmp_path: Path) -> None:
     port = free_port()
     truth = tmp_path / "truth.mcap"
-    bus = open_bus(BusConfig("udp_multicast", GROUP, 1e6, 0), port=port)
+    bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(PAPER), "--can-interface", "udp_multicast",
            "--can-channel", GROUP, "--can-port", str(port), "--lockstep", "--truth-log", str(truth)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -19,10 +19,11 @@ from pathlib import Path
 from drivers.budget import check_budget
 from drivers.bus import open_bus
 from drivers.master import master_can_ids
+from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, load_config, with_overrides
-from hil.config.faults import parse_faults
+from hil.config.faults import FaultSpec, parse_faults
 from hil.log.candump import export_candump
 from hil.log.runlog import config_metadata
 from hil.run.emulate import EmulatorProcess, free_udp_port
@@ -55,16 +56,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _resolve(args: argparse.Namespace) -> Config:
+def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
+    """The configuration with the command line's overrides, and the faults given by ``--fault`` (the emulator child
+    reads those of the config file itself)."""
     if args.fault and not args.emulate:
         raise ConfigError("--fault: only with --emulate")
     cfg = load_config(args.config)
     nodes = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
-    for spec in parse_faults(tuple(cfg.emulator.faults) + tuple(args.fault or ())):  # here, not in the child
+    extra = parse_faults(tuple(args.fault or ()))  # here, not in the child
+    for spec in cfg.emulator.faults + extra:
         if spec.node not in nodes:
             raise ConfigError(f"--fault {spec.text!r}: node {spec.node} is not a drive (nodes {nodes[0]}, {nodes[1]})")
-    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=args.mode,
-                          faults=tuple(args.fault or ()))
+    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=args.mode, faults=extra), extra
 
 
 def _log_path(args: argparse.Namespace) -> Path:
@@ -83,7 +86,7 @@ def _log_path(args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = _resolve(args)
+    cfg, extra_faults = _resolve(args)
     budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
     if args.no_log and args.candump:
         raise ConfigError("--candump: needs the run log (not with --no-log)")
@@ -117,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
     }
     with SignalGuard() as guard:
         try:
-            result = _run_with_emulator(args, cfg, log_path, truth_path, metadata, guard, lockstep, helper_cpus)
+            result = _run_with_emulator(args, cfg, extra_faults, log_path, truth_path, metadata, guard, lockstep,
+                                        helper_cpus)
         except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
             print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
             return EXIT_CODES[signal_reason(exc.signum) or StopReason.SIGINT]
@@ -138,8 +142,9 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_CODES[reason]
 
 
-def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | None, truth_path: Path | None,
-                       metadata: Mapping[str, Mapping[str, str]], guard: SignalGuard, lockstep: bool,
+def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tuple[FaultSpec, ...],
+                       log_path: Path | None, truth_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
+                       guard: SignalGuard, lockstep: bool,
                        helper_cpus: frozenset[int] | None) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
     with ExitStack() as stack:
@@ -148,9 +153,9 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, log_path: Path | N
         if args.emulate:
             port = port or free_udp_port()
             emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
-                                                           truth_path, cfg.emulator.faults,
+                                                           truth_path, extra_faults,
                                                            cancelled=lambda: guard.received, cpus=helper_cpus))
-        bus = open_bus(cfg.bus, port if cfg.bus.interface == "udp_multicast" else None, master_can_ids(cfg.drives))
+        bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None, master_can_ids(cfg.drives))
         stack.callback(bus.shutdown)
         # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
         # collection window keeps the run deterministic.

@@ -12,8 +12,9 @@ from typing import Any
 
 import yaml
 
-from drivers.settings import BusConfig, DriveConfig, DrivesConfig
+from drivers.settings import BusConfig, BusInterface, DriveConfig, DrivesConfig
 from drivers.units import parse_quantity
+from hil.config.faults import FaultSpec, parse_fault
 from hil.config.model import (
     OBSERVER_NAMES,
     AccelFilter,
@@ -31,6 +32,7 @@ from hil.config.model import (
     WaitStrategy,
 )
 from hil.config.section import Section
+from observer.discrete.base import ObserverKind
 from observer.errors import ConfigError
 from observer.params import PlantParams
 
@@ -124,7 +126,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     observer = ObserverConfig(
         epsilon=s.number("epsilon"),
         gain=gain,
-        run=tuple(run),
+        run=tuple(ObserverKind(r) for r in run),
         acceleration=s.choice("acceleration", AccelFilter, "second_difference"),
         lowpass_cutoff=s.quantity("lowpass_cutoff", "frequency", "200 Hz", positive=True),
     )
@@ -163,10 +165,13 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     s.done()
 
     s = top.section("bus")
-    bus = BusConfig(interface=s.string("interface"), channel=str(s.raw("channel")),
-                    bitrate=s.quantity("bitrate", "bitrate", positive=True), port=s.integer("port", default=0, lo=0, hi=65535))
-    if bus.interface not in ("virtual", "udp_multicast", "socketcan"):
-        s.fail(s.key("interface"), f"unsupported interface {bus.interface!r} (virtual, udp_multicast, socketcan)")
+    interface = s.string("interface")
+    channel = str(s.raw("channel"))
+    bitrate = s.quantity("bitrate", "bitrate", positive=True)
+    port = s.integer("port", default=0, lo=0, hi=65535)
+    if interface not in tuple(BusInterface):
+        s.fail(s.key("interface"), f"unsupported interface {interface!r} ({', '.join(BusInterface)})")
+    bus = BusConfig(BusInterface(interface), channel, bitrate, port)
     s.done()
 
     s = top.section("drives")
@@ -190,7 +195,13 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     faults = s.raw("faults", [])
     if not isinstance(faults, list) or not all(isinstance(f, str) for f in faults):
         s.fail(s.key("faults"), f"expected a list of fault specs, got {faults!r}")
-    emulator = EmulatorConfig(mode=s.choice("mode", EmulatorMode, "lockstep"), faults=tuple(faults),
+    specs = []
+    for i, text in enumerate(faults):
+        try:
+            specs.append(parse_fault(text))
+        except ConfigError as exc:
+            s.fail(f"{s.key('faults')}[{i}]", str(exc))
+    emulator = EmulatorConfig(mode=s.choice("mode", EmulatorMode, "lockstep"), faults=tuple(specs),
                               seed=s.integer("seed", default=1, lo=0))
     s.done()
     top.done()
@@ -250,7 +261,7 @@ def load_config(path: str | Path) -> Config:
 
 
 def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | None = None,
-                   mode: EmulatorMode | None = None, faults: tuple[str, ...] = ()) -> Config:
+                   mode: EmulatorMode | None = None, faults: tuple[FaultSpec, ...] = ()) -> Config:
     """The configuration with command-line overrides applied (``hil run``; replay applies the recorded ones)."""
     loop = cfg.loop
     if rate is not None:

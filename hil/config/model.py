@@ -9,6 +9,8 @@ import enum
 from dataclasses import dataclass
 
 from drivers.settings import BusConfig, DrivesConfig
+from hil.config.faults import FaultSpec
+from observer.discrete.base import ObserverKind
 from observer.params import PlantParams
 
 
@@ -48,7 +50,7 @@ class TrajectoryKind(enum.IntEnum):
     TRAPEZOID = 4
 
 
-OBSERVER_NAMES = ("proposed", "conventional", "rigid", "luenberger")
+OBSERVER_NAMES = tuple(k.value for k in ObserverKind)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +63,7 @@ class EncoderConfig:
 class ObserverConfig:
     epsilon: float
     gain: tuple[float, float, float, float]  # L [1/s, 1/s^2, 1/s, 1/s^2]
-    run: tuple[str, ...]
+    run: tuple[ObserverKind, ...]
     acceleration: AccelFilter
     lowpass_cutoff: float  # Hz
 
@@ -118,7 +120,7 @@ class SafetyConfig:
 @dataclass(frozen=True, slots=True)
 class EmulatorConfig:
     mode: EmulatorMode
-    faults: tuple[str, ...]
+    faults: tuple[FaultSpec, ...]  # parsed once; each keeps its text (FaultSpec.text) for the emulator child
     seed: int
 
 

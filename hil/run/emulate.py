@@ -21,6 +21,7 @@ from pathlib import Path
 
 from drivers.errors import DriveError
 from hil.config import EmulatorMode
+from hil.config.faults import FaultSpec
 from hil.run.signals import StopRequested
 from hil.timing import place
 
@@ -54,15 +55,15 @@ class EmulatorProcess:
     """``sim-plant`` as a child process; a context manager whose ``stop()`` is safe to call twice."""
 
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
-                 faults: tuple[str, ...] = (), ready_timeout: float = 20.0,
+                 faults: tuple[FaultSpec, ...] = (), ready_timeout: float = 20.0,
                  cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None) -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface", "udp_multicast",
                "--can-port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
         if truth_log is not None:
             cmd += ["--truth-log", str(truth_log)]
-        for f in faults:
-            cmd += ["--fault", f]
+        for f in faults:  # those of the config file the child reads itself
+            cmd += ["--fault", f.text]
         self.truth_log = truth_log
         # Its own process group: a Ctrl-C at the terminal reaches hil first, which then stops the child in order.
         # A file, not a pipe: a chatty child can never block on it. Closed with the process object.
@@ -98,10 +99,6 @@ class EmulatorProcess:
         self._stderr.seek(0)
         text = self._stderr.read().decode(errors="replace").strip().splitlines()
         return text[-1] if text else ""
-
-    @property
-    def alive(self) -> bool:
-        return self.proc.poll() is None
 
     def exit_code(self) -> int | None:
         """The child's exit code (negative: killed by that signal) once it has ended, else None."""

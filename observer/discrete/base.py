@@ -29,13 +29,14 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 
-class ObserverKind(enum.IntEnum):
-    """The estimators; names match the configuration's ``observer.run`` entries (lower case)."""
+class ObserverKind(enum.StrEnum):
+    """The estimators; the values are the configuration's ``observer.run`` entries and the logs' field prefixes
+    (a StrEnum: a member is the very string that is written, read and used as a key)."""
 
-    PROPOSED = 0
-    CONVENTIONAL = 1
-    RIGID = 2
-    LUENBERGER = 3
+    PROPOSED = "proposed"
+    CONVENTIONAL = "conventional"
+    RIGID = "rigid"
+    LUENBERGER = "luenberger"
 
 
 @dataclass(frozen=True, slots=True)
