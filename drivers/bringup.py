@@ -103,8 +103,7 @@ def configure(sdo: SdoClient, drive: DriveConfig, resolution: int, heartbeat: fl
                     drive.rated_torque)
     sdo.write(Obj.MAX_TORQUE, 0, U16, torque_limit_permille(drive.torque_limit, rated))
     sdo.write(Obj.TARGET_TORQUE, 0, I16, 0)
-    return AxisScale(resolution=resolution, rated_torque=rated, torque_limit=drive.torque_limit,
-                     sign=drive.direction, offset=drive.offset)
+    return AxisScale.of_drive(resolution, drive, rated_torque=rated)
 
 
 def verify_mapping(sdo: SdoClient, index: int, expected: Sequence[int]) -> None:

@@ -10,6 +10,8 @@ import enum
 import struct
 from dataclasses import dataclass
 
+from drivers.units import PERMILLE_MAX
+
 
 class DataType(enum.IntEnum):
     """CiA 301 data type indices."""
@@ -150,7 +152,8 @@ def build_dictionary(rated_torque_mnm: int, max_torque_permille: int, resolution
         ObjectEntry(Obj.POSITION_ACTUAL, 0, "Position actual value", I32, Access.RO, 0, pdo_mappable=True),
         ObjectEntry(Obj.VELOCITY_ACTUAL, 0, "Velocity actual value", I32, Access.RO, 0, pdo_mappable=True),
         ObjectEntry(Obj.TARGET_TORQUE, 0, "Target torque", I16, Access.RW, 0, pdo_mappable=True),
-        ObjectEntry(Obj.MAX_TORQUE, 0, "Max torque", U16, Access.RW, max_torque_permille, 0, 32767, pdo_mappable=True),
+        ObjectEntry(Obj.MAX_TORQUE, 0, "Max torque", U16, Access.RW, max_torque_permille, 0, PERMILLE_MAX,
+                    pdo_mappable=True),
         ObjectEntry(Obj.RATED_TORQUE, 0, "Motor rated torque", U32, Access.RW, rated_torque_mnm, 1, None),
         ObjectEntry(Obj.TORQUE_ACTUAL, 0, "Torque actual value", I16, Access.RO, 0, pdo_mappable=True),
         ObjectEntry(Obj.ENCODER_RESOLUTION, 0, "Position encoder resolution number of entries", U8, Access.CONST, 2),

@@ -12,7 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from drivers.settings import DriveConfig
+
 TWO_PI = 2.0 * math.pi
+PERMILLE_MAX = 32767  # the largest |‰| of the torque objects 0x6071, 0x6072, 0x6077 (int16, u16 ≤ 32767)
+PERMILLE_SPAN = PERMILLE_MAX / 1000.0  # 32.767: the largest |τ| a drive can express, in rated torques
 INT32_SPAN = 1 << 32
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
@@ -209,6 +213,15 @@ class AxisScale:
     sign: int = 1
     offset: float = 0.0  # rad
 
+    @classmethod
+    def of_drive(cls, resolution: int, drive: DriveConfig, rated_torque: float | None = None,
+                 torque_limit: float | None = None) -> AxisScale:
+        """The scale of a configured drive: its direction and offset, its rated torque and torque limit unless
+        given (the master uses the rated torque read from 0x6076; an emulated drive saturates only at the ‰ range).
+        """
+        return cls(resolution, drive.rated_torque if rated_torque is None else rated_torque,
+                   drive.torque_limit if torque_limit is None else torque_limit, drive.direction, drive.offset)
+
     def counts_to_rad(self, counts: int) -> float:
         return self.sign * TWO_PI * counts / self.resolution + self.offset
 
@@ -221,7 +234,7 @@ class AxisScale:
         return round((theta - self.offset) * self.sign * self.resolution / TWO_PI)
 
     def torque_to_permille(self, tau: float) -> int:
-        limit = min(self.torque_limit, 32.767 * self.rated_torque)
+        limit = min(self.torque_limit, PERMILLE_SPAN * self.rated_torque)
         t = max(-limit, min(limit, tau))
         return round(1000.0 * self.sign * t / self.rated_torque)
 
@@ -280,7 +293,7 @@ def ms_to_ns(ms: int) -> int:
 
 def torque_limit_permille(limit: float, rated: float) -> int:
     """A torque limit [N·m] as per mille of the rated torque (object 0x6072, u16), rounded down, ≤ 32767."""
-    return min(32767, int(1000.0 * limit / rated + 1e-9))
+    return min(PERMILLE_MAX, int(1000.0 * limit / rated + 1e-9))
 
 
 

@@ -28,12 +28,23 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from drivers import codec
-from drivers.codec import Cia402State, EmcyCode, ErrorRegister, Frame, FunctionCode, NmtCommand, NmtState, SdoAbort
+from drivers.codec import (
+    Cia402State,
+    EmcyCode,
+    ErrorRegister,
+    Frame,
+    FunctionCode,
+    NmtCommand,
+    NmtState,
+    OperationMode,
+    SdoAbort,
+)
 from drivers.od import RPDO1_MAPPING, TPDO1_MAPPING, Obj, ObjectEntry, build_dictionary
 from drivers.settings import DriveConfig
 from drivers.units import (
     INT32_MAX,
     INT32_MIN,
+    PERMILLE_SPAN,
     AxisScale,
     mnm_to_newton_metre,
     ms_to_ns,
@@ -47,8 +58,8 @@ from sim_plant.faults import NodeFaults, TpdoAction
 from sim_plant.sdo import SdoServer
 
 S = Cia402State
-CST = 10
-SUPPORTED_MODES = frozenset({0, CST})
+CST = OperationMode.CYCLIC_SYNC_TORQUE
+SUPPORTED_MODES = frozenset({OperationMode.NONE, CST})
 PDO_INVALID = 0x8000_0000  # COB-ID bit 31: PDO does not exist / is not valid
 _STATE_LOCKED = frozenset({Obj.MODES_OF_OPERATION, Obj.RATED_TORQUE, Obj.ENCODER_RESOLUTION})
 _PDO_COMM = frozenset({Obj.RPDO1_COMM, Obj.TPDO1_COMM, Obj.RPDO1_MAPPING, Obj.TPDO1_MAPPING})
@@ -61,17 +72,17 @@ class Outgoing(NamedTuple):
     delay_ns: int = 0
 
 
-# Plain-int dictionary keys of the objects touched at every SYNC.
-K_STATUSWORD = (0x6041, 0)
-K_CONTROLWORD = (0x6040, 0)
-K_MODE = (0x6060, 0)
-K_POSITION = (0x6064, 0)
-K_VELOCITY = (0x606C, 0)
-K_TARGET = (0x6071, 0)
-K_MAX_TORQUE = (0x6072, 0)
-K_TORQUE = (0x6077, 0)
-K_TPDO_COB = (0x1800, 1)
-K_RPDO_COB = (0x1400, 1)
+# Plain-int dictionary keys of the objects touched at every SYNC (an int hashes faster than an IntEnum member).
+K_STATUSWORD = (int(Obj.STATUSWORD), 0)
+K_CONTROLWORD = (int(Obj.CONTROLWORD), 0)
+K_MODE = (int(Obj.MODES_OF_OPERATION), 0)
+K_POSITION = (int(Obj.POSITION_ACTUAL), 0)
+K_VELOCITY = (int(Obj.VELOCITY_ACTUAL), 0)
+K_TARGET = (int(Obj.TARGET_TORQUE), 0)
+K_MAX_TORQUE = (int(Obj.MAX_TORQUE), 0)
+K_TORQUE = (int(Obj.TORQUE_ACTUAL), 0)
+K_TPDO_COB = (int(Obj.TPDO1_COMM), 1)
+K_RPDO_COB = (int(Obj.RPDO1_COMM), 1)
 
 
 def error_register_for(code: int) -> int:
@@ -217,7 +228,7 @@ class DriveNode:
         """Unit conversion of this axis from the current 0x608F, 0x6076 and the configured sign and offset."""
         resolution = self.values[(Obj.ENCODER_RESOLUTION, 1)] // max(1, self.values[(Obj.ENCODER_RESOLUTION, 2)])
         rated = mnm_to_newton_metre(self.values[(Obj.RATED_TORQUE, 0)])
-        return AxisScale(resolution, rated, 32.767 * rated, self.cfg.direction, self.cfg.offset)
+        return AxisScale.of_drive(resolution, self.cfg, rated_torque=rated, torque_limit=PERMILLE_SPAN * rated)
 
     # ---- SDO ---------------------------------------------------------------------------------------------
 

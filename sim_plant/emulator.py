@@ -84,8 +84,7 @@ class Emulator:
         seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(4)
         self.drives: list[DriveNode] = []
         for i, dcfg in enumerate((cfg.drives.motor, cfg.drives.load)):
-            scale = AxisScale(cfg.encoder.resolution, dcfg.rated_torque, dcfg.torque_limit, dcfg.direction,
-                              dcfg.offset)
+            scale = AxisScale.of_drive(cfg.encoder.resolution, dcfg)
             encoder = Encoder(scale, cfg.encoder.noise, np.random.default_rng(seeds[2 * i]))
             node_faults = NodeFaults([s for s in specs if s.node == dcfg.node_id],
                                      np.random.default_rng(seeds[2 * i + 1]))

@@ -93,3 +93,15 @@ def test_torque_limit_permille_for_0x6072() -> None:
 
 def test_seconds_to_ns() -> None:
     assert seconds_to_ns(500e-6) == 500_000 and seconds_to_ns(0.35) == 350_000_000
+
+
+def test_the_scale_of_a_configured_drive() -> None:
+    """AxisScale.of_drive takes direction and offset from the drive, rated torque and limit unless given."""
+    from drivers.settings import DriveConfig
+    from drivers.units import PERMILLE_MAX, PERMILLE_SPAN
+
+    d = DriveConfig(node_id=1, rated_torque=2.0, torque_limit=3.0, direction=-1, offset=0.25)
+    assert AxisScale.of_drive(RES, d) == AxisScale(RES, 2.0, 3.0, -1, 0.25)
+    assert AxisScale.of_drive(RES, d, rated_torque=1.5) == AxisScale(RES, 1.5, 3.0, -1, 0.25)
+    full = AxisScale.of_drive(RES, d, torque_limit=PERMILLE_SPAN * 2.0)
+    assert full.torque_to_permille(1e9) == -PERMILLE_MAX and PERMILLE_SPAN == 32.767

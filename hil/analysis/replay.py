@@ -180,9 +180,8 @@ def check_config(cfg: Config, rec: RecordedRun) -> None:
 
 def scales(cfg: Config) -> tuple[AxisScale, AxisScale]:
     """Motor and load axis scales as the master builds them (counts → rad needs resolution, sign, offset only)."""
-    d, res = cfg.drives, cfg.encoder.resolution
-    return (AxisScale(res, d.motor.rated_torque, d.motor.torque_limit, d.motor.direction, d.motor.offset),
-            AxisScale(res, d.load.rated_torque, d.load.torque_limit, d.load.direction, d.load.offset))
+    return (AxisScale.of_drive(cfg.encoder.resolution, cfg.drives.motor),
+            AxisScale.of_drive(cfg.encoder.resolution, cfg.drives.load))
 
 
 def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] | None = None,

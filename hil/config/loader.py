@@ -13,7 +13,7 @@ from typing import Any
 import yaml
 
 from drivers.settings import BusConfig, BusInterface, DriveConfig, DrivesConfig
-from drivers.units import parse_quantity
+from drivers.units import PERMILLE_SPAN, parse_quantity
 from hil.config.faults import FaultSpec, parse_fault
 from hil.config.model import (
     OBSERVER_NAMES,
@@ -97,7 +97,7 @@ def _drive(s: Section) -> DriveConfig:
     )
     if d.direction not in (1, -1):
         s.fail(s.key("direction"), f"must be 1 or -1, got {d.direction}")
-    if d.torque_limit > 32.767 * d.rated_torque:
+    if d.torque_limit > PERMILLE_SPAN * d.rated_torque:
         s.fail(s.key("torque_limit"), "exceeds the i16 per-mille range of the rated torque")
     s.done()
     return d
