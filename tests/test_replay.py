@@ -107,8 +107,7 @@ def test_other_gain_changes_the_estimates_and_nothing_else(run_log: Path, record
     assert other.scores.vs_encoder["proposed"] != recorded.scores.vs_encoder["proposed"]
     assert list(other.series.encoder) == list(recorded.series.encoder)
     assert list(other.series.truth) == list(recorded.series.truth)
-    strip = {k: v for k, v in other.loop.items() if not k.endswith("_series")}
-    assert strip == {k: v for k, v in recorded.loop.items() if not k.endswith("_series")}
+    assert other.loop.as_json() == recorded.loop.as_json()
 
 
 def test_window_selects_the_scored_cycles_only(run_log: Path) -> None:

@@ -84,14 +84,14 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
     axes[-1, 0].set_xlabel("time [s]")
     paths.append(_save(fig, out / "error.png"))
 
-    late = np.asarray(res.loop["late_us_series"])
-    comp = np.asarray(res.loop["compute_us_series"])
+    late = np.asarray(res.loop.late_us_series)
+    comp = np.asarray(res.loop.compute_us_series)
     k = np.arange(late.size) / res.rate
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     axes[0].plot(k, late, lw=0.6, color="tab:orange")
     axes[0].axhline(1e6 / res.rate, color="red", ls="--", lw=0.8, label="one period (missed beyond)")
-    axes[0].set(ylabel="wake lateness [µs]", title=f"loop timing — {res.loop['cycles']} cycles, "
-                f"{res.loop['missed']} missed")
+    axes[0].set(ylabel="wake lateness [µs]", title=f"loop timing — {res.loop.cycles} cycles, "
+                f"{res.loop.missed} missed")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(k, comp, lw=0.6, color="tab:blue")
     axes[1].set(xlabel="time [s]", ylabel="compute time [µs]")

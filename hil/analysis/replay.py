@@ -91,6 +91,26 @@ class Series:
         return out
 
 
+@dataclass(frozen=True, slots=True)
+class LoopReport:
+    """The loop as the log recorded it: cycles, missed deadlines, how it ended, timing percentiles and series."""
+
+    cycles: int
+    missed: int  # cycles woken later than one period
+    overrun_events: int
+    end: str  # the message of the last stop event
+    safe_stop: bool
+    late_us: dict[str, float]  # p50 / p99 / p999 / max [µs]
+    compute_us: dict[str, float]
+    late_us_series: np.ndarray  # every cycle's wake lateness [µs]
+    compute_us_series: np.ndarray
+
+    def as_json(self) -> dict[str, Any]:
+        """The report's ``loop`` entry (without the series)."""
+        return {"cycles": self.cycles, "missed": self.missed, "overrun_events": self.overrun_events, "end": self.end,
+                "safe_stop": self.safe_stop, "late_us": self.late_us, "compute_us": self.compute_us}
+
+
 @dataclass
 class ReplayResult:
     """Everything the report and the plots need."""
@@ -108,7 +128,7 @@ class ReplayResult:
     window: tuple[float, float]
     scores: Scores
     identity: dict[str, Identity]
-    loop: dict[str, Any]
+    loop: LoopReport
     series: Series
     wall_s: float
 
@@ -283,11 +303,10 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     except ValueError:
         raise _bad(Path(log), f"{TOPIC_EVENTS}: a message is not JSON") from None
     ends = [e for e in events if e.get("code") in (EventKind.STOP, EventKind.SAFE_STOP)]
-    loop = {"cycles": k, "missed": missed, "overrun_events": sum(e.get("code") == EventKind.OVERRUN for e in events),
-            "end": ends[-1]["message"] if ends else "no stop event (the log ends early)",
-            "safe_stop": bool(ends) and ends[-1]["code"] == EventKind.SAFE_STOP,
-            "late_us": percentiles_us(late_a), "compute_us": percentiles_us(comp_a),
-            "late_us_series": late, "compute_us_series": compute}
+    loop = LoopReport(k, missed, sum(e.get("code") == EventKind.OVERRUN for e in events),
+                      ends[-1]["message"] if ends else "no stop event (the log ends early)",
+                      bool(ends) and ends[-1]["code"] == EventKind.SAFE_STOP,
+                      percentiles_us(late_a), percentiles_us(comp_a), late, compute)
     return ReplayResult(Path(log), truth_path, not rec.complete, k, last_t + dt, cfg.loop.rate,
                         counts_per_rad(cfg.encoder.resolution), names,
                         {name: (g[0], g[1], g[2], g[3]) for name, g in used.items()},
@@ -319,5 +338,5 @@ def progress_line(t: float, duration: float, wall: float) -> None:
     sys.stderr.flush()
 
 
-__all__ = ["HilError", "Identity", "RecordedRun", "ReplayResult", "Series", "apply_recorded_overrides", "check_config",
-           "open_log", "open_truth", "progress_line", "replay", "scales"]
+__all__ = ["HilError", "Identity", "LoopReport", "RecordedRun", "ReplayResult", "Series", "apply_recorded_overrides",
+           "check_config", "open_log", "open_truth", "progress_line", "replay", "scales"]

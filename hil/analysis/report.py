@@ -41,7 +41,7 @@ def build_report(res: ReplayResult, plots: list[Path]) -> dict[str, Any]:
             t = errors[key]
             ratios[key] = {f"{n}/proposed": _ratio(t, n, "proposed") for n in res.observers if n != "proposed"}
     paper_metric = ratios.get("vs_load_encoder", {}).get("conventional/proposed")
-    loop = {k: v for k, v in res.loop.items() if not k.endswith("_series")}
+    loop = res.loop.as_json()
     return {
         "log": str(res.log), "truth_log": None if res.truth_log is None else str(res.truth_log),
         "truncated": res.truncated, "replayed_cycles": res.cycles, "duration_s": res.duration, "rate_hz": res.rate,

@@ -1,7 +1,8 @@
-"""The results summary printed at the end of ``hil run`` (and returned as a dict for tests)."""
+"""The results summary printed at the end of ``hil run`` (and written by ``--summary-json``)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -15,41 +16,70 @@ from hil.log.read import RunLogReader
 from hil.run.loop import LoopStats, StopReason
 from hil.run.metrics import percentiles_us
 
+ErrorTable = dict[str, dict[str, dict[str, float]]]  # "vs_load_encoder" / "vs_true_link_angle" → observer → figures
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """How a run ended, its timing, and each observer's link-position errors after 1 s."""
+
+    stop: str  # StopReason name
+    message: str
+    cycles: int
+    missed: int
+    held_over: int
+    rate_hz: float
+    bus_load: float  # fraction of the bit rate
+    late_us: dict[str, float]  # p50 / p99 / p999 / max wake lateness [µs]
+    compute_us: dict[str, float]  # the same of the compute time
+    log: Path | None
+    errors: ErrorTable
+    truth_log: Path | None = None
+    log_error: str | None = None  # the run log could not be read back
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
+        ``log_error`` only when it was not)."""
+        out: dict[str, Any] = {
+            "stop": self.stop, "message": self.message, "cycles": self.cycles, "missed": self.missed,
+            "held_over": self.held_over, "rate_hz": self.rate_hz, "bus_load": self.bus_load, "late_us": self.late_us,
+            "compute_us": self.compute_us, "log": str(self.log), "errors": self.errors,
+        }
+        if self.log_error is not None:
+            out["log_error"] = self.log_error
+        elif self.log is not None:
+            out["truth_log"] = None if self.truth_log is None else str(self.truth_log)
+        return out
+
 
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
-              reason: StopReason, message: str) -> dict[str, Any]:
+              reason: StopReason, message: str) -> RunSummary:
+    """The summary; the errors from the run log through the column reader (the loop's own running errors against
+    the encoder with ``--no-log``), against the truth log too when it exists."""
     late, compute = stats.arrays()
     per_rad = counts_per_rad(cfg.encoder.resolution)
-    out: dict[str, Any] = {
-        "stop": reason.name, "message": message, "cycles": stats.cycles, "missed": stats.missed,
-        "held_over": stats.held_over, "rate_hz": cfg.loop.rate, "bus_load": budget.load,
-        "late_us": percentiles_us(late), "compute_us": percentiles_us(compute), "log": str(log_path) if log_path else "None",
-    }
+    head = (reason.name, message, stats.cycles, stats.missed, stats.held_over, cfg.loop.rate, budget.load,
+            percentiles_us(late), percentiles_us(compute), log_path)
+    if log_path is None:
+        return RunSummary(*head, {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}})
     truth_ok = truth_path is not None and truth_path.exists()
-    if log_path is None:  # --no-log: only the loop's own running errors against the encoder
-        out["errors"] = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
-        return out
     try:
-        reader = RunLogReader(log_path)
         truth = open_truth(truth_path) if truth_ok and truth_path else None
-        scores = score_log(reader, cfg.observer.run, 1.0, truth)
-        out["errors"] = scores.table(per_rad)
-        out["truth_log"] = str(truth_path) if truth_ok else None
+        scores = score_log(RunLogReader(log_path), cfg.observer.run, 1.0, truth)
     except LogError as exc:
-        out["errors"] = {}
-        out["log_error"] = str(exc)
-    return out
+        return RunSummary(*head, {}, log_error=str(exc))
+    return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None)
 
 
-def print_summary(s: dict[str, Any]) -> None:
-    lat, comp = s["late_us"], s["compute_us"]
-    print(f"run: {s['stop'].lower()}  cycles {s['cycles']}  missed {s['missed']}  held-over TPDOs {s['held_over']}  "
-          f"rate {s['rate_hz']:.0f} Hz  bus load {100 * s['bus_load']:.1f} %")
+def print_summary(s: RunSummary) -> None:
+    lat, comp = s.late_us, s.compute_us
+    print(f"run: {s.stop.lower()}  cycles {s.cycles}  missed {s.missed}  held-over TPDOs {s.held_over}  "
+          f"rate {s.rate_hz:.0f} Hz  bus load {100 * s.bus_load:.1f} %")
     print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
     print(f"compute time   p50 {comp['p50']:.1f} us  p99 {comp['p99']:.1f} us  max {comp['max']:.1f} us")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
-        table = s["errors"].get(key)
+        table = s.errors.get(key)
         if not table:
             continue
         print(f"link-position RMSE after 1 s, {title}:")
@@ -61,7 +91,7 @@ def print_summary(s: dict[str, Any]) -> None:
         if "proposed" in table and "conventional" in table and table["proposed"]["rmse_rad"] > 0:
             print(f"  conventional/proposed {table['conventional']['rmse_rad'] / table['proposed']['rmse_rad']:.1f}"
                   "  (paper: 124.84 / 7.8889 = 15.8, units not given)")
-    if "log_error" in s:
-        print(f"log: {s['log_error']}")
-    if s["log"] != "None":
-        print(f"log: {s['log']}" + (f"  truth: {s['truth_log']}" if s.get("truth_log") else ""))
+    if s.log_error is not None:
+        print(f"log: {s.log_error}")
+    if s.log is not None:
+        print(f"log: {s.log}" + (f"  truth: {s.truth_log}" if s.truth_log else ""))

@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         n = export_candump(log_path, args.candump)
         print(f"candump trace: {args.candump} ({n} frames)")
     if args.summary_json is not None:
-        args.summary_json.write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+        args.summary_json.write_text(json.dumps(summary.as_json(), indent=1, default=str), encoding="utf-8")
     if reason is not StopReason.COMPLETED:
         print(f"hil run: safe stop: {reason.name}: {message}", file=sys.stderr)
     return EXIT_CODES[reason]
