@@ -25,10 +25,6 @@ class DataType(enum.IntEnum):
     UNSIGNED32 = 0x0007
 
     @property
-    def struct_format(self) -> str:
-        return _FORMATS[self]
-
-    @property
     def size(self) -> int:
         return struct.calcsize(_FORMATS[self])
 

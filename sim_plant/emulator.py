@@ -8,7 +8,8 @@ The motor drive measures (θm, ωm) and drives τm; the load drive measures (θl
 
 :meth:`Emulator.serve` is a deadline loop on ``bus.recv(timeout)``: it wakes for the next frame, the next
 heartbeat or delayed TPDO, and at least every ``STOP_CHECK`` seconds for the ``stop`` event (no polling of the
-bus, no threads besides the truth-log writer). It may run in a thread of its own for in-process tests.
+bus, no threads: the truth log is written by a process of its own, :mod:`hil.log.truthproc`). It may run in a
+thread of its own for in-process tests.
 """
 
 from __future__ import annotations

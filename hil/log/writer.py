@@ -7,7 +7,8 @@ at the end ``done <JSON>`` (counts and chunk-close times).
 
 Why a process: the JSON and MCAP work (≈ 50 µs of Python per 1 kHz cycle with five frames) in a thread of the
 loop's process holds the loop's GIL; measured in bench/loop.py, that alone turned a clean 1 kHz wall-clock run
-(0 missed cycles) into hundreds of late cycles. Here it runs on the other core, at nice 10, off the loop's GIL.
+(0 missed cycles) into hundreds of late cycles. Here it runs off the loop's CPU and GIL, under SCHED_IDLE (nice 10
+only where SCHED_IDLE is refused), see :func:`run_writer`.
 
 Chunks: closed at ``chunk_size`` uncompressed bytes or when the oldest message in it is ``flush_interval`` old,
 and the file flushed to the OS right then, so a crash of this process loses at most that. When the loop's
