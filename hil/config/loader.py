@@ -32,8 +32,8 @@ from hil.config.model import (
     WaitStrategy,
 )
 from hil.config.section import Section
-from observer.discrete.base import ObserverKind
 from observer.errors import ConfigError
+from observer.kinds import ObserverKind
 from observer.params import PlantParams
 
 

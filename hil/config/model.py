@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from drivers.settings import BusConfig, DrivesConfig
 from hil.config.faults import FaultSpec
-from observer.discrete.base import ObserverKind
+from observer.kinds import ObserverKind
 from observer.params import PlantParams
 
 

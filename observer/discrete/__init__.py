@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from observer.discrete.base import Estimate, Observer, ObserverKind
+from observer.discrete.base import Estimate, Observer
 from observer.discrete.implicit import ImplicitObserver, Nonlinearity, RigidObserver
 from observer.errors import ConfigError
+from observer.kinds import ObserverKind
 from observer.params import PlantParams
 
 __all__ = ["Estimate", "ImplicitObserver", "Nonlinearity", "Observer", "ObserverKind", "RigidObserver",

@@ -18,7 +18,6 @@ It returns the estimate at t_k. The step is deterministic IEEE float64 arithmeti
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -27,16 +26,6 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class ObserverKind(enum.StrEnum):
-    """The estimators; the values are the configuration's ``observer.run`` entries and the logs' field prefixes
-    (a StrEnum: a member is the very string that is written, read and used as a key)."""
-
-    PROPOSED = "proposed"
-    CONVENTIONAL = "conventional"
-    RIGID = "rigid"
-    LUENBERGER = "luenberger"
 
 
 @dataclass(frozen=True, slots=True)
