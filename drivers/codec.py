@@ -56,6 +56,8 @@ class NmtState(enum.IntEnum):
 
 
 class SdoAbort(enum.IntEnum):
+    TOGGLE = 0x05030000  # toggle bit not alternated
+    TIMEOUT = 0x05040000  # SDO protocol timed out
     BAD_COMMAND = 0x05040001
     WRITE_ONLY = 0x06010001
     READ_ONLY = 0x06010002
@@ -63,6 +65,11 @@ class SdoAbort(enum.IntEnum):
     LENGTH_MISMATCH = 0x06070010
     NO_SUBINDEX = 0x06090011
     OUT_OF_RANGE = 0x06090030
+    NOT_MAPPABLE = 0x06040041  # object cannot be mapped to the PDO
+    PDO_TOO_LONG = 0x06040042  # number and length of the mapped objects exceed the PDO
+    INCOMPATIBLE = 0x06040043  # general parameter incompatibility (e.g. a write out of the CiA 301 order)
+    TOO_LONG = 0x06070012  # data type does not match, length too high
+    TOO_SHORT = 0x06070013  # data type does not match, length too low
     GENERAL = 0x08000000
     DEVICE_STATE = 0x08000022
 
@@ -119,6 +126,7 @@ class EmcyCode(enum.IntEnum):
     VOLTAGE = 0x3200
     TEMPERATURE = 0x4200
     DEVICE_HARDWARE = 0x5000
+    PARAMETER = 0x6320  # CiA 402 parameter error (e.g. a cyclic mode without a cycle period)
     POSITION_SENSOR = 0x7305
     COMMUNICATION = 0x8100
     RPDO_TIMEOUT = 0x8250  # CiA 301: RPDO timeout
@@ -243,30 +251,48 @@ def parse_tpdo1(data: bytes) -> Tpdo1:
     return Tpdo1(*TPDO1_FORMAT.unpack(data))
 
 
-# ---- SDO, expedited only -------------------------------------------------------------------------------------
+# ---- SDO: expedited and segmented (CiA 301 §7.2.4.3) ---------------------------------------------------------
 
 class SdoKind(enum.IntEnum):
-    DOWNLOAD_REQUEST = 1
-    DOWNLOAD_RESPONSE = 2
-    UPLOAD_REQUEST = 3
-    UPLOAD_RESPONSE = 4
-    ABORT = 5
+    """What an SDO frame is; the side it travels to decides (``parse_sdo(server=…)``)."""
+
+    DOWNLOAD_REQUEST = 1  # client: expedited download (1–4 bytes, size indicated or not)
+    DOWNLOAD_RESPONSE = 2  # server: initiate download response (0x60)
+    UPLOAD_REQUEST = 3  # client: initiate upload (0x40)
+    UPLOAD_RESPONSE = 4  # server: expedited upload (size indicated or not)
+    ABORT = 5  # either side (0x80)
+    DOWNLOAD_INITIATE = 6  # client: segmented download initiate (0x21 with size, 0x20 without)
+    DOWNLOAD_SEGMENT = 7  # client: one segment of up to 7 bytes
+    DOWNLOAD_SEGMENT_RESPONSE = 8  # server: 0x20 / 0x30
+    UPLOAD_INITIATE_RESPONSE = 9  # server: segmented upload follows (0x41 with size, 0x40 without)
+    UPLOAD_SEGMENT_REQUEST = 10  # client: 0x60 / 0x70
+    UPLOAD_SEGMENT_RESPONSE = 11  # server: one segment of up to 7 bytes
 
 
 _SIZE_BITS = {4: 0x0, 3: 0x4, 2: 0x8, 1: 0xC}
 SDO_DOWNLOAD_RESPONSE = 0x60
 SDO_UPLOAD_REQUEST = 0x40
 SDO_ABORT = 0x80
+SEGMENT_BYTES = 7  # data bytes per segment
+TOGGLE = 0x10  # bit 4 of a segment's command byte
 
 
 @dataclass(frozen=True, slots=True)
 class Sdo:
-    """One decoded SDO frame. ``data`` holds the expedited payload (``size`` bytes), or the abort code LE."""
+    """One decoded SDO frame.
+
+    ``data``: the expedited payload (``size`` bytes, or all 4 when the size is not indicated), a segment's bytes,
+    or the abort code LE. ``size``: bytes of an expedited payload or of a whole segmented transfer, ``None`` when
+    the frame does not indicate it. Segment frames carry no index (0, 0), only ``toggle`` (0/1) and ``last``.
+    """
 
     kind: SdoKind
     index: int
     subindex: int
     data: bytes = b""
+    size: int | None = None
+    toggle: int = 0
+    last: bool = False
 
     @property
     def abort_code(self) -> int:
@@ -278,11 +304,20 @@ def _sdo(node: int, server: bool, command: int, index: int, subindex: int, paylo
     return Frame(cob_id(base, node), struct.pack("<BHB", command, index, subindex) + payload.ljust(4, b"\x00"))
 
 
-def make_sdo_download(node: int, index: int, subindex: int, data: bytes) -> Frame:
-    """Client → server expedited download (write) of 1–4 bytes: command 0x2F/0x2B/0x27/0x23."""
+def _segment(node: int, server: bool, command: int, data: bytes) -> Frame:
+    base = FunctionCode.SDO_TX if server else FunctionCode.SDO_RX
+    return Frame(cob_id(base, node), bytes((command,)) + data.ljust(SEGMENT_BYTES, b"\x00"))
+
+
+def _expedited(data: bytes) -> int:
     if len(data) not in _SIZE_BITS:
         raise ValueError(f"expedited SDO carries 1-4 bytes, got {len(data)}")
-    return _sdo(node, False, 0x23 | _SIZE_BITS[len(data)], index, subindex, data)
+    return _SIZE_BITS[len(data)]
+
+
+def make_sdo_download(node: int, index: int, subindex: int, data: bytes) -> Frame:
+    """Client → server expedited download (write) of 1–4 bytes: command 0x2F/0x2B/0x27/0x23."""
+    return _sdo(node, False, 0x23 | _expedited(data), index, subindex, data)
 
 
 def make_sdo_download_response(node: int, index: int, subindex: int) -> Frame:
@@ -293,15 +328,72 @@ def make_sdo_upload_request(node: int, index: int, subindex: int) -> Frame:
     return _sdo(node, False, SDO_UPLOAD_REQUEST, index, subindex, b"")
 
 
-def make_sdo_upload_response(node: int, index: int, subindex: int, data: bytes) -> Frame:
-    """Server → client expedited upload of 1–4 bytes: command 0x4F/0x4B/0x47/0x43."""
-    if len(data) not in _SIZE_BITS:
-        raise ValueError(f"expedited SDO carries 1-4 bytes, got {len(data)}")
-    return _sdo(node, True, 0x43 | _SIZE_BITS[len(data)], index, subindex, data)
+def make_sdo_upload_response(node: int, index: int, subindex: int, data: bytes, size_indicated: bool = True) -> Frame:
+    """Server → client expedited upload of 1–4 bytes: 0x4F/0x4B/0x47/0x43, or 0x42 (size not indicated:
+    4 bytes, the client takes the length from the object's type)."""
+    command = 0x43 | _expedited(data) if size_indicated else 0x42
+    return _sdo(node, True, command, index, subindex, data)
+
+
+def make_sdo_download_initiate(node: int, index: int, subindex: int, size: int) -> Frame:
+    """Client → server: a segmented download of ``size`` bytes follows (0x21, size in bytes 4–7)."""
+    return _sdo(node, False, 0x21, index, subindex, struct.pack("<I", size))
+
+
+def make_sdo_upload_initiate_response(node: int, index: int, subindex: int, size: int) -> Frame:
+    """Server → client: the value comes in segments, ``size`` bytes in all (0x41, size in bytes 4–7)."""
+    return _sdo(node, True, 0x41, index, subindex, struct.pack("<I", size))
+
+
+def _segment_command(toggle: int, data: bytes, last: bool) -> int:
+    if not 0 <= len(data) <= SEGMENT_BYTES:
+        raise ValueError(f"an SDO segment carries 0-7 bytes, got {len(data)}")
+    return (toggle & 1) << 4 | (SEGMENT_BYTES - len(data)) << 1 | int(last)
+
+
+def make_sdo_download_segment(node: int, toggle: int, data: bytes, last: bool) -> Frame:
+    """Client → server segment: toggle in bit 4, unused bytes in bits 1–3, bit 0 on the last one."""
+    return _segment(node, False, _segment_command(toggle, data, last), data)
+
+
+def make_sdo_download_segment_response(node: int, toggle: int) -> Frame:
+    """Server → client: segment received (0x20, or 0x30 with the toggle bit)."""
+    return _segment(node, True, 0x20 | (toggle & 1) << 4, b"")
+
+
+def make_sdo_upload_segment_request(node: int, toggle: int) -> Frame:
+    """Client → server: send the next segment (0x60, or 0x70 with the toggle bit)."""
+    return _segment(node, False, 0x60 | (toggle & 1) << 4, b"")
+
+
+def make_sdo_upload_segment_response(node: int, toggle: int, data: bytes, last: bool) -> Frame:
+    """Server → client segment: toggle in bit 4, unused bytes in bits 1–3, bit 0 on the last one."""
+    return _segment(node, True, _segment_command(toggle, data, last), data)
 
 
 def make_sdo_abort(node: int, index: int, subindex: int, code: int, server: bool = True) -> Frame:
     return _sdo(node, server, SDO_ABORT, index, subindex, struct.pack("<I", code))
+
+
+def segments(data: bytes) -> list[bytes]:
+    """``data`` cut into the 7-byte pieces of a segmented transfer (one empty segment for no data)."""
+    return [data[i:i + SEGMENT_BYTES] for i in range(0, len(data), SEGMENT_BYTES)] or [b""]
+
+
+def _initiate(kind_expedited: SdoKind, kind_segmented: SdoKind, command: int, index: int, subindex: int,
+              payload: bytes) -> Sdo:
+    """An initiate frame (download request or upload response): e = bit 1, s = bit 0, n = bits 2–3."""
+    indicated = bool(command & 0x1)
+    if command & 0x2:  # expedited
+        size = 4 - ((command >> 2) & 0x3) if indicated else None
+        return Sdo(kind_expedited, index, subindex, payload[:size] if size else payload, size)
+    return Sdo(kind_segmented, index, subindex, size=int.from_bytes(payload, "little") if indicated else None)
+
+
+def _segment_frame(kind: SdoKind, data: bytes) -> Sdo:
+    command = data[0]
+    unused = (command >> 1) & 0x7
+    return Sdo(kind, 0, 0, bytes(data[1:8 - unused]), toggle=(command >> 4) & 1, last=bool(command & 1))
 
 
 def parse_sdo(data: bytes, server: bool) -> Sdo:
@@ -310,7 +402,7 @@ def parse_sdo(data: bytes, server: bool) -> Sdo:
     Raises
     ------
     ValueError
-        Wrong length or a command this expedited-only codec does not know (the server answers 0x05040001).
+        Wrong length, or a command not known here (block transfer; the server answers 0x05040001).
     """
     if len(data) != 8:
         raise ValueError(f"SDO frame must have 8 bytes, got {len(data)}")
@@ -318,16 +410,24 @@ def parse_sdo(data: bytes, server: bool) -> Sdo:
     payload = bytes(data[4:8])
     if command == SDO_ABORT:
         return Sdo(SdoKind.ABORT, index, subindex, payload)
-    ccs = command >> 5
-    expedited_size = 4 - ((command >> 2) & 0x3) if command & 0x1 else 4
+    cs = command >> 5
     if server:
-        if ccs == 1 and command & 0x2:  # expedited download request
-            return Sdo(SdoKind.DOWNLOAD_REQUEST, index, subindex, payload[:expedited_size])
-        if command == SDO_UPLOAD_REQUEST:
+        if cs == 1:
+            return _initiate(SdoKind.DOWNLOAD_REQUEST, SdoKind.DOWNLOAD_INITIATE, command, index, subindex, payload)
+        if cs == 0:
+            return _segment_frame(SdoKind.DOWNLOAD_SEGMENT, data)
+        if cs == 2 and command & 0x1F == 0:
             return Sdo(SdoKind.UPLOAD_REQUEST, index, subindex)
+        if cs == 3 and command & 0x0F == 0:
+            return Sdo(SdoKind.UPLOAD_SEGMENT_REQUEST, 0, 0, toggle=(command >> 4) & 1)
     else:
         if command == SDO_DOWNLOAD_RESPONSE:
             return Sdo(SdoKind.DOWNLOAD_RESPONSE, index, subindex)
-        if ccs == 2 and command & 0x2:  # expedited upload response
-            return Sdo(SdoKind.UPLOAD_RESPONSE, index, subindex, payload[:expedited_size])
+        if cs == 2:
+            return _initiate(SdoKind.UPLOAD_RESPONSE, SdoKind.UPLOAD_INITIATE_RESPONSE, command, index, subindex,
+                             payload)
+        if cs == 0:
+            return _segment_frame(SdoKind.UPLOAD_SEGMENT_RESPONSE, data)
+        if cs == 1 and command & 0x0F == 0:
+            return Sdo(SdoKind.DOWNLOAD_SEGMENT_RESPONSE, 0, 0, toggle=(command >> 4) & 1)
     raise ValueError(f"unsupported SDO command 0x{command:02X}")

@@ -14,12 +14,15 @@ from pathlib import Path
 
 from drivers.od import (
     DEVICE_TYPE_SERVO,
+    PDO_COUNT,
     PRODUCT_CODE,
     VENDOR_ID,
     Access,
+    Direction,
     Obj,
     ObjectEntry,
     build_dictionary,
+    comm_index,
 )
 
 DEFAULT_PATH = Path(__file__).resolve().parents[1] / "configs" / "drive.eds"
@@ -28,11 +31,13 @@ MAX_TORQUE_PERMILLE = 5000  # 10 N m
 RESOLUTION = 1 << 23
 MANDATORY = (Obj.DEVICE_TYPE, Obj.ERROR_REGISTER, Obj.IDENTITY)
 _ACCESS = {Access.RO: "ro", Access.WO: "wo", Access.RW: "rw", Access.CONST: "const"}
-_NODE_RELATIVE = {(Obj.RPDO1_COMM, 1), (Obj.TPDO1_COMM, 1)}
+_NODE_RELATIVE = {(comm_index(d, n), 1) for d in Direction for n in range(1, PDO_COUNT + 1)}
 VAR, RECORD = 0x7, 0x9
 
 
 def _value(entry: ObjectEntry) -> str:
+    if entry.dtype.is_string:
+        return entry.text.decode("latin-1")
     if (entry.index, entry.subindex) in _NODE_RELATIVE:
         return f"$NODEID+0x{entry.default:X}"
     return f"0x{entry.default:X}" if entry.default > 9 else str(entry.default)
@@ -61,7 +66,7 @@ def render(entries: Mapping[tuple[int, int], ObjectEntry]) -> str:
         "ProductName=sim_plant CiA 402 drive", f"ProductNumber=0x{PRODUCT_CODE:08X}", "RevisionNumber=0x00010000",
         "OrderCode=", *(f"BaudRate_{b}={int(b in (500, 1000))}" for b in (10, 20, 50, 125, 250, 500, 800, 1000)),
         "SimpleBootUpMaster=0", "SimpleBootUpSlave=1", "Granularity=8", "DynamicChannelsSupported=0",
-        "GroupMessaging=0", "NrOfRXPDO=1", "NrOfTXPDO=1", "LSS_Supported=0", "",
+        "GroupMessaging=0", f"NrOfRXPDO={PDO_COUNT}", f"NrOfTXPDO={PDO_COUNT}", "LSS_Supported=0", "",
         "[DummyUsage]", *(f"Dummy000{i}=0" for i in range(1, 8)), "",
         "[Comments]", "Lines=1", f"Line1=Device type 0x{DEVICE_TYPE_SERVO:08X}: CiA 402 servo drive, CST mode only",
         "",

@@ -18,14 +18,20 @@ Behaviour chosen where CiA 402 leaves options (documented here, tested in ``test
   operation* (16) or *disable voltage* (12); 0x000F in *ready to switch on* does transitions 3 and 4 at once;
 - statusword = the reference pattern | bit 4 (voltage enabled, when powered) | bit 9 (remote);
 - torque is decided at each SYNC and held over the period (state changes between SYNCs act from the next one);
-- only 0x6060 ∈ {0, 10} is accepted; 0x6060, 0x6076 and 0x608F are locked while enabled; the PDO objects may
-  change only in pre-operational and only to the fixed CST mapping (or its COB-ID valid bit);
+- only 0x6060 ∈ {0, 10} is accepted; 0x6060, 0x6076 and 0x608F are locked while enabled; torque acts in the mode
+  that 0x6061 shows; the PDOs follow CiA 301 (:mod:`sim_plant.pdo`), configurable in pre-operational;
 - no EMCY and no SDO in *stopped*; a *silent* drive sends nothing at all and applies no torque.
+
+The profile ``CIA402_DEFAULT`` (``emulator.drive_profile``) plays an off-the-shelf drive (:class:`Quirks`): the
+factory PDOs and no 0x608F of :func:`drivers.od.build_dictionary`; no boot-up when the emulator starts (it was
+powered long before; an NMT reset makes it announce itself); expedited SDO answers without the size indicated;
+0x6061 follows 0x6060 only ``mode_delay`` later and the enabling transitions (2, 3, 4, 16) take effect
+``transition_delay`` after the controlword (disabling ones, quick stop and fault reset at once); entering
+*operation enabled* in CST while 0x1006 is 0 faults with EMCY 0x6320; statusword bits 8 (torque non-zero), 14
+and 15 (a SYNC counter) change while running.
 """
 
 from __future__ import annotations
-
-from typing import NamedTuple
 
 from drivers import codec
 from drivers.codec import (
@@ -39,7 +45,7 @@ from drivers.codec import (
     OperationMode,
     SdoAbort,
 )
-from drivers.od import RPDO1_MAPPING, TPDO1_MAPPING, Obj, ObjectEntry, build_dictionary
+from drivers.od import DriveProfile, Obj, ObjectEntry, build_dictionary
 from drivers.settings import DriveConfig
 from drivers.units import (
     INT32_MAX,
@@ -54,35 +60,35 @@ from drivers.units import (
 from hil.config.faults import FaultKind
 from sim_plant import cia402
 from sim_plant.encoder import Encoder
-from sim_plant.faults import NodeFaults, TpdoAction
+from sim_plant.faults import NodeFaults, Outgoing, shape
+from sim_plant.pdo import PDO_INDICES, PdoTable, RuntimePdo
+from sim_plant.quirks import QUIRKS, Quirks
 from sim_plant.sdo import SdoServer
+
+__all__ = ["QUIRKS", "DriveNode", "Outgoing", "Quirks"]
 
 S = Cia402State
 CST = OperationMode.CYCLIC_SYNC_TORQUE
 SUPPORTED_MODES = frozenset({OperationMode.NONE, CST})
-PDO_INVALID = 0x8000_0000  # COB-ID bit 31: PDO does not exist / is not valid
 _STATE_LOCKED = frozenset({Obj.MODES_OF_OPERATION, Obj.RATED_TORQUE, Obj.ENCODER_RESOLUTION})
-_PDO_COMM = frozenset({Obj.RPDO1_COMM, Obj.TPDO1_COMM, Obj.RPDO1_MAPPING, Obj.TPDO1_MAPPING})
-
-
-class Outgoing(NamedTuple):
-    """A frame to send, ``delay_ns`` after now (fault injection delays TPDOs). A tuple: built at every SYNC."""
-
-    frame: Frame
-    delay_ns: int = 0
+# Enabling transitions (2, 3, 3+4, 4, 16): a real drive takes milliseconds for them (power stage, brake).
+_ENABLING = frozenset({(S.SWITCH_ON_DISABLED, S.READY_TO_SWITCH_ON), (S.READY_TO_SWITCH_ON, S.SWITCHED_ON),
+                       (S.READY_TO_SWITCH_ON, S.OPERATION_ENABLED), (S.SWITCHED_ON, S.OPERATION_ENABLED),
+                       (S.QUICK_STOP_ACTIVE, S.OPERATION_ENABLED)})
 
 
 # Plain-int dictionary keys of the objects touched at every SYNC (an int hashes faster than an IntEnum member).
 K_STATUSWORD = (int(Obj.STATUSWORD), 0)
 K_CONTROLWORD = (int(Obj.CONTROLWORD), 0)
 K_MODE = (int(Obj.MODES_OF_OPERATION), 0)
+K_MODE_DISPLAY = (int(Obj.MODES_DISPLAY), 0)
 K_POSITION = (int(Obj.POSITION_ACTUAL), 0)
 K_VELOCITY = (int(Obj.VELOCITY_ACTUAL), 0)
 K_TARGET = (int(Obj.TARGET_TORQUE), 0)
 K_MAX_TORQUE = (int(Obj.MAX_TORQUE), 0)
 K_TORQUE = (int(Obj.TORQUE_ACTUAL), 0)
-K_TPDO_COB = (int(Obj.TPDO1_COMM), 1)
-K_RPDO_COB = (int(Obj.RPDO1_COMM), 1)
+K_CYCLE_PERIOD = (int(Obj.CYCLE_PERIOD), 0)
+_COB_KEYS = frozenset((i, 1) for i in PDO_INDICES if i & 0x200 == 0)  # 0x14xx/0x18xx :01, + node ID
 
 
 def error_register_for(code: int) -> int:
@@ -96,20 +102,25 @@ class DriveNode:
     """One emulated drive. Times: ``now_ns`` monotonic ns (heartbeat, delays); ``t`` plant seconds (faults)."""
 
     def __init__(self, cfg: DriveConfig, resolution: int, encoder: Encoder, watchdog_cycles: int,
-                 faults: NodeFaults) -> None:
+                 faults: NodeFaults, profile: DriveProfile = DriveProfile.PROJECT) -> None:
         self.node = cfg.node_id
         self.cfg = cfg
+        self.resolution = resolution
         self.encoder = encoder
         self.watchdog_cycles = watchdog_cycles
         self.faults = faults
+        self.profile = profile
+        self.quirks = QUIRKS[profile]
         self.entries = build_dictionary(newton_metre_to_mnm(cfg.rated_torque),
-                                        torque_limit_permille(cfg.torque_limit, cfg.rated_torque), resolution)
+                                        torque_limit_permille(cfg.torque_limit, cfg.rated_torque), resolution,
+                                        profile)
         self.values: dict[tuple[int, int], int] = {}
-        self.sdo = SdoServer(self.node, self.entries, self.values, self._on_write)
+        self.sdo = SdoServer(self.node, self.entries, self.values, self._on_write, self.quirks.indicate_size)
+        self.pdos = PdoTable(self.entries, self.values)
         self.nmt = NmtState.BOOT_UP
         self.state = S.NOT_READY_TO_SWITCH_ON
         self.torque = 0.0  # N m on the plant, over [k, k+1)
-        self._pending: codec.Rpdo1 | None = None
+        self._pending: dict[tuple[int, int], int] = {}  # synchronous RPDO data received since the last SYNC
         self._rpdo_seen = False
         self._missed = 0
         self._next_heartbeat: int | None = None
@@ -117,6 +128,9 @@ class DriveNode:
         self._emit: list[Frame | None] = []  # frames produced while handling the current event
         self._now_ns = 0
         self._scale: AxisScale | None = None
+        self._manufacturer = 0  # statusword bits 8, 14, 15 (quirk)
+        self._syncs = 0  # SYNCs seen (the quirk's bits 14 and 15 count them)
+        self._later: dict[str, tuple[int, int]] = {}  # "state" / "mode" → (value, due ns): delayed effects
 
     # ---- boot, NMT, heartbeat ------------------------------------------------------------------------------
 
@@ -125,10 +139,18 @@ class DriveNode:
             if communication_only and not 0x1000 <= key[0] < 0x2000:
                 continue
             value = entry.default
-            if key in (K_RPDO_COB, K_TPDO_COB):
+            if key in _COB_KEYS:
                 value += self.node
             self.values[key] = value
+        self.pdos.invalidate()
         self._scale = None
+
+    def power_on(self, now_ns: int) -> list[Frame]:
+        """The emulator starts: :meth:`boot`, whose boot-up message a factory-default drive sent long ago."""
+        frames = self.boot(now_ns)
+        if self.quirks.announce_power_on:
+            return frames
+        return [f for f in frames if f.arbitration_id != FunctionCode.HEARTBEAT + self.node]
 
     def boot(self, now_ns: int, communication_only: bool = False) -> list[Frame]:
         """Power-on / reset: defaults, boot-up message, pre-operational (reset node also resets the drive)."""
@@ -138,10 +160,11 @@ class DriveNode:
             return out
         was_enabled = self.nmt is NmtState.OPERATIONAL and self.state is S.OPERATION_ENABLED
         self.nmt = NmtState.PRE_OPERATIONAL
-        self._pending = None
+        self._pending = {}
         self._restart_heartbeat(now_ns)
         out.append(codec.make_heartbeat(self.node, NmtState.BOOT_UP))
         if not communication_only:
+            self._later.clear()
             self._set_state(S.SWITCH_ON_DISABLED)
             self.torque = 0.0
             self.values[(Obj.ERROR_REGISTER, 0)] = 0
@@ -158,18 +181,42 @@ class DriveNode:
         self._next_heartbeat = now_ns + period if period > 0 else None
 
     def next_deadline_ns(self) -> int | None:
-        """When :meth:`poll` next has something to send (the heartbeat), or ``None``."""
-        return None if self.faults.silent else self._next_heartbeat
+        """When :meth:`poll` next has something to do (heartbeat, a delayed transition), or ``None``."""
+        if self.faults.silent:
+            return None
+        due = [d for _v, d in self._later.values()]
+        if self._next_heartbeat is not None:
+            due.append(self._next_heartbeat)
+        return min(due, default=None)
 
     def poll(self, now_ns: int) -> list[Frame]:
-        """Heartbeat if due (every 0x1017 ms, in every NMT state)."""
-        if self.faults.silent or self._next_heartbeat is None or now_ns < self._next_heartbeat:
+        """Delayed effects that are due, and the heartbeat if due (every 0x1017 ms, in every NMT state)."""
+        if self.faults.silent:
             return []
+        out: list[Frame] = []
+        if self._later:
+            self._emit = []
+            self._now_ns = now_ns
+            self._apply_due(now_ns)
+            out += [f for f in self._emit if f is not None]
+        if self._next_heartbeat is None or now_ns < self._next_heartbeat:
+            return out
         period = ms_to_ns(self.values[(Obj.HEARTBEAT_TIME, 0)])
         self._next_heartbeat += period
         if self._next_heartbeat <= now_ns:  # fell behind (e.g. a stalled process): no burst of heartbeats
             self._next_heartbeat = now_ns + period
-        return [codec.make_heartbeat(self.node, self.nmt)]
+        return [*out, codec.make_heartbeat(self.node, self.nmt)]
+
+    def _apply_due(self, now_ns: int) -> None:
+        mode = self._later.get("mode")
+        if mode is not None and mode[1] <= now_ns:
+            del self._later["mode"]
+            self.values[K_MODE_DISPLAY] = mode[0]
+        state = self._later.get("state")
+        if state is not None and state[1] <= now_ns:
+            del self._later["state"]
+            self._enter(S(state[0]))
+        self._async_tpdos()
 
     def _nmt(self, command: NmtCommand, now_ns: int) -> list[Frame]:
         if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
@@ -178,11 +225,14 @@ class DriveNode:
                NmtCommand.ENTER_PRE_OPERATIONAL: NmtState.PRE_OPERATIONAL}[command]
         out: list[Frame] = []
         if self.nmt is NmtState.OPERATIONAL and new is not NmtState.OPERATIONAL:
-            self._pending = None
+            self._pending = {}
             self.nmt = new
             if self.state is S.OPERATION_ENABLED:  # abort connection option 1: fault
                 out += self.fault(EmcyCode.COMMUNICATION)
         self.nmt = new
+        if new is NmtState.OPERATIONAL:
+            self.pdos.forget_sent()  # an event-driven TPDO sends its data once on entering operational
+            out += self.pdos.event_frames()
         return out
 
     # ---- CiA 402 -----------------------------------------------------------------------------------------
@@ -191,16 +241,30 @@ class DriveNode:
         if state is S.OPERATION_ENABLED and self.state is not S.OPERATION_ENABLED:
             self._missed = 0
         self.state = state
-        self.values[K_STATUSWORD] = cia402.statusword(state)
+        self.values[K_STATUSWORD] = cia402.statusword(state) | self._manufacturer
+
+    def _enter(self, state: Cia402State) -> None:
+        """A transition takes effect; a CST enable without a cycle period faults (quirk)."""
+        if (state is S.OPERATION_ENABLED and self.quirks.needs_cycle_period and self.values[K_CYCLE_PERIOD] == 0
+                and self.values[K_MODE_DISPLAY] == CST):
+            self._emit += self.fault(EmcyCode.PARAMETER)
+            return
+        self._set_state(state)
 
     def _controlword(self, controlword: int) -> None:
         previous = self.values[K_CONTROLWORD]
+        self.values[K_CONTROLWORD] = controlword
+        self._later.pop("state", None)  # a new command replaces one still taking effect
         state = cia402.next_state(self.state, controlword, previous)
+        if state is self.state:
+            return
         if state is S.SWITCH_ON_DISABLED and self.state is S.FAULT:
             self.values[(Obj.ERROR_REGISTER, 0)] = 0
             self._emit.append(self._emcy(EmcyCode.NO_ERROR, 0))  # error reset
-        self._set_state(state)
-        self.values[K_CONTROLWORD] = controlword
+        if self.quirks.transition_delay_ns and (self.state, state) in _ENABLING:
+            self._later["state"] = (int(state), self._now_ns + self.quirks.transition_delay_ns)
+            return
+        self._enter(state)
 
     def _emcy(self, code: int, register: int) -> Frame | None:
         if self.faults.silent or self.nmt not in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
@@ -213,6 +277,7 @@ class DriveNode:
             return []
         register = error_register_for(code)
         self.values[(Obj.ERROR_REGISTER, 0)] = register
+        self._later.pop("state", None)
         self._set_state(S.FAULT_REACTION_ACTIVE)
         self.torque = 0.0
         frame = self._emcy(code, register)
@@ -225,8 +290,10 @@ class DriveNode:
         return self._scale
 
     def make_scale(self) -> AxisScale:
-        """Unit conversion of this axis from the current 0x608F, 0x6076 and the configured sign and offset."""
-        resolution = self.values[(Obj.ENCODER_RESOLUTION, 1)] // max(1, self.values[(Obj.ENCODER_RESOLUTION, 2)])
+        """Unit conversion of this axis from the current 0x608F (the configured resolution where the drive has
+        no 0x608F), 0x6076 and the configured sign and offset."""
+        increments = self.values.get((Obj.ENCODER_RESOLUTION, 1), self.resolution)
+        resolution = increments // max(1, self.values.get((Obj.ENCODER_RESOLUTION, 2), 1))
         rated = mnm_to_newton_metre(self.values[(Obj.RATED_TORQUE, 0)])
         return AxisScale.of_drive(resolution, self.cfg, rated_torque=rated, torque_limit=PERMILLE_SPAN * rated)
 
@@ -239,11 +306,14 @@ class DriveNode:
         if entry.index == Obj.MODES_OF_OPERATION:
             if value not in SUPPORTED_MODES:
                 return SdoAbort.OUT_OF_RANGE
-            self.values[(Obj.MODES_DISPLAY, 0)] = value
-        elif entry.index in _PDO_COMM:
+            self._set_mode(value)
+        elif entry.index in PDO_INDICES:
             if self.nmt is NmtState.OPERATIONAL:
                 return SdoAbort.DEVICE_STATE
-            return self._check_pdo_comm(entry, key, value)
+            veto = self.pdos.check_write(entry, value)
+            if veto is None:
+                self.pdos.invalidate()
+            return veto
         elif entry.index == Obj.CONTROLWORD:
             self._controlword(value)
         elif entry.index == Obj.HEARTBEAT_TIME:
@@ -253,18 +323,11 @@ class DriveNode:
             self._scale = None  # rebuilt from the committed value at the next SYNC
         return None
 
-    def _check_pdo_comm(self, entry: ObjectEntry, key: tuple[int, int], value: int) -> SdoAbort | None:
-        """Only the fixed CST mapping exists: mapping entries keep their values; sub 0 may be 0 or full."""
-        if entry.index in (Obj.RPDO1_MAPPING, Obj.TPDO1_MAPPING):
-            fixed = RPDO1_MAPPING if entry.index == Obj.RPDO1_MAPPING else TPDO1_MAPPING
-            if entry.subindex == 0:
-                return None if value in (0, len(fixed)) else SdoAbort.OUT_OF_RANGE
-            if self.values[(entry.index, 0)] != 0:
-                return SdoAbort.DEVICE_STATE  # CiA 301: disable the mapping (sub 0 = 0) before editing it
-            return None if value == entry.default else SdoAbort.OUT_OF_RANGE
-        if entry.subindex == 1:  # COB-ID: only the valid bit may change
-            return None if value & ~PDO_INVALID == self.values[key] & ~PDO_INVALID else SdoAbort.OUT_OF_RANGE
-        return None if value == 1 else SdoAbort.OUT_OF_RANGE  # transmission type: synchronous, every SYNC
+    def _set_mode(self, mode: int) -> None:
+        if self.quirks.mode_delay_ns:
+            self._later["mode"] = (mode, self._now_ns + self.quirks.mode_delay_ns)
+        else:
+            self.values[K_MODE_DISPLAY] = mode
 
     # ---- frames ------------------------------------------------------------------------------------------
 
@@ -284,17 +347,37 @@ class DriveNode:
         elif arbitration_id == FunctionCode.SDO_RX + self.node:
             if self.nmt in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
                 self._emit.append(self.sdo.handle(data))
-        elif arbitration_id == self.values[K_RPDO_COB] and self.nmt is NmtState.OPERATIONAL:
-            try:
-                self._pending = codec.parse_rpdo1(data)
-                self._rpdo_seen = True
-            except ValueError:
-                self._emit.append(self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC
-                                                                     | ErrorRegister.COMMUNICATION)))
+                self._async_tpdos()
+        elif self.nmt is NmtState.OPERATIONAL and (pdo := self.pdos.rpdo(arbitration_id)) is not None:
+            self._rpdo(pdo, data)
         return [f for f in self._emit if f is not None]
 
+    def _rpdo(self, pdo: RuntimePdo, data: bytes) -> None:
+        if len(data) != pdo.layout.size:
+            self._emit.append(self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)))
+            return
+        self._rpdo_seen = True
+        received = dict(zip(pdo.layout.keys, pdo.layout.struct.unpack(data), strict=True))
+        if pdo.synchronous:
+            self._pending.update(received)
+        else:
+            self._apply(received)
+            self._async_tpdos()
+
+    def _apply(self, received: dict[tuple[int, int], int]) -> None:
+        """Take the objects of an RPDO: the controlword drives the state machine, the mode its delay."""
+        for key, value in received.items():
+            if key == K_CONTROLWORD:
+                self._controlword(value)
+            elif key == K_MODE:
+                if value in SUPPORTED_MODES and self.state is not S.OPERATION_ENABLED:
+                    self.values[key] = value
+                    self._set_mode(value)
+            else:
+                self.values[key] = value
+
     def sync(self, theta: float, omega: float, t: float, now_ns: int) -> list[Outgoing]:
-        """SYNC at plant time ``t`` with this axis' true angle and speed: fault events, TPDO1, activation, watchdog."""
+        """SYNC at plant time ``t`` with this axis' true angle and speed: fault events, TPDOs, activation, watchdog."""
         if self.faults.silent:
             return []
         self._emit = []
@@ -313,12 +396,17 @@ class DriveNode:
         scale = self.encoder.scale = self.scale()
         self.values[K_POSITION] = self.encoder.sample(theta)
         self.values[K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
-        if self.nmt is NmtState.OPERATIONAL and not self.values[K_TPDO_COB] & PDO_INVALID:
-            out += self._tpdo(t)
+        if self.quirks.manufacturer_bits:
+            self._syncs += 1
+            self._manufacturer = (0x0100 if self.values[K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
+            self.values[K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
+        if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
+            out += shape(self.faults.tpdo_action(t), frames, self.faults.delay)
         if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
         self._activate(scale)
+        self._async_tpdos()
         out += [Outgoing(f) for f in self._emit if f is not None]
         return out
 
@@ -341,32 +429,23 @@ class DriveNode:
         """Enabled in CST: the drive would apply a target torque (the watchdog has something to guard)."""
         return self.state is S.OPERATION_ENABLED and self.nmt is NmtState.OPERATIONAL
 
-    def _tpdo(self, t: float) -> list[Outgoing]:
-        frame = codec.make_tpdo1(self.node, self.values[K_STATUSWORD], self.values[K_POSITION],
-                                 self.values[K_TORQUE])
-        action = self.faults.tpdo_action(t)
-        if not action:
-            return [Outgoing(frame)]
-        if action & TpdoAction.DROP:
-            return []
-        if action & TpdoAction.WRONG_DLC:
-            frame = Frame(frame.arbitration_id, frame.data[:-1])
-        delay = round(self.faults.delay * 1e9) if action & TpdoAction.DELAY else 0
-        return [Outgoing(frame, delay)] * (2 if action & TpdoAction.DUPLICATE else 1)
+    def _async_tpdos(self) -> None:
+        """Event-driven TPDOs (0xFE/0xFF) whose data changed go out now (operational only)."""
+        if self.nmt is NmtState.OPERATIONAL:
+            self._emit += self.pdos.event_frames()
 
     def _activate(self, scale: AxisScale) -> None:
-        """Apply the RPDO received since the last SYNC, run the watchdog, set the torque for [k, k+1)."""
-        if self._pending is not None:
-            self._controlword(self._pending.controlword)
-            self.values[K_TARGET] = self._pending.target_torque
-            self._pending = None
+        """Apply the RPDOs received since the last SYNC, run the watchdog, set the torque for [k, k+1)."""
+        if self._pending:
+            pending, self._pending = self._pending, {}
+            self._apply(pending)
         if self.state is S.OPERATION_ENABLED:
             self._missed = 0 if self._rpdo_seen else self._missed + 1
             if self._missed >= self.watchdog_cycles:
                 self._emit += self.fault(EmcyCode.RPDO_TIMEOUT)
         self._rpdo_seen = False
         permille = 0
-        if self.state is S.OPERATION_ENABLED and self.values[K_MODE] == CST:
+        if self.state is S.OPERATION_ENABLED and self.values[K_MODE_DISPLAY] == CST:
             limit = self.values[K_MAX_TORQUE]
             permille = max(-limit, min(limit, self.values[K_TARGET]))
         self.values[K_TORQUE] = permille

@@ -26,6 +26,7 @@ import numpy as np
 
 from drivers.codec import Frame, FunctionCode
 from drivers.errors import BusError
+from drivers.od import DriveProfile
 from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode
 from hil.config.faults import FaultSpec
@@ -66,10 +67,13 @@ class Emulator:
         Injected in addition to ``cfg.emulator.faults``.
     rate : float, optional
         SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
+    profile : DriveProfile, optional
+        The drives' dictionary and behaviour (:mod:`sim_plant.quirks`); default the project's own.
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
-                 truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None) -> None:
+                 truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
+                 profile: DriveProfile = DriveProfile.PROJECT) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -90,7 +94,7 @@ class Emulator:
             node_faults = NodeFaults([s for s in specs if s.node == dcfg.node_id],
                                      np.random.default_rng(seeds[2 * i + 1]))
             self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
-                                         node_faults))
+                                         node_faults, profile))
         self.motor, self.load = self.drives
         # Wall-clock: the sampling instants jitter by ~100 µs (≈ 3e-4 rad at 3 rad/s), so 1e-9 rad per period buys
         # nothing there, and from rest it costs up to 1.6 ms per 1 ms period — more than real time allows.
@@ -166,7 +170,7 @@ class Emulator:
         self._started = True
         self._last_sync_ns = now_ns
         for drive in self.drives:
-            for frame in drive.boot(now_ns):
+            for frame in drive.power_on(now_ns):
                 self._send(frame)
 
     def handle(self, msg: can.Message, now_ns: int) -> None:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
+from drivers.codec import Frame
 from hil.config.faults import FaultKind, FaultSpec
 
 
@@ -73,3 +75,22 @@ class NodeFaults:
                 self._left[i] -= 1
             action |= flag
         return action
+
+
+class Outgoing(NamedTuple):
+    """A frame to send, ``delay_ns`` after now (fault injection delays TPDOs). A tuple: built at every SYNC."""
+
+    frame: Frame
+    delay_ns: int = 0
+
+
+def shape(action: TpdoAction, frames: Sequence[Frame], delay: float) -> list[Outgoing]:
+    """What the fault layer makes of one SYNC's TPDOs under ``action`` (``delay`` [s] for DELAY)."""
+    if not action:
+        return [Outgoing(f) for f in frames]
+    if action & TpdoAction.DROP:
+        return []
+    if action & TpdoAction.WRONG_DLC:
+        frames = [Frame(f.arbitration_id, f.data[:-1]) for f in frames]
+    delay_ns = round(delay * 1e9) if action & TpdoAction.DELAY else 0
+    return [Outgoing(f, delay_ns) for f in frames for _ in range(2 if action & TpdoAction.DUPLICATE else 1)]

@@ -11,6 +11,7 @@ import can
 
 from drivers import codec
 from drivers.codec import Frame, NmtCommand
+from drivers.od import DriveProfile
 from hil.config import Config, EmulatorMode, load_config
 from hil.config.faults import FaultSpec, parse_fault
 from sim_plant.emulator import Emulator
@@ -32,12 +33,13 @@ class Rig:
     """Master bus + emulator on one virtual channel; every frame is handled synchronously at time ``now``."""
 
     def __init__(self, cfg: Config | None = None, faults: Sequence[str] = (), truth_log: Path | None = None,
-                 mode: EmulatorMode | None = None) -> None:
+                 mode: EmulatorMode | None = None, profile: DriveProfile = DriveProfile.PROJECT) -> None:
         channel = f"rig-{next(_channels)}"
         self.master = can.Bus(interface="virtual", channel=channel)
         self.emu_bus = can.Bus(interface="virtual", channel=channel)
         specs: tuple[FaultSpec, ...] = tuple(parse_fault(f) for f in faults)
-        self.emu = Emulator(cfg or paper_config(), self.emu_bus, mode=mode, truth_log=truth_log, faults=specs)
+        self.emu = Emulator(cfg or paper_config(), self.emu_bus, mode=mode, truth_log=truth_log, faults=specs,
+                            profile=profile)
         self.now = 0
         self.other: list[Frame] = []
 

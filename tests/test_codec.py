@@ -111,7 +111,7 @@ def test_sdo_download_request(data: bytes, frame: str) -> None:
     f = codec.make_sdo_download(3, index, 0, data)
     assert f == Frame(0x603, bytes.fromhex(frame))
     parsed = codec.parse_sdo(f.data, server=True)
-    assert parsed == codec.Sdo(SdoKind.DOWNLOAD_REQUEST, index, 0, data)
+    assert parsed == codec.Sdo(SdoKind.DOWNLOAD_REQUEST, index, 0, data, size=len(data))
 
 
 def test_sdo_download_response_and_upload_request() -> None:
@@ -133,7 +133,7 @@ def test_sdo_upload_response(data: bytes, frame: str) -> None:
     raw = bytes.fromhex(frame)
     index, sub = int.from_bytes(raw[1:3], "little"), raw[3]
     assert codec.make_sdo_upload_response(2, index, sub, data) == Frame(0x582, raw)
-    assert codec.parse_sdo(raw, server=False) == codec.Sdo(SdoKind.UPLOAD_RESPONSE, index, sub, data)
+    assert codec.parse_sdo(raw, server=False) == codec.Sdo(SdoKind.UPLOAD_RESPONSE, index, sub, data, size=len(data))
 
 
 @pytest.mark.parametrize("n", [0, 5])
@@ -160,11 +160,14 @@ def test_sdo_abort(code: SdoAbort, hex_code: str) -> None:
 
 
 @pytest.mark.parametrize(("data", "server"), [
-    (bytes.fromhex("2140600000000000"), True),  # segmented download initiate: not supported
-    (bytes.fromhex("6040600000000000"), True),  # a response sent to a server
-    (bytes.fromhex("4040600000000000"), False),  # a request sent to a client
-    (bytes.fromhex("4140600004000000"), False),  # segmented upload response
-    (bytes.fromhex("e040600000000000"), True),  # block transfer
+    (bytes.fromhex("c040600000000000"), True),  # block download initiate
+    (bytes.fromhex("a040600000000000"), True),  # block upload initiate
+    (bytes.fromhex("e040600000000000"), True),  # reserved command specifier
+    (bytes.fromhex("a040600000000000"), False),  # block upload answer
+    (bytes.fromhex("c040600000000000"), False),  # block download answer
+    (bytes.fromhex("4140600100000000"), True),  # upload request with reserved bits set
+    (bytes.fromhex("6840600000000000"), True),  # upload segment request with reserved bits set
+    (bytes.fromhex("6140600000000000"), False),  # download response with reserved bits set
 ])
 def test_sdo_unsupported_command(data: bytes, server: bool) -> None:
     with pytest.raises(ValueError, match="unsupported SDO command"):

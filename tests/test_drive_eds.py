@@ -28,7 +28,9 @@ def test_every_entry_is_described() -> None:
         assert int(sec["DataType"], 16) == e.dtype
         assert sec["AccessType"] == {0: "ro", 1: "wo", 2: "rw", 3: "const"}[e.access]
         default = sec["DefaultValue"]
-        if default.startswith("$NODEID+"):
+        if e.dtype.is_string:
+            assert default.encode("latin-1") == e.text
+        elif default.startswith("$NODEID+"):
             assert int(default.removeprefix("$NODEID+"), 16) == e.default
         else:
             assert int(default, 0) == e.default

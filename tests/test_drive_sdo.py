@@ -59,9 +59,12 @@ def test_download_then_upload() -> None:
     ("2b72600040900000", "8072600030000906", "max torque above 32767"),
     ("2376600000000000", "8076600030000906", "rated torque 0"),
     ("2f60600003000000", "8060600030000906", "mode 3 not supported"),
-    ("2f00180200000000", "8000180230000906", "TPDO transmission type 0"),
-    ("2100100000000000", "8000100001000405", "segmented download: bad command"),
-    ("6000100000000000", "8000100001000405", "a response sent to the server"),
+    ("2f001802fc000000", "8000180230000906", "TPDO transmission type 0xFC (RTR only): not supported"),
+    ("2f001802f1000000", "8000180230000906", "TPDO transmission type 0xF1: reserved"),
+    ("2100100004000000", "8000100002000106", "segmented download to a constant"),
+    ("6000100000000000", "8000100001000405", "upload segment without a transfer in progress"),
+    ("0000100000000000", "8000100001000405", "download segment without a transfer in progress"),
+    ("e000100000000000", "8000100001000405", "block transfer: not supported"),
 ])
 def test_abort(req: str, reply: str, why: str) -> None:
     with Rig() as rig:
@@ -90,17 +93,19 @@ def test_mode_change_refused_while_enabled() -> None:
 def test_pdo_configuration_only_in_pre_operational() -> None:
     with Rig() as rig:
         rig.start()
-        # the usual sequence: disable the mapping, rewrite its entries, enable it
+        # the CiA 301 sequence: PDO invalid, mapping disabled, entries, count, transmission type, PDO valid
+        assert exchange(rig, 1, "2300180181010080") == "6000180100000000"
         assert exchange(rig, 1, "2f001a0000000000") == "60001a0000000000"
         for i, entry in enumerate(TPDO1_MAPPING, start=1):
             req = codec.make_sdo_download(1, 0x1A00, i, entry.to_bytes(4, "little"))
             assert exchange(rig, 1, req.data.hex()) == f"60001a0{i}00000000"
-        assert exchange(rig, 1, "23001a0120006060") == "80001a0130000906"  # another object: not supported
         assert exchange(rig, 1, "2f001a0003000000") == "60001a0000000000"
-        assert exchange(rig, 1, "23001a0110004160") == "80001a0122000008"  # mapping enabled: edit refused
+        assert exchange(rig, 1, "23001a0110004160") == "80001a0143000406"  # mapping enabled: edit refused
+        assert exchange(rig, 1, "2f00180201000000") == "6000180200000000"
+        assert exchange(rig, 1, "2300180181010000") == "6000180100000000"
+        assert exchange(rig, 1, "2f001a0000000000") == "80001a0043000406"  # PDO valid: mapping locked
         rig.nmt(NmtCommand.START)
-        assert exchange(rig, 1, "2f001a0000000000") == "80001a0022000008"
-        assert exchange(rig, 1, "2300180181010080") == "8000180122000008"
+        assert exchange(rig, 1, "2300180181010080") == "8000180122000008"  # operational: refused
 
 
 def test_client_abort_gets_no_answer_and_stopped_node_is_silent() -> None:

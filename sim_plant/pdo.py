@@ -1,0 +1,192 @@
+"""The PDOs of one emulated drive: CiA 301 checks on writes to their objects, and what they carry at run time.
+
+Write rules (the order of REFERENCE.md §2, "PDO configuration"; aborts as real drives give them):
+
+- PDO objects change only in NMT *pre-operational* (0x08000022 otherwise; stricter than CiA 301 requires, as
+  many drives are);
+- COB-ID (0x14xx/0x18xx :01): setting bit 31 (invalid) is always allowed; a valid PDO's COB-ID may not change
+  (0x06090030); extended (bit 29) IDs are not supported (0x06090030);
+- transmission type (:02): 0–240 and 0xFE/0xFF (RTR-only types are not supported: 0x06090030);
+- mapping count (0x16xx/0x1Axx :00) changes only while the PDO is invalid (0x06040043); the entries it enables
+  must be mappable (0x06040041) and fit 8 bytes (0x06040042);
+- a mapping entry changes only while the count is 0 (0x06040043) and must name a mappable object with its bit
+  length (0x06040041; an RPDO may map only writable objects), or be 0.
+
+Transmission: a TPDO of type 1–240 goes out on every n-th SYNC; type 0 on a SYNC after its data changed; 0xFE/0xFF
+whenever its data changes (checked after every event). An RPDO of type 0–240 is applied at the next SYNC; of
+0xFE/0xFF at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from drivers.codec import Frame, SdoAbort
+from drivers.od import (
+    MAX_MAPPED,
+    PDO_COUNT,
+    PDO_INVALID,
+    Access,
+    DataType,
+    Direction,
+    ObjectEntry,
+    PdoLayout,
+    comm_index,
+    layout_of,
+    mapping_index,
+)
+
+SYNC_MAX = 240  # highest synchronous transmission type
+_EXTENDED = 1 << 29
+
+
+def _pdo_of(index: int) -> tuple[Direction, int, bool] | None:
+    """(direction, number, is mapping) of a PDO object index, else None."""
+    for direction in Direction:
+        for n in range(1, PDO_COUNT + 1):
+            if index == comm_index(direction, n):
+                return direction, n, False
+            if index == mapping_index(direction, n):
+                return direction, n, True
+    return None
+
+
+PDO_INDICES = frozenset(i for d in Direction for n in range(1, PDO_COUNT + 1)
+                        for i in (comm_index(d, n), mapping_index(d, n)))
+
+
+@dataclass(slots=True)
+class RuntimePdo:
+    """A valid PDO as it runs: COB-ID, transmission type, layout; ``last`` = data last sent (TPDO)."""
+
+    direction: Direction
+    number: int
+    cob_id: int
+    transmission: int
+    layout: PdoLayout
+    last: bytes | None = None
+    syncs: int = 0
+
+    @property
+    def synchronous(self) -> bool:
+        return self.transmission <= SYNC_MAX
+
+
+class PdoTable:
+    """The drive's PDO objects in its ``values``; :meth:`check_write` vetoes, :meth:`runtime` is the live view."""
+
+    def __init__(self, entries: Mapping[tuple[int, int], ObjectEntry], values: dict[tuple[int, int], int]) -> None:
+        self.entries = entries
+        self.values = values
+        self._types: dict[tuple[int, int], DataType] = {
+            k: e.dtype for k, e in entries.items() if e.pdo_mappable and not e.dtype.is_string}
+        self._writable = frozenset(k for k, e in entries.items() if e.access in (Access.RW, Access.WO))
+        self._runtime: tuple[list[RuntimePdo], list[RuntimePdo]] | None = None
+
+    def invalidate(self) -> None:
+        """The PDO objects changed (a write, a reset): rebuild the runtime view when next asked."""
+        self._runtime = None
+
+    def check_write(self, entry: ObjectEntry, value: int) -> SdoAbort | None:
+        """The abort code for writing ``value`` to the PDO object ``entry``, or None (see the module docstring)."""
+        where = _pdo_of(entry.index)
+        assert where is not None
+        direction, n, is_mapping = where
+        cob = self.values[(comm_index(direction, n), 1)]
+        valid = not cob & PDO_INVALID
+        if not is_mapping:
+            if entry.subindex == 1:
+                if value & _EXTENDED or not value & 0x7FF:
+                    return SdoAbort.OUT_OF_RANGE
+                if valid and not value & PDO_INVALID and value & 0x7FF != cob & 0x7FF:
+                    return SdoAbort.OUT_OF_RANGE  # the COB-ID of a valid PDO may not change
+            elif entry.subindex == 2 and SYNC_MAX < value < 0xFE:
+                return SdoAbort.OUT_OF_RANGE
+            return None
+        index = mapping_index(direction, n)
+        if entry.subindex == 0:
+            if valid and value != self.values[(index, 0)]:
+                return SdoAbort.INCOMPATIBLE  # CiA 301: make the PDO invalid before changing its mapping
+            bits = 0
+            for i in range(1, value + 1):
+                e = self.values[(index, i)]
+                if not e or self._mapping_abort(direction, e) is not None:
+                    return SdoAbort.NOT_MAPPABLE
+                bits += e & 0xFF
+            return SdoAbort.PDO_TOO_LONG if bits > 64 else None
+        if self.values[(index, 0)] != 0:
+            return SdoAbort.INCOMPATIBLE  # CiA 301: set the count to 0 before changing the entries
+        return None if value == 0 else self._mapping_abort(direction, value)
+
+    def _mapping_abort(self, direction: Direction, entry: int) -> SdoAbort | None:
+        key, bits = (entry >> 16, (entry >> 8) & 0xFF), entry & 0xFF
+        dtype = self._types.get(key)
+        if dtype is None:
+            return SdoAbort.NO_OBJECT if key[0] not in {i for i, _ in self.entries} else SdoAbort.NOT_MAPPABLE
+        if 8 * dtype.size != bits or (direction is Direction.RX and key not in self._writable):
+            return SdoAbort.NOT_MAPPABLE
+        return None
+
+    def runtime(self) -> tuple[list[RuntimePdo], list[RuntimePdo]]:
+        """(valid RPDOs, valid TPDOs), in PDO number order."""
+        if self._runtime is None:
+            out: tuple[list[RuntimePdo], list[RuntimePdo]] = ([], [])
+            for direction in Direction:
+                for n in range(1, PDO_COUNT + 1):
+                    cob = self.values[(comm_index(direction, n), 1)]
+                    if cob & PDO_INVALID:
+                        continue
+                    index = mapping_index(direction, n)
+                    count = min(self.values[(index, 0)], MAX_MAPPED)
+                    layout = layout_of([self.values[(index, i)] for i in range(1, count + 1)], self._types)
+                    transmission = self.values[(comm_index(direction, n), 2)]
+                    out[direction].append(RuntimePdo(direction, n, cob & 0x7FF, transmission, layout))
+            self._runtime = out
+        return self._runtime
+
+    def rpdo(self, cob_id: int) -> RuntimePdo | None:
+        """The valid RPDO received on ``cob_id``, if any."""
+        for pdo in self.runtime()[Direction.RX]:
+            if pdo.cob_id == cob_id:
+                return pdo
+        return None
+
+    def _pack(self, pdo: RuntimePdo) -> bytes:
+        values = self.values
+        return pdo.layout.struct.pack(*[values[k] for k in pdo.layout.keys])
+
+    def sync_frames(self) -> list[Frame]:
+        """The synchronous TPDOs due at this SYNC (type n: every n-th; type 0: when the data changed)."""
+        frames = []
+        for pdo in self.runtime()[Direction.TX]:
+            if not pdo.synchronous:
+                continue
+            data = self._pack(pdo)
+            if pdo.transmission == 0:
+                if data == pdo.last:
+                    continue
+            else:
+                pdo.syncs += 1
+                if pdo.syncs % pdo.transmission:
+                    continue
+            pdo.last = data
+            frames.append(Frame(pdo.cob_id, data))
+        return frames
+
+    def event_frames(self) -> list[Frame]:
+        """The event-driven TPDOs (0xFE/0xFF) whose data changed since they were last sent."""
+        frames = []
+        for pdo in self.runtime()[Direction.TX]:
+            if pdo.synchronous:
+                continue
+            data = self._pack(pdo)
+            if data != pdo.last:
+                pdo.last = data
+                frames.append(Frame(pdo.cob_id, data))
+        return frames
+
+    def forget_sent(self) -> None:
+        """Entering NMT operational: every event-driven TPDO sends its data once."""
+        for pdo in self.runtime()[Direction.TX]:
+            pdo.last = None
