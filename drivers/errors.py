@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from drivers.codec import SdoAbort
 from observer.errors import HilError
+
+ABSENT = frozenset({SdoAbort.NO_OBJECT, SdoAbort.NO_SUBINDEX})  # the object or sub-index does not exist
 
 
 class DriveError(HilError, RuntimeError):
@@ -25,3 +28,18 @@ class DriveFault(DriveError):
 
 class BusError(DriveError, OSError):
     """The CAN interface itself failed (python-can raised, or the interface does not exist)."""
+
+
+class SdoAbortError(DriveError):
+    """The SDO server aborted a transfer with ``code`` (see :data:`ABSENT` for objects a drive lacks)."""
+
+    def __init__(self, message: str, node: int, index: int, subindex: int, code: int) -> None:
+        super().__init__(message)
+        self.node = node
+        self.index = index
+        self.subindex = subindex
+        self.code = code
+
+    @property
+    def absent(self) -> bool:
+        return self.code in ABSENT

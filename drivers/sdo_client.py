@@ -20,14 +20,13 @@ import can
 
 from drivers import codec
 from drivers.codec import FunctionCode, Sdo, SdoAbort, SdoKind, cob_id, parse_sdo
-from drivers.errors import DriveError, DriveTimeoutError
+from drivers.errors import DriveError, DriveTimeoutError, SdoAbortError
 from drivers.monitor import Port
 from drivers.od import DataType
 from drivers.units import seconds_to_ns
 
 Dispatch = Callable[[can.Message, int], None]
 MAX_UPLOAD = 4096  # bytes: longer segmented uploads are aborted (nothing this project reads comes near it)
-ABSENT = frozenset({SdoAbort.NO_OBJECT, SdoAbort.NO_SUBINDEX})  # the object or sub-index does not exist
 
 
 def abort_text(code: int) -> str:
@@ -36,21 +35,6 @@ def abort_text(code: int) -> str:
         return f"0x{code:08X} ({SdoAbort(code).name})"
     except ValueError:
         return f"0x{code:08X}"
-
-
-class SdoAbortError(DriveError):
-    """The server aborted a transfer: ``code`` is its abort code (see :data:`ABSENT`)."""
-
-    def __init__(self, message: str, node: int, index: int, subindex: int, code: int) -> None:
-        super().__init__(message)
-        self.node = node
-        self.index = index
-        self.subindex = subindex
-        self.code = code
-
-    @property
-    def absent(self) -> bool:
-        return self.code in ABSENT
 
 
 class SdoClient:

@@ -14,10 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.errors import DriveError, DriveTimeoutError, SdoAbortError
 from drivers.monitor import Port
 from drivers.od import U16, Access, DataType, ObjectEntry
-from drivers.sdo_client import SdoAbortError, SdoClient
-from observer.errors import DriveError, DriveTimeoutError
+from drivers.sdo_client import SdoClient
 from sim_plant.sdo import SdoServer
 from tests.test_master_peer import ScriptedPeer, Step
 
