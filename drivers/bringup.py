@@ -3,24 +3,35 @@
 Sequence (every failure names the node, the state or object, what was expected and what was seen):
 
 1. Wait for a boot-up or heartbeat of each node. A node still silent after ``boot_timeout/2`` is sent one NMT
-   *reset communication* (a running drive then announces itself with a boot-up); silent after ``boot_timeout``
-   → :class:`DriveTimeoutError`.
-2. NMT *enter pre-operational*; by SDO: 0x6060 ← 10 (CST), read 0x6076 (rated torque), 0x608F:1/2 (encoder
-   increments / motor revolutions, must equal the configured resolution), verify 0x1600 and 0x1A00 against
-   :data:`drivers.od.RPDO1_MAPPING` / :data:`TPDO1_MAPPING`, 0x1017 ← heartbeat [ms], 0x6072 ← torque limit [‰],
+   *reset communication* (a drive powered before the master started, or one without heartbeat, then announces
+   itself with a boot-up); silent after ``boot_timeout`` → :class:`DriveTimeoutError`.
+2. NMT *enter pre-operational*; then per drive, by SDO:
+   identity (0x1000 must be a CiA 402 drive; 0x1018, 0x1008–0x100A where present);
+   the PDOs (:mod:`drivers.pdo`: the CiA 301 procedure, or only a check with ``pdo_setup: verify``);
+   0x1006 ← the cycle period [µs] and 0x60C2 ← (value, power of ten) [s], each skipped with a warning if absent;
+   0x6060 ← 10 (CST), then 0x6061 polled until it shows 10 (at most ``state_timeout``);
+   0x6076 read (absent: the configured rated torque, with a warning);
+   0x608F:1/2 read, must equal the configured resolution (absent: the configured one, with a warning);
+   0x1017 ← heartbeat [ms]; 0x6072 ← torque limit [‰] (absent: a warning, the master's saturation remains);
    0x6071 ← 0.
 3. NMT *start*; CiA 402: a drive in *fault* gets a fault reset (0x0000 then 0x0080, a rising edge of bit 7), one
    in *quick stop active* a disable voltage; then shutdown → switch on → enable operation, both drives step by
-   step, each step bounded by ``state_timeout``. The statusword is read by SDO (0x6041): no SYNC is needed,
-   so the drives see no cyclic traffic until the master's first transaction.
+   step, each step polled until it shows (bounded by ``state_timeout``: drives take milliseconds). The
+   statusword is read by SDO (0x6041): no SYNC is needed, so the drives see no cyclic traffic until the master's
+   first transaction.
+
+Warnings and identities are collected in a :class:`BringUpReport` (the run logs them to ``/hil/events`` and its
+metadata) and go to the ``logging`` module.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
+from drivers import pdo
 from drivers.codec import (
     Cia402State,
     ControlWord,
@@ -29,24 +40,42 @@ from drivers.codec import (
     decode_statusword,
     make_nmt,
 )
-from drivers.errors import DriveError, DriveTimeoutError
+from drivers.errors import DriveError, DriveTimeoutError, SdoAbortError
+from drivers.identity import DriveIdentity, check_cia402, read_identity
 from drivers.monitor import Monitor, Port
-from drivers.od import I8, I16, RPDO1_MAPPING, TPDO1_MAPPING, U8, U16, U32, Obj
+from drivers.od import I8, I16, U8, U16, U32, Obj
+from drivers.pdo import SdoWrite
 from drivers.sdo_client import SdoClient
-from drivers.settings import DriveConfig
+from drivers.settings import DriveConfig, DrivesConfig
 from drivers.units import (
     AxisScale,
+    interpolation_period,
     mnm_to_newton_metre,
     seconds_to_ms,
     seconds_to_ns,
+    seconds_to_us,
     torque_limit_permille,
 )
 from observer.errors import ConfigError
 
-POLL_INTERVAL = 1e-3  # s between statusword reads while a transition is pending
+POLL_INTERVAL = 1e-3  # s between statusword / mode reads while a change is pending
 RESET_AFTER = 0.2  # s of silence at bring-up before an NMT reset communication
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class BringUpReport:
+    """What bring-up found out, filled as it goes (so a bring-up that fails still tells what it saw)."""
+
+    clock: Callable[[], int]
+    identities: dict[int, DriveIdentity] = field(default_factory=dict)
+    warnings: list[tuple[int, str]] = field(default_factory=list)  # (clock ns, text)
+    pdo_lines: dict[int, list[str]] = field(default_factory=dict)
+
+    def warn(self, text: str) -> None:
+        log.warning("%s", text)
+        self.warnings.append((self.clock(), text))
 
 
 def send_nmt(port: Port, command: NmtCommand, nodes: Sequence[int]) -> None:
@@ -82,41 +111,94 @@ def wait_for_nodes(port: Port, monitor: Monitor, boot_timeout: float) -> None:
             monitor.dispatch(*got)
 
 
-def configure(sdo: SdoClient, drive: DriveConfig, resolution: int, heartbeat: float) -> AxisScale:
+def cycle_period_writes(rate: float) -> list[SdoWrite]:
+    """0x1006 [µs] and 0x60C2 :01 / :02 for a cycle of ``rate`` [Hz]."""
+    value, index = interpolation_period(1.0 / rate)
+    us = seconds_to_us(1.0 / rate)
+    return [SdoWrite(Obj.CYCLE_PERIOD, 0, U32, us, f"communication cycle period {us} us"),
+            SdoWrite(Obj.INTERPOLATION_PERIOD, 1, U8, value, f"interpolation period value {value}"),
+            SdoWrite(Obj.INTERPOLATION_PERIOD, 2, I8, index, f"interpolation period index {index}")]
+
+
+def write_cycle_period(sdo: SdoClient, rate: float, report: BringUpReport) -> None:
+    """Write 0x1006 and 0x60C2 where the drive has them (some refuse a cyclic mode until 0x1006 is set)."""
+    skip: set[int] = set()
+    for w in cycle_period_writes(rate):
+        if w.index in skip:
+            continue
+        try:
+            sdo.write(w.index, w.subindex, w.dtype, w.value)
+        except SdoAbortError as exc:
+            if not exc.absent:
+                raise
+            skip.add(w.index)
+            report.warn(f"node {sdo.node}: 0x{w.index:04X}:{w.subindex:02X} absent, {w.step} not written")
+
+
+def set_mode(sdo: SdoClient, mode: OperationMode, state_timeout: float) -> None:
+    """0x6060 ← ``mode``, then poll 0x6061 until it shows it (drives switch modes some ms after the write)."""
+    sdo.write(Obj.MODES_OF_OPERATION, 0, I8, mode)
+    deadline = sdo.port.clock() + seconds_to_ns(state_timeout)
+    while (shown := sdo.read(Obj.MODES_DISPLAY, 0, I8)) != mode:
+        if sdo.port.clock() >= deadline:
+            raise DriveTimeoutError(f"node {sdo.node}: modes of operation display 0x6061 is {shown} "
+                                    f"{state_timeout:g} s after 0x6060 = {int(mode)} ({mode.name})")
+        time.sleep(POLL_INTERVAL)
+
+
+def configure(sdo: SdoClient, drive: DriveConfig, drives: DrivesConfig, resolution: int, rate: float,
+              report: BringUpReport) -> AxisScale:
     """Step 2 for one node (NMT pre-operational already sent). Returns its scale with the rated torque read."""
     n = sdo.node
-    sdo.write(Obj.MODES_OF_OPERATION, 0, I8, OperationMode.CYCLIC_SYNC_TORQUE)
-    rated_mnm = sdo.read(Obj.RATED_TORQUE, 0, U32)
-    if rated_mnm <= 0:
-        raise DriveError(f"node {n}: rated torque 0x6076 is {rated_mnm} mN*m, expected > 0")
-    increments = sdo.read(Obj.ENCODER_RESOLUTION, 1, U32)
-    revolutions = sdo.read(Obj.ENCODER_RESOLUTION, 2, U32)
-    if revolutions <= 0 or increments != resolution * revolutions:
-        raise ConfigError(f"node {n}: encoder resolution 0x608F is {increments} increments / {revolutions} rev, "
-                          f"configured {resolution} counts/rev")
-    verify_mapping(sdo, Obj.RPDO1_MAPPING, RPDO1_MAPPING)
-    verify_mapping(sdo, Obj.TPDO1_MAPPING, TPDO1_MAPPING)
-    sdo.write(Obj.HEARTBEAT_TIME, 0, U16, seconds_to_ms(heartbeat))
-    rated = mnm_to_newton_metre(rated_mnm)
-    if abs(rated - drive.rated_torque) > 0.5e-3:  # the drive's value is used; the config is only a reminder
-        log.warning("node %d: rated torque 0x6076 is %g N*m, configured %g N*m; using the drive's", n, rated,
-                    drive.rated_torque)
-    sdo.write(Obj.MAX_TORQUE, 0, U16, torque_limit_permille(drive.torque_limit, rated))
+    identity = report.identities[n] = read_identity(sdo)
+    check_cia402(identity)
+    _writes, report.pdo_lines[n] = pdo.configure(sdo, drives.pdo)
+    write_cycle_period(sdo, rate, report)
+    set_mode(sdo, OperationMode.CYCLIC_SYNC_TORQUE, drives.state_timeout)
+    rated = _rated_torque(sdo, drive, report)
+    _check_resolution(sdo, resolution, report)
+    sdo.write(Obj.HEARTBEAT_TIME, 0, U16, seconds_to_ms(drives.heartbeat))
+    try:
+        sdo.write(Obj.MAX_TORQUE, 0, U16, torque_limit_permille(drive.torque_limit, rated))
+    except SdoAbortError as exc:
+        if not exc.absent:
+            raise
+        report.warn(f"node {n}: max torque 0x6072 absent: the torque limit is the master's saturation only")
     sdo.write(Obj.TARGET_TORQUE, 0, I16, 0)
     return AxisScale.of_drive(resolution, drive, rated_torque=rated)
 
 
-def verify_mapping(sdo: SdoClient, index: int, expected: Sequence[int]) -> None:
-    """The PDO mapping object ``index`` (count in :00, entries in :01…) must equal ``expected``."""
-    count = sdo.read(index, 0, U8)
-    seen = tuple(sdo.read(index, i + 1, U32) for i in range(min(count, 8)))
-    if seen != tuple(expected):
-        raise DriveError(f"node {sdo.node}: PDO mapping 0x{index:04X} is [{_hex(seen)}], "
-                         f"expected [{_hex(expected)}]")
+def _rated_torque(sdo: SdoClient, drive: DriveConfig, report: BringUpReport) -> float:
+    """0x6076 [N·m] — the drive's value scales the per mille; absent: the configured one."""
+    n = sdo.node
+    rated_mnm = sdo.read_optional(Obj.RATED_TORQUE, 0, U32)
+    if rated_mnm is None:
+        report.warn(f"node {n}: rated torque 0x6076 absent: using the configured {drive.rated_torque:g} N*m "
+                    f"(drives.*.rated_torque) for the per-mille torques")
+        return drive.rated_torque
+    if rated_mnm <= 0:
+        raise DriveError(f"node {n}: rated torque 0x6076 is {rated_mnm} mN*m, expected > 0")
+    rated = mnm_to_newton_metre(rated_mnm)
+    if abs(rated - drive.rated_torque) > 0.5e-3:  # the drive's value is used; the config is only a reminder
+        report.warn(f"node {n}: rated torque 0x6076 is {rated:g} N*m, configured {drive.rated_torque:g} N*m; "
+                    f"using the drive's")
+    if drive.torque_limit > 32.767 * rated:
+        raise ConfigError(f"node {n}: torque limit {drive.torque_limit:g} N*m exceeds the i16 per-mille range of "
+                          f"the drive's rated torque {rated:g} N*m")
+    return rated
 
 
-def _hex(entries: Sequence[int]) -> str:
-    return ", ".join(f"0x{e:08X}" for e in entries)
+def _check_resolution(sdo: SdoClient, resolution: int, report: BringUpReport) -> None:
+    n = sdo.node
+    increments = sdo.read_optional(Obj.ENCODER_RESOLUTION, 1, U32)
+    revolutions = sdo.read_optional(Obj.ENCODER_RESOLUTION, 2, U32) if increments is not None else None
+    if increments is None or revolutions is None:
+        report.warn(f"node {n}: position encoder resolution 0x608F absent: using the configured "
+                    f"{resolution} counts/rev (encoder.resolution)")
+        return
+    if revolutions <= 0 or increments != resolution * revolutions:
+        raise ConfigError(f"node {n}: encoder resolution 0x608F is {increments} increments / {revolutions} rev, "
+                          f"configured {resolution} counts/rev")
 
 
 def read_state(sdo: SdoClient) -> tuple[Cia402State, int]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.codec import (
-    TPDO1_FORMAT,
     Cia402State,
     FunctionCode,
     cob_id,
@@ -29,6 +28,8 @@ from drivers.codec import (
 )
 from drivers.errors import DriveFault
 from drivers.monitor import Monitor, Port
+from drivers.pdo import CyclicLayout, cyclic_layout
+from drivers.settings import PdoConfig
 from drivers.units import CountUnwrapper
 
 
@@ -62,11 +63,13 @@ class CycleSample:
 class _Axis:
     """Receive state of one axis."""
 
-    __slots__ = ("counts", "duplicate", "got", "late", "node", "position", "rx_ns", "statusword", "torque",
-                 "unwrap")
+    __slots__ = ("counts", "duplicate", "got", "late", "node", "position", "rx_ns", "size", "statusword", "torque",
+                 "unpack", "unwrap")
 
-    def __init__(self, node: int) -> None:
+    def __init__(self, node: int, layout: CyclicLayout) -> None:
         self.node = node
+        self.size = layout.tpdo_size
+        self.unpack = layout.unpack
         self.unwrap = CountUnwrapper()
         self.counts = self.position = self.statusword = self.torque = self.rx_ns = 0
         self.got = self.late = self.duplicate = False
@@ -84,18 +87,20 @@ _ENABLED_MASK, _ENABLED_VALUE = 0x6F, 0x27
 class CycleCollector:
     """Runs :meth:`transaction`; holds the unwrappers and the counters."""
 
-    def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int) -> None:
+    def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int,
+                 pdo: PdoConfig | None = None) -> None:
         self.port = port
         self.monitor = monitor
         self.deadline_ns = tpdo_deadline_ns
-        self.motor = _Axis(motor_node)
-        self.load = _Axis(load_node)
+        cfg = PdoConfig() if pdo is None else pdo
+        self.motor = _Axis(motor_node, cyclic_layout(cfg, motor_node))
+        self.load = _Axis(load_node, cyclic_layout(cfg, load_node))
         self.cycle = 0
         self.missing = self.late = self.duplicate = 0
         self._route: dict[int, tuple[int, _Axis | None, int]] = {}
         for ax in (self.motor, self.load):
             n = ax.node
-            self._route[cob_id(FunctionCode.TPDO1, n)] = (_TPDO, ax, n)
+            self._route[cyclic_layout(cfg, n).tpdo_cob] = (_TPDO, ax, n)
             self._route[cob_id(FunctionCode.HEARTBEAT, n)] = (_HEARTBEAT, None, n)
             self._route[cob_id(FunctionCode.EMCY, n)] = (_EMCY, None, n)
 
@@ -113,7 +118,7 @@ class CycleCollector:
             mon.on_emcy(node, data)
             return
         assert ax is not None
-        if len(data) != TPDO1_FORMAT.size:
+        if len(data) != ax.size:
             mon.wrong_dlc += 1
             return
         if not open_window:  # arrived after its collection window had closed
@@ -124,7 +129,7 @@ class CycleCollector:
             ax.duplicate = True
             self.duplicate += 1
             return
-        sw, counts, torque = TPDO1_FORMAT.unpack(data)
+        sw, counts, torque = ax.unpack(data)
         ax.got = True
         ax.statusword = sw
         ax.counts = counts

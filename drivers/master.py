@@ -6,9 +6,12 @@ differs. Life cycle::
     with Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, cfg.loop.tpdo_deadline) as m:
         m.bring_up()                      # drivers.bringup: boot-up, NMT, SDO configuration, CiA 402 enable
         while running:
-            s = m.sync_collect()          # drivers.cycle: SYNC, both TPDO1 until sync + tpdo_deadline
-            m.command(tau_m, tau_l)       # both RPDO1 (enable operation + target torque ‰), once per cycle
-    # shutdown() on every exit path: zero torque, shutdown, disable voltage (by RPDO1 + SYNC), NMT stop
+            s = m.sync_collect()          # drivers.cycle: SYNC, both TPDOs until sync + tpdo_deadline
+            m.command(tau_m, tau_l)       # both RPDOs (enable operation + target torque ‰), once per cycle
+    # shutdown() on every exit path: zero torque, shutdown, disable voltage (by RPDO + SYNC), NMT stop
+
+The cyclic TPDO and RPDO of each drive are those of ``drives.pdo`` (default TPDO1 / RPDO1, the CST mapping);
+bring-up configures them (:mod:`drivers.pdo`). What bring-up found (identities, warnings) is in ``report``.
 
 Torque: ‰ = round(1000·sign·sat(τ)/τ_rated), sat at ±torque_limit, τ_rated read from 0x6076 at bring-up.
 Against a lockstep emulator pass ``lockstep=True`` and a long ``tpdo_deadline`` (say 1 s): a healthy transaction
@@ -28,10 +31,12 @@ from types import TracebackType
 import can
 
 from drivers import bringup
-from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_rpdo1, make_sync
+from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_sync
 from drivers.cycle import AxisSample, CycleCollector, CycleSample
 from drivers.errors import DriveError
+from drivers.identity import DriveIdentity, read_identity
 from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
+from drivers.pdo import cyclic_layout
 from drivers.sdo_client import SdoClient
 from drivers.settings import DrivesConfig
 from drivers.units import AxisScale, seconds_to_ns
@@ -58,9 +63,11 @@ class Phase(enum.IntEnum):
 
 
 def master_can_ids(drives: DrivesConfig) -> tuple[int, ...]:
-    """COB-IDs the master receives (kernel filters): TPDO1, EMCY, SDO answer and heartbeat of both nodes."""
-    return tuple(cob_id(f, d.node_id) for d in (drives.motor, drives.load)
-                 for f in (FunctionCode.TPDO1, FunctionCode.EMCY, FunctionCode.SDO_TX, FunctionCode.HEARTBEAT))
+    """COB-IDs the master receives (kernel filters): the cyclic TPDO, EMCY, SDO answer and heartbeat of both
+    nodes."""
+    return tuple(i for d in (drives.motor, drives.load)
+                 for i in (cyclic_layout(drives.pdo, d.node_id).tpdo_cob, cob_id(FunctionCode.EMCY, d.node_id),
+                           cob_id(FunctionCode.SDO_TX, d.node_id), cob_id(FunctionCode.HEARTBEAT, d.node_id)))
 
 
 class Master:
@@ -75,7 +82,7 @@ class Master:
     resolution : int
         Encoder counts per revolution expected from 0x608F.
     rate : float
-        Cycle rate [Hz].
+        Cycle rate [Hz]; bring-up writes its period to 0x1006 / 0x60C2.
     tpdo_deadline : float
         Collection window after SYNC [s]; must lie inside the period 1/rate unless ``lockstep``.
     lockstep : bool
@@ -106,7 +113,12 @@ class Master:
         nodes = (drives.motor.node_id, drives.load.node_id)
         self.monitor = Monitor(nodes, seconds_to_ns(drives.heartbeat_timeout))
         self._sdo = tuple(SdoClient(self.port, n, drives.sdo_timeout, self.monitor.dispatch) for n in nodes)
-        self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline))
+        self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline),
+                                        drives.pdo)
+        self._rpdo = tuple((layout.rpdo_cob, layout.pack_rpdo) for layout in (cyclic_layout(drives.pdo, n)
+                                                                               for n in nodes))
+        self.rate = rate
+        self.report = bringup.BringUpReport(self.port.clock)
         self.phase = Phase.CREATED
         self._scales: tuple[AxisScale, AxisScale] | None = None
         self._await_command = False
@@ -129,8 +141,8 @@ class Master:
         d, port, nodes = self.drives, self.port, tuple(self.monitor.watch)
         bringup.wait_for_nodes(port, self.monitor, d.boot_timeout)
         bringup.send_nmt(port, NmtCommand.ENTER_PRE_OPERATIONAL, nodes)
-        self._scales = (bringup.configure(self._sdo[0], d.motor, self.resolution, d.heartbeat),
-                        bringup.configure(self._sdo[1], d.load, self.resolution, d.heartbeat))
+        self._scales = (bringup.configure(self._sdo[0], d.motor, d, self.resolution, self.rate, self.report),
+                        bringup.configure(self._sdo[1], d.load, d, self.resolution, self.rate, self.report))
         bringup.send_nmt(port, NmtCommand.START, nodes)
         bringup.enable(self._sdo, self.monitor, d.state_timeout)
         self.monitor.start_consuming(port.clock())
@@ -173,9 +185,24 @@ class Master:
         return pm, pl
 
     def _send_rpdos(self, controlword: ControlWord, permille_motor: int, permille_load: int) -> None:
-        for node, pm in ((self.drives.motor.node_id, permille_motor), (self.drives.load.node_id, permille_load)):
-            f = make_rpdo1(node, controlword, pm)
-            self.port.send(f.arbitration_id, f.data)
+        (cob_m, pack_m), (cob_l, pack_l) = self._rpdo
+        self.port.send(cob_m, pack_m(controlword, permille_motor))
+        self.port.send(cob_l, pack_l(controlword, permille_load))
+
+    def identify(self) -> tuple[DriveIdentity | DriveError, DriveIdentity | DriveError]:
+        """Read both drives' identity by SDO (nothing else: no NMT, no write) — before a run asks to go ahead.
+
+        A drive that does not answer gives its error instead (a drive in NMT *stopped* answers no SDO).
+        """
+        if self.phase is not Phase.CREATED:
+            raise DriveError(f"master: identify() in phase {self.phase.name}, expected CREATED")
+        out: list[DriveIdentity | DriveError] = []
+        for sdo in self._sdo:
+            try:
+                out.append(read_identity(sdo))
+            except DriveError as exc:
+                out.append(exc)
+        return out[0], out[1]
 
     # ---- shutdown --------------------------------------------------------------------------------------------
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from drivers.od import MAPPABLE, Mapped
+
 
 class BusInterface(enum.StrEnum):
     """The python-can interfaces the service opens (the value is python-can's name for it)."""
@@ -34,6 +36,42 @@ class DriveConfig:
     offset: float  # rad
 
 
+class PdoSetup(enum.IntEnum):
+    """``drives.pdo_setup``: what bring-up does with the PDOs of a drive."""
+
+    CONFIGURE = 0  # write the configured mappings by SDO (CiA 301 procedure), disable every other PDO
+    VERIFY = 1  # only read them and refuse a drive whose mapping differs (drives with a fixed mapping)
+
+
+@dataclass(frozen=True, slots=True)
+class PdoMapping:
+    """One PDO of the cycle: its number (1–4) and the objects it carries, in order."""
+
+    number: int
+    objects: tuple[Mapped, ...]
+
+    @property
+    def entries(self) -> tuple[int, ...]:
+        return tuple(m.entry for m in self.objects)
+
+    def describe(self) -> str:
+        return " + ".join(m.name for m in self.objects)
+
+
+# What the loop needs in its one RPDO and one TPDO per drive (the TPDO may carry more, the RPDO nothing else).
+RPDO_NEEDS = (MAPPABLE["controlword"], MAPPABLE["target_torque"])
+TPDO_NEEDS = (MAPPABLE["statusword"], MAPPABLE["position_actual"], MAPPABLE["torque_actual"])
+
+
+@dataclass(frozen=True, slots=True)
+class PdoConfig:
+    """``drives.pdo`` and ``drives.pdo_setup``; the default is the CST mapping of REFERENCE.md §2 on PDO 1."""
+
+    rpdo: PdoMapping = PdoMapping(1, RPDO_NEEDS)
+    tpdo: PdoMapping = PdoMapping(1, TPDO_NEEDS)
+    setup: PdoSetup = PdoSetup.CONFIGURE
+
+
 @dataclass(frozen=True, slots=True)
 class DrivesConfig:
     motor: DriveConfig
@@ -44,3 +82,4 @@ class DrivesConfig:
     sdo_timeout: float  # s
     state_timeout: float  # s per CiA 402 transition
     watchdog_cycles: int  # emulator RPDO watchdog
+    pdo: PdoConfig = PdoConfig()  # frozen: one shared default is safe

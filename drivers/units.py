@@ -8,11 +8,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from drivers.settings import DriveConfig
+if TYPE_CHECKING:  # only a type here: drivers.settings imports drivers.od, which imports this module
+    from drivers.settings import DriveConfig
 
 TWO_PI = 2.0 * math.pi
 PERMILLE_MAX = 32767  # the largest |‰| of the torque objects 0x6071, 0x6072, 0x6077 (int16, u16 ≤ 32767)
@@ -300,3 +302,27 @@ def torque_limit_permille(limit: float, rated: float) -> int:
 def seconds_to_ns(t: float) -> int:
     """A duration in s → integer ns (the master's monotonic clock unit)."""
     return round(t * 1e9)
+
+
+def seconds_to_us(t: float) -> int:
+    """A period in s → whole µs (object 0x1006, communication cycle period, u32)."""
+    return round(t * 1e6)
+
+
+def interpolation_period(t: float) -> tuple[int, int]:
+    """A period in s as object 0x60C2: (value u8 1–255, index i8 −6…0) with t = value·10^index.
+
+    The coarsest exact pair (1 ms → (1, −3), 250 µs → (25, −5)); without an exact one, the finest that fits
+    (the nearest value at the smallest power of ten).
+    """
+    if not t > 0:
+        raise ValueError(f"a cycle period must be > 0 s, got {t!r}")
+    for index in range(0, -7, -1):
+        value = t / 10.0**index
+        if 1 <= round(value) <= 255 and abs(value - round(value)) <= 1e-9 * value:
+            return round(value), index
+    for index in range(-6, 1):
+        value = round(t / 10.0**index)
+        if 1 <= value <= 255:
+            return value, index
+    raise ValueError(f"a cycle period of {t!r} s is outside what 0x60C2 can hold (1 us to 255 s)")

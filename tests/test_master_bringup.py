@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import time
 import uuid
@@ -11,11 +12,13 @@ import pytest
 
 from drivers.errors import BusError, DriveError, DriveTimeoutError
 from drivers.master import Master, master_can_ids
+from drivers.settings import PdoConfig, PdoSetup
 from observer.errors import ConfigError
 from tests.test_master_peer import (
     RESOLUTION,
     SHUTDOWN_WIRE,
     Step,
+    absent,
     boot,
     bringup_script,
     configure,
@@ -23,8 +26,14 @@ from tests.test_master_peer import (
     drives_config,
     enable_steps,
     frames_after_script,
+    identity_steps,
+    mode_steps,
     nmt,
+    pdo_steps,
+    period_steps,
+    read,
     rpdos,
+    scale_steps,
     session,
     statusword,
     sync,
@@ -54,9 +63,10 @@ def test_bring_up_cycle_and_shutdown_exact_frames() -> None:
 
 
 def test_sdo_abort_names_node_object_and_code() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), write(1, "2F", "60 60 00", "0A 00 00 00"),
-             Step((0x601, "40 76 60 00 00 00 00 00"), ((0x581, "80 76 60 00 00 00 02 06"),))]
-    with pytest.raises(DriveError, match=r"node 1: SDO read 6076:00 aborted with 0x06020000 \(NO_OBJECT\)"), \
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1), *period_steps(1),
+             write(1, "2F", "60 60 00", "0A 00 00 00"),
+             Step((0x601, "40 61 60 00 00 00 00 00"), ((0x581, "80 61 60 00 00 00 00 08"),))]
+    with pytest.raises(DriveError, match=r"node 1: SDO read 6061:00 aborted with 0x08000000 \(GENERAL\)"), \
             session(steps) as (m, peer):
         m.bring_up()
     assert peer.errors == []
@@ -64,9 +74,9 @@ def test_sdo_abort_names_node_object_and_code() -> None:
 
 
 def test_drive_that_never_answers_sdo() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), Step((0x601, "2F 60 60 00 0A 00 00 00"))]
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), Step((0x601, "40 00 10 00 00 00 00 00"))]
     t0 = time.monotonic()
-    with pytest.raises(DriveTimeoutError, match=r"node 1: no SDO answer to write of 10 6060:00 within 100 ms"), \
+    with pytest.raises(DriveTimeoutError, match=r"node 1: no SDO answer to read 1000:00 within 100 ms"), \
             session(steps) as (m, peer):
         m.bring_up()
     assert time.monotonic() - t0 < 2.0
@@ -114,16 +124,20 @@ def test_fault_that_will_not_reset_times_out_naming_state() -> None:
 
 
 def test_wrong_pdo_mapping_names_expected_and_seen() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1, mapping_tpdo3="08 00 77 60")[:11]]
-    with pytest.raises(DriveError, match=r"node 1: PDO mapping 0x1A00 is \[0x60410010, 0x60640020, 0x60770008\], "
-                                         r"expected \[0x60410010, 0x60640020, 0x60770010\]"), \
-            session(steps) as (m, peer):
+    """pdo_setup: verify (a drive with a fixed mapping): a mapping that differs is refused, nothing written."""
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1, mapping_tpdo3="08 00 77 60")]
+    drives = dataclasses.replace(drives_config(), pdo=PdoConfig(setup=PdoSetup.VERIFY))
+    with pytest.raises(DriveError, match=r"node 1: TPDO1 is statusword \+ position_actual \+ 0x60770008 on 0x181, "
+                                         r"every SYNC, expected statusword \+ position_actual \+ torque_actual on "
+                                         r"0x181, every SYNC \(drives.pdo_setup: verify\)"), \
+            session(steps, drives) as (m, peer):
         m.bring_up()
     assert peer.errors == []
 
 
 def test_encoder_resolution_mismatch_is_a_config_error() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1, increments="00 00 10 00")[:4]]
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1), *period_steps(1),
+             *mode_steps(1), *scale_steps(1, increments="00 00 10 00")]
     with pytest.raises(ConfigError, match=r"node 1: encoder resolution 0x608F is 1048576 increments / 1 rev, "
                                           r"configured 8388608"), session(steps) as (m, _peer):
         m.bring_up()
@@ -186,3 +200,58 @@ def test_rated_torque_is_read_from_the_drive(caplog: pytest.LogCaptureFixture) -
         assert m.command(1.0, 1.0) == (400, 500)
     assert peer.errors == []
     assert "node 1: rated torque 0x6076 is 2.5 N*m, configured 2 N*m" in caplog.text
+
+
+def test_optional_objects_absent_are_warnings(caplog: pytest.LogCaptureFixture) -> None:
+    """No 0x1006, no 0x6076 (the configured rated torque scales), no 0x608F, no 0x6072: warned, not refused."""
+    def drive(n: int) -> list[Step]:
+        return [*identity_steps(n), *pdo_steps(n),
+                Step((0x600 + n, "23 06 10 00 A8 61 00 00"), ((0x580 + n, "80 06 10 00 00 00 02 06"),)),
+                Step((0x600 + n, "2F C2 60 01 19 00 00 00"), ((0x580 + n, "80 C2 60 01 00 00 02 06"),)),
+                write(n, "2F", "60 60 00", "0A 00 00 00"),
+                read(n, "61 60 00", "4F", "00 00 00 00"), read(n, "61 60 00", "4F", "00 00 00 00"),  # mode lags
+                read(n, "61 60 00", "4F", "0A 00 00 00"),
+                absent(n, "76 60 00"), absent(n, "8F 60 01"),
+                write(n, "2B", "17 10 00", "64 00 00 00"),
+                Step((0x600 + n, "2B 72 60 00 88 13 00 00"), ((0x580 + n, "80 72 60 00 00 00 02 06"),)),
+                write(n, "2B", "71 60 00", "00 00 00 00")]
+
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *drive(1), *drive(2), nmt("01", 1), nmt("01", 2), *enable_steps()]
+    with caplog.at_level("WARNING", logger="drivers.bringup"), session(steps) as (m, peer):
+        m.bring_up()
+        assert m.scale_motor.rated_torque == 2.0 and m.scale_load.resolution == RESOLUTION
+    assert peer.errors == []
+    assert [w for _t, w in m.report.warnings][:5] == [
+        "node 1: 0x1006:00 absent, communication cycle period 25000 us not written",
+        "node 1: 0x60C2:01 absent, interpolation period value 25 not written",
+        "node 1: rated torque 0x6076 absent: using the configured 2 N*m (drives.*.rated_torque) for the per-mille "
+        "torques",
+        "node 1: position encoder resolution 0x608F absent: using the configured 8388608 counts/rev "
+        "(encoder.resolution)",
+        "node 1: max torque 0x6072 absent: the torque limit is the master's saturation only"]
+    assert len(m.report.warnings) == 10 and "node 2: max torque 0x6072 absent" in caplog.text
+
+
+def test_pdo_abort_names_step_object_and_code() -> None:
+    """A drive that cannot map torque actual: the abort names the step of the CiA 301 procedure."""
+    pdos = pdo_steps(1)
+    tpdo1_old = [read(1, "00 18 01", "43", "81 01 00 00"), read(1, "00 18 02", "4F", "FF 00 00 00"),
+                 read(1, "00 1A 00", "4F", "01 00 00 00"), read(1, "00 1A 01", "43", "10 00 41 60")]
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdos[:8], *tpdo1_old, *pdos[14:],
+             write(1, "23", "00 18 01", "81 01 00 80"), write(1, "2F", "00 1A 00", "00 00 00 00"),
+             write(1, "23", "00 1A 01", "10 00 41 60"), write(1, "23", "00 1A 02", "20 00 64 60"),
+             Step((0x601, "23 00 1A 03 10 00 77 60"), ((0x581, "80 00 1A 03 41 00 04 06"),))]
+    with pytest.raises(DriveError, match=r"node 1: PDO configuration, TPDO1 step 3: mapping entry 3 \(torque_actual\): "
+                                         r"1A00:03 = 0x60770010 aborted with 0x06040041 \(NOT_MAPPABLE\)"), \
+            session(steps) as (m, peer):
+        m.bring_up()
+    assert peer.errors == []
+
+
+def test_not_a_cia402_device_is_refused() -> None:
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), read(1, "00 10 00", "43", "91 01 00 00"),
+             *identity_steps(1)[1:]]
+    with pytest.raises(DriveError, match=r"node 1: device type 0x1000 is 0x00000191, not a CiA 402 drive"), \
+            session(steps) as (m, peer):
+        m.bring_up()
+    assert peer.errors == []

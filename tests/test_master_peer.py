@@ -113,24 +113,69 @@ def boot(*nodes: int) -> Step:
     return Step(None, tuple((0x700 + n, "00") for n in nodes))
 
 
-def configure(n: int, mapping_tpdo3: str = "10 00 77 60", increments: str = "00 00 80 00",
-              rated: str = "D0 07 00 00", max_torque: str = "88 13 00 00") -> list[Step]:
+def absent(n: int, obj: str) -> Step:
+    """An SDO upload of ``obj`` answered with abort 0x06020000 (no such object)."""
+    return Step((0x600 + n, f"40 {obj} 00 00 00 00"), ((0x580 + n, f"80 {obj} 00 00 02 06"),))
+
+
+def identity_steps(n: int) -> list[Step]:
+    """Device type, identity (no serial number), and no name strings (all optional)."""
     return [
-        write(n, "2F", "60 60 00", "0A 00 00 00"),          # modes of operation = 10 (CST)
-        read(n, "76 60 00", "43", rated),                    # rated torque 2000 mN·m
-        read(n, "8F 60 01", "43", increments),               # encoder increments 2^23
-        read(n, "8F 60 02", "43", "01 00 00 00"),            # per 1 revolution
+        read(n, "00 10 00", "43", "92 01 02 00"),            # device type 0x00020192: CiA 402 servo
+        read(n, "18 10 01", "43", "1E 0F 00 00"),            # vendor
+        read(n, "18 10 02", "43", "02 04 00 00"),            # product
+        read(n, "18 10 03", "43", "00 00 01 00"),            # revision
+        Step((0x600 + n, "40 18 10 04 00 00 00 00"), ((0x580 + n, "80 18 10 04 11 00 09 06"),)),  # no serial
+        absent(n, "08 10 00"), absent(n, "09 10 00"), absent(n, "0A 10 00"),
+    ]
+
+
+def pdo_steps(n: int, mapping_tpdo3: str = "10 00 77 60") -> list[Step]:
+    """PDO 1 of each direction already the CST mapping, every SYNC; PDOs 2-4 absent: nothing to write."""
+    return [
+        read(n, "00 14 01", "43", f"{n:02X} 02 00 00"),      # RPDO1 COB-ID 0x200 + n, valid
+        read(n, "00 14 02", "4F", "01 00 00 00"),            # every SYNC
         read(n, "00 16 00", "4F", "02 00 00 00"),            # RPDO1 mapping: 2 entries
         read(n, "00 16 01", "43", "10 00 40 60"),            # 0x60400010 controlword
         read(n, "00 16 02", "43", "10 00 71 60"),            # 0x60710010 target torque
+        absent(n, "01 14 01"), absent(n, "02 14 01"), absent(n, "03 14 01"),
+        read(n, "00 18 01", "43", f"{0x80 + n:02X} 01 00 00"),  # TPDO1 COB-ID 0x180 + n, valid
+        read(n, "00 18 02", "4F", "01 00 00 00"),
         read(n, "00 1A 00", "4F", "03 00 00 00"),            # TPDO1 mapping: 3 entries
         read(n, "00 1A 01", "43", "10 00 41 60"),            # 0x60410010 statusword
         read(n, "00 1A 02", "43", "20 00 64 60"),            # 0x60640020 position actual
         read(n, "00 1A 03", "43", mapping_tpdo3),            # 0x60770010 torque actual
-        write(n, "2B", "17 10 00", "64 00 00 00"),           # heartbeat 100 ms
-        write(n, "2B", "72 60 00", max_torque),              # max torque 5000 ‰ (10 N·m / 2 N·m)
-        write(n, "2B", "71 60 00", "00 00 00 00"),           # target torque 0
+        absent(n, "01 18 01"), absent(n, "02 18 01"), absent(n, "03 18 01"),
     ]
+
+
+def period_steps(n: int) -> list[Step]:
+    """40 Hz: 0x1006 = 25000 us; 0x60C2 absent (skipped with a warning)."""
+    return [write(n, "23", "06 10 00", "A8 61 00 00"),
+            Step((0x600 + n, "2F C2 60 01 19 00 00 00"), ((0x580 + n, "80 C2 60 01 00 00 02 06"),))]
+
+
+def mode_steps(n: int) -> list[Step]:
+    return [write(n, "2F", "60 60 00", "0A 00 00 00"),      # modes of operation = 10 (CST)
+            read(n, "61 60 00", "4F", "0A 00 00 00")]       # display shows it
+
+
+def scale_steps(n: int, increments: str = "00 00 80 00", rated: str = "D0 07 00 00") -> list[Step]:
+    return [read(n, "76 60 00", "43", rated),                # rated torque 2000 mN·m
+            read(n, "8F 60 01", "43", increments),           # encoder increments 2^23
+            read(n, "8F 60 02", "43", "01 00 00 00")]        # per 1 revolution
+
+
+def final_steps(n: int, max_torque: str = "88 13 00 00") -> list[Step]:
+    return [write(n, "2B", "17 10 00", "64 00 00 00"),           # heartbeat 100 ms
+            write(n, "2B", "72 60 00", max_torque),              # max torque 5000 ‰ (10 N·m / 2 N·m)
+            write(n, "2B", "71 60 00", "00 00 00 00")]           # target torque 0
+
+
+def configure(n: int, rated: str = "D0 07 00 00", max_torque: str = "88 13 00 00") -> list[Step]:
+    """Bring-up's SDO exchange with one drive (project profile: nothing to write to its PDOs)."""
+    return [*identity_steps(n), *pdo_steps(n), *period_steps(n), *mode_steps(n), *scale_steps(n, rated=rated),
+            *final_steps(n, max_torque)]
 
 
 def statusword(n: int, value: str) -> Step:
