@@ -7,7 +7,6 @@ one line. ``udp_multicast`` is opened only through :func:`drivers.bus.open_bus` 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import signal
 import sys
 import threading
@@ -17,8 +16,7 @@ from pathlib import Path
 from types import FrameType
 
 from drivers.bus import open_bus
-from drivers.settings import BusInterface
-from hil.config import EmulatorMode, load_config
+from hil.config import INTERFACES, EmulatorMode, load_config, with_bus
 from hil.config.faults import parse_faults
 from hil.log.errors import LogError
 from hil.timing import freeze_the_heap
@@ -36,10 +34,14 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Emulated CiA 402 two-drive elastic-joint rig on a CAN bus.")
     p.add_argument("--config", required=True, type=Path, help="YAML configuration (plant, drives, encoder, loop)")
-    p.add_argument("--can-interface", choices=tuple(BusInterface),
+    # python-can's tools spell them -i/-c/-b; --can-* are the older names, kept
+    p.add_argument("-i", "--interface", "--can-interface", dest="interface", choices=INTERFACES,
                    help="python-can interface (default: bus.interface of the config)")
-    p.add_argument("--can-channel", help="channel (default: bus.channel of the config)")
-    p.add_argument("--can-port", type=int, help="UDP port for udp_multicast (one per run)")
+    p.add_argument("-c", "--channel", "--can-channel", dest="channel",
+                   help="channel (default: bus.channel of the config)")
+    p.add_argument("-b", "--bitrate", type=float, help="bitrate [bit/s] (default: bus.bitrate of the config)")
+    p.add_argument("--port", "--can-port", dest="port", type=int,
+                   help="UDP port for udp_multicast, one per run (default: bus.port of the config)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const=EmulatorMode.LOCKSTEP,
                       help="advance the plant exactly 1/rate per SYNC (deterministic)")
@@ -53,17 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    bus_cfg = cfg.bus
-    if args.can_interface is not None:
-        bus_cfg = dataclasses.replace(bus_cfg, interface=BusInterface(args.can_interface))
-    if args.can_channel is not None:
-        bus_cfg = dataclasses.replace(bus_cfg, channel=args.can_channel)
-    port = args.can_port if args.can_port is not None else bus_cfg.port
-    if not 0 <= port <= 65535:
-        raise ConfigError(f"--can-port: must be in [0, 65535], got {port}")
-    if bus_cfg.interface is BusInterface.UDP_MULTICAST and port == 0:
-        raise ConfigError("--can-port: udp_multicast needs a port of its own for every run")
+    cfg = with_bus(load_config(args.config), interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                   port=args.port)
+    bus_cfg, port = cfg.bus, cfg.bus.port
+    if bus_cfg.interface == "udp_multicast" and port == 0:
+        raise ConfigError("--port: udp_multicast needs a port of its own for every run (none given, bus.port is 0)")
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate: must be > 0 Hz, got {args.rate}")
     faults = parse_faults(args.fault)

@@ -68,12 +68,12 @@ class Emulator:
     rate : float, optional
         SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
     profile : DriveProfile, optional
-        The drives' dictionary and behaviour (:mod:`sim_plant.quirks`); default the project's own.
+        The drives' dictionary and behaviour (:mod:`sim_plant.quirks`), overriding ``cfg.emulator.drive_profile``.
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
-                 profile: DriveProfile = DriveProfile.PROJECT) -> None:
+                 profile: DriveProfile | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -87,6 +87,7 @@ class Emulator:
             if s.node not in ids:
                 raise ConfigError(f"fault {s.text!r}: node {s.node} is not a drive (nodes {ids[0]}, {ids[1]})")
         seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(4)
+        profile = cfg.emulator.drive_profile if profile is None else profile
         self.drives: list[DriveNode] = []
         for i, dcfg in enumerate((cfg.drives.motor, cfg.drives.load)):
             scale = AxisScale.of_drive(cfg.encoder.resolution, dcfg)

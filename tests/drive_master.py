@@ -33,7 +33,7 @@ class Rig:
     """Master bus + emulator on one virtual channel; every frame is handled synchronously at time ``now``."""
 
     def __init__(self, cfg: Config | None = None, faults: Sequence[str] = (), truth_log: Path | None = None,
-                 mode: EmulatorMode | None = None, profile: DriveProfile = DriveProfile.PROJECT) -> None:
+                 mode: EmulatorMode | None = None, profile: DriveProfile | None = None) -> None:
         channel = f"rig-{next(_channels)}"
         self.master = can.Bus(interface="virtual", channel=channel)
         self.emu_bus = can.Bus(interface="virtual", channel=channel)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from drivers.budget import Budget
+from drivers.identity import DriveIdentity
 from drivers.units import counts_per_rad
 from hil.analysis.scoring import score_log
 from hil.config import Config
@@ -36,6 +38,9 @@ class RunSummary:
     errors: ErrorTable
     truth_log: Path | None = None
     log_error: str | None = None  # the run log could not be read back
+    drives: tuple[dict[str, str], ...] = ()  # each drive's role and identity as bring-up read it
+    drive_lines: tuple[str, ...] = ()  # the same, one line each
+    warnings: tuple[str, ...] = ()  # what bring-up worked around (e.g. an optional object a drive lacks)
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -44,6 +49,7 @@ class RunSummary:
             "stop": self.stop, "message": self.message, "cycles": self.cycles, "missed": self.missed,
             "held_over": self.held_over, "rate_hz": self.rate_hz, "bus_load": self.bus_load, "late_us": self.late_us,
             "compute_us": self.compute_us, "log": str(self.log), "errors": self.errors,
+            "drives": list(self.drives), "warnings": list(self.warnings),
         }
         if self.log_error is not None:
             out["log_error"] = self.log_error
@@ -53,25 +59,35 @@ class RunSummary:
 
 
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
-              reason: StopReason, message: str) -> RunSummary:
+              reason: StopReason, message: str, drives: Sequence[DriveIdentity] = (),
+              warnings: Sequence[str] = ()) -> RunSummary:
     """The summary; the errors from the run log through the column reader (the loop's own running errors against
-    the encoder with ``--no-log``), against the truth log too when it exists."""
+    the encoder with ``--no-log``), against the truth log too when it exists. ``drives`` and ``warnings``: what
+    bring-up read and worked around."""
     late, compute = stats.arrays()
     per_rad = counts_per_rad(cfg.encoder.resolution)
     head = (reason.name, message, stats.cycles, stats.missed, stats.held_over, cfg.loop.rate, budget.load,
             percentiles_us(late), percentiles_us(compute), log_path)
+    roles = {cfg.drives.motor.node_id: "motor", cfg.drives.load.node_id: "load"}
+    bringup: dict[str, Any] = {
+        "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
+        "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
+        "warnings": tuple(warnings)}
     if log_path is None:
-        return RunSummary(*head, {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}})
+        return RunSummary(*head, {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}},
+                          **bringup)
     truth_ok = truth_path is not None and truth_path.exists()
     try:
         truth = open_truth(truth_path) if truth_ok and truth_path else None
         scores = score_log(RunLogReader(log_path), cfg.observer.run, 1.0, truth)
     except LogError as exc:
-        return RunSummary(*head, {}, log_error=str(exc))
-    return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None)
+        return RunSummary(*head, {}, log_error=str(exc), **bringup)
+    return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None, **bringup)
 
 
 def print_summary(s: RunSummary) -> None:
+    for line in s.drive_lines:
+        print(f"drive {line}")
     lat, comp = s.late_us, s.compute_us
     print(f"run: {s.stop.lower()}  cycles {s.cycles}  missed {s.missed}  held-over TPDOs {s.held_over}  "
           f"rate {s.rate_hz:.0f} Hz  bus load {100 * s.bus_load:.1f} %")

@@ -18,11 +18,12 @@ from pathlib import Path
 
 from drivers.budget import check_budget
 from drivers.bus import open_bus
-from drivers.master import master_can_ids
+from drivers.master import Master, master_can_ids
 from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
+from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
-from hil.config import Config, EmulatorMode, load_config, with_overrides
+from hil.config import INTERFACES, Config, EmulatorMode, load_config, with_bus, with_overrides
 from hil.config.faults import FaultSpec, parse_faults
 from hil.log.candump import export_candump
 from hil.log.runlog import config_metadata
@@ -48,6 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--summary-json", type=Path, metavar="PATH", help="also write the summary as JSON")
     p.add_argument("--fault", action="append", default=None, metavar="SPEC",
                    help="emulator fault to inject (repeatable; with --emulate)")
+    add_bus_options(p)
+    p.add_argument("-y", "--yes", action="store_true",
+                   help="without --emulate: start without asking (the rig's summary is still printed)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_const", const=EmulatorMode.LOCKSTEP, dest="mode",
                       help="emulator advances one period per SYNC; the loop does not wait (deterministic)")
@@ -56,18 +60,51 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def add_bus_options(p: argparse.ArgumentParser) -> None:
+    """``-i -c -b --port`` as python-can's tools have them; each overrides the ``bus`` section."""
+    p.add_argument("-i", "--interface", choices=INTERFACES, help="python-can interface (default: bus.interface)")
+    p.add_argument("-c", "--channel", help="channel, e.g. can0 (default: bus.channel)")
+    p.add_argument("-b", "--bitrate", type=float, help="bitrate [bit/s] (default: bus.bitrate)")
+    p.add_argument("--port", type=int, help="UDP port of udp_multicast (default: bus.port)")
+
+
+def bus_from_args(cfg: Config, args: argparse.Namespace) -> Config:
+    return with_bus(cfg, interface=args.interface, channel=args.channel, bitrate=args.bitrate, port=args.port)
+
+
 def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
     """The configuration with the command line's overrides, and the faults given by ``--fault`` (the emulator child
     reads those of the config file itself)."""
     if args.fault and not args.emulate:
         raise ConfigError("--fault: only with --emulate")
-    cfg = load_config(args.config)
+    cfg = bus_from_args(load_config(args.config), args)
+    if not args.emulate:
+        _check_real_bus(cfg, args)
+    elif cfg.bus.interface is not BusInterface.UDP_MULTICAST:
+        raise ConfigError(f"--emulate: the emulator runs on udp_multicast, the bus is {cfg.bus.interface} "
+                          f"{cfg.bus.channel} (use -i udp_multicast -c 239.x.y.z, or a config like configs/paper.yaml)")
     nodes = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
     extra = parse_faults(tuple(args.fault or ()))  # here, not in the child
     for spec in cfg.emulator.faults + extra:
         if spec.node not in nodes:
             raise ConfigError(f"--fault {spec.text!r}: node {spec.node} is not a drive (nodes {nodes[0]}, {nodes[1]})")
-    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=args.mode, faults=extra), extra
+    mode = args.mode
+    if not args.emulate and cfg.bus.interface is BusInterface.SOCKETCAN:  # a real rig runs on its deadlines
+        mode = EmulatorMode.WALL_CLOCK
+    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=mode, faults=extra), extra
+
+
+def _check_real_bus(cfg: Config, args: argparse.Namespace) -> None:
+    """Without --emulate: a bus only the emulator can be on is a mistake; lockstep needs a lockstep emulator."""
+    b = cfg.bus
+    if b.interface is BusInterface.VIRTUAL or (b.interface is BusInterface.UDP_MULTICAST and not b.port):
+        where = "a virtual bus" if b.interface is BusInterface.VIRTUAL else f"udp_multicast {b.channel} without a port"
+        raise ConfigError(f"bus: {where} is the emulator's private bus, and nothing else is on it: "
+                          f"did you mean --emulate? (or give --port of a running sim-plant)")
+    if b.interface is BusInterface.SOCKETCAN and args.mode is EmulatorMode.LOCKSTEP:
+        raise ConfigError("--lockstep: only against the emulator (a real rig runs on absolute deadlines)")
+    if not args.yes and not sys.stdin.isatty():
+        raise ConfigError("refusing to move a real rig without confirmation: no terminal (give --yes)")
 
 
 def _log_path(args: argparse.Namespace) -> Path:
@@ -87,7 +124,7 @@ def _log_path(args: argparse.Namespace) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     cfg, extra_faults = _resolve(args)
-    budget = check_budget(cfg.loop.rate, cfg.bus.bitrate)  # before any bus I/O; > 100 % is a ConfigError
+    budget = check_budget(cfg.loop.rate, cfg.bus.bitrate, cfg.drives.pdo)  # before any bus I/O; > 100 %: ConfigError
     if args.no_log and args.candump:
         raise ConfigError("--candump: needs the run log (not with --no-log)")
     log_path = None if args.no_log else _log_path(args)
@@ -130,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
         if reason is StopReason.COMPLETED:
             reason, message = StopReason.LOG_ERROR, result.log_error
         print(f"hil run: log: {result.log_error}", file=sys.stderr)
-    summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message)
+    summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message, result.identities,
+                        result.warnings)
     print_summary(summary)
     if args.candump is not None and log_path is not None:
         n = export_candump(log_path, args.candump)
@@ -154,9 +192,15 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
             port = port or free_udp_port()
             emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
                                                            truth_path, extra_faults,
-                                                           cancelled=lambda: guard.received, cpus=helper_cpus))
+                                                           cancelled=lambda: guard.received, cpus=helper_cpus,
+                                                           channel=cfg.bus.channel))
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None, master_can_ids(cfg.drives))
         stack.callback(bus.shutdown)
+        if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
+            identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
+                                LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline, lockstep=lockstep).identify()
+            confirm(describe(cfg, identities), assume_yes=args.yes, interactive=sys.stdin.isatty(),
+                    show=lambda line: print(line, file=sys.stderr, flush=True), ask=input)
         # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
         # collection window keeps the run deterministic.
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,

@@ -3,7 +3,7 @@
 Imports ``drivers`` and ``observer`` only (no other ``hil`` package): the emulator shares it with the service.
 """
 
-from hil.config.loader import load_config, parse_config, with_overrides
+from hil.config.loader import INTERFACES, load_config, parse_config, with_bus, with_overrides
 from hil.config.model import (
     OBSERVER_NAMES,
     AccelFilter,
@@ -22,6 +22,7 @@ from hil.config.model import (
 )
 
 __all__ = [
+    "INTERFACES",
     "OBSERVER_NAMES",
     "AccelFilter",
     "Config",
@@ -38,5 +39,6 @@ __all__ = [
     "WaitStrategy",
     "load_config",
     "parse_config",
+    "with_bus",
     "with_overrides",
 ]

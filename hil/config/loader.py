@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 
+from drivers.od import DriveProfile
 from drivers.settings import BusConfig, BusInterface, DriveConfig, DrivesConfig
 from drivers.units import PERMILLE_SPAN, parse_quantity
 from hil.config.faults import FaultSpec, parse_fault
@@ -31,10 +32,13 @@ from hil.config.model import (
     TrajectoryKind,
     WaitStrategy,
 )
+from hil.config.pdo import parse_pdo
 from hil.config.section import Section
 from observer.errors import ConfigError
 from observer.kinds import ObserverKind
 from observer.params import PlantParams
+
+INTERFACES = tuple(i.value for i in BusInterface)  # the python-can interfaces this project supports
 
 
 def _plant(s: Section) -> PlantParams:
@@ -169,8 +173,8 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     channel = str(s.raw("channel"))
     bitrate = s.quantity("bitrate", "bitrate", positive=True)
     port = s.integer("port", default=0, lo=0, hi=65535)
-    if interface not in tuple(BusInterface):
-        s.fail(s.key("interface"), f"unsupported interface {interface!r} ({', '.join(BusInterface)})")
+    if interface not in INTERFACES:
+        s.fail(s.key("interface"), f"unsupported interface {interface!r} ({', '.join(INTERFACES)})")
     bus = BusConfig(BusInterface(interface), channel, bitrate, port)
     s.done()
 
@@ -184,6 +188,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         sdo_timeout=s.quantity("sdo_timeout", "time", "200 ms", positive=True),
         state_timeout=s.quantity("state_timeout", "time", "500 ms", positive=True),
         watchdog_cycles=s.integer("watchdog_cycles", default=5, lo=1),
+        pdo=parse_pdo(s),
     )
     if drives.motor.node_id == drives.load.node_id:
         s.fail(s.key("load.node_id"), f"duplicates the motor's node ID {drives.motor.node_id}")
@@ -202,10 +207,34 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         except ConfigError as exc:
             s.fail(f"{s.key('faults')}[{i}]", str(exc))
     emulator = EmulatorConfig(mode=s.choice("mode", EmulatorMode, "lockstep"), faults=tuple(specs),
-                              seed=s.integer("seed", default=1, lo=0))
+                              seed=s.integer("seed", default=1, lo=0),
+                              drive_profile=s.choice("drive_profile", DriveProfile, "project"))
     s.done()
     top.done()
     return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
+
+
+def with_bus(cfg: Config, *, interface: str | None = None, channel: str | None = None,
+             bitrate: float | None = None, port: int | None = None) -> Config:
+    """The configuration with the bus options of the command line (``-i -c -b --port``, as python-can's tools)."""
+    bus = cfg.bus
+    if interface is not None:
+        if interface not in INTERFACES:
+            raise ConfigError(f"-i/--interface: unsupported interface {interface!r} ({', '.join(INTERFACES)})")
+        bus = dataclasses.replace(bus, interface=BusInterface(interface))
+    if channel is not None:
+        if not channel:
+            raise ConfigError("-c/--channel: empty")
+        bus = dataclasses.replace(bus, channel=channel)
+    if bitrate is not None:
+        if not bitrate > 0:
+            raise ConfigError(f"-b/--bitrate: must be > 0 bit/s, got {bitrate:g}")
+        bus = dataclasses.replace(bus, bitrate=float(bitrate))
+    if port is not None:
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"--port: must be in [0, 65535], got {port}")
+        bus = dataclasses.replace(bus, port=port)
+    return dataclasses.replace(cfg, bus=bus)
 
 
 def _cpu(s: Section) -> dict[str, Any]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from drivers.od import DriveProfile
 from drivers.settings import BusConfig, DrivesConfig
 from hil.config.faults import FaultSpec
 from observer.kinds import ObserverKind
@@ -122,6 +123,7 @@ class EmulatorConfig:
     mode: EmulatorMode
     faults: tuple[FaultSpec, ...]  # parsed once; each keeps its text (FaultSpec.text) for the emulator child
     seed: int
+    drive_profile: DriveProfile = DriveProfile.PROJECT  # the emulated drives' dictionary and behaviour
 
 
 @dataclass(frozen=True, slots=True)

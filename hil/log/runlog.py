@@ -198,6 +198,13 @@ class RunLog:
         self._add(logwire.make_event(t_ns, EventKind(kind), str(message)), _EVENTS)
         self._handover()
 
+    def metadata(self, name: str, record: Mapping[str, str]) -> None:
+        """Add a metadata record after open (e.g. what bring-up read from the drives); names as at open."""
+        meta = _check_metadata(self.path, {name: record})
+        if not self._pipe.add(logwire.make_metadata(name, meta[name]), reserved=True):
+            self._dropped[_EVENTS] += 1
+        self._handover()
+
     def check(self) -> None:
         """Raise the writer's :class:`LogError` if it has failed."""
         if self.error is not None:
@@ -273,6 +280,9 @@ class NullLog:
         pass
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
+        pass
+
+    def metadata(self, name: str, record: Mapping[str, str]) -> None:
         pass
 
     def close(self) -> None:

@@ -43,6 +43,7 @@ class EventKind(enum.IntEnum):
     DROPPED = 6  # the log queue was full; the message says how many were dropped so far
     INFO = 7
     SUMMARY = 8  # the last event, written at close: the message counts
+    WARNING = 9  # something the run works around (e.g. an optional object a drive lacks)
 
 
 # The fixed part of a /hil/cycle record, in order; the observer fields follow, then late_us, compute_us,

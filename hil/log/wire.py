@@ -7,6 +7,8 @@ A record is ``kind`` (u8) and the payload length (u32), then the payload, little
 - FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``rx`` (u8), ``n`` (u8), ``data[n]``;
 - EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.log.schemas.EventKind`), the message in UTF-8;
 - CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary;
+- METADATA: JSON ``{"name": …, "record": {str: str}}``, a metadata record known only after the file was opened
+  (the drives' identities, read at bring-up);
 - TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), seven f64 (t, θl, ωl, θm,
   ωm, τm, τl).
 
@@ -36,6 +38,7 @@ class Kind(enum.IntEnum):
     EVENT = 2
     CLOSE = 3
     TRUTH = 4
+    METADATA = 5
 
 
 def cycle_struct(fields: Sequence[str]) -> struct.Struct:
@@ -61,6 +64,17 @@ def make_event(t_ns: int, kind: EventKind, message: str) -> bytes:
 def make_close(counts: dict[str, int]) -> bytes:
     payload = json.dumps(counts).encode()
     return HEAD.pack(Kind.CLOSE, len(payload)) + payload
+
+
+def make_metadata(name: str, record: dict[str, str]) -> bytes:
+    payload = json.dumps({"name": name, "record": record}).encode()
+    return HEAD.pack(Kind.METADATA, len(payload)) + payload
+
+
+def read_metadata(payload: bytes) -> tuple[str, dict[str, str]]:
+    """(name, record) of a METADATA payload."""
+    doc = json.loads(payload)
+    return str(doc["name"]), {str(k): str(v) for k, v in doc["record"].items()}
 
 
 def read_cycle(layout: struct.Struct, payload: bytes) -> tuple[int, tuple[Any, ...]]:

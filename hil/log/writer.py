@@ -157,6 +157,8 @@ class LogFile:
                 "data": data.hex(), "rx": rx})
         elif kind is Kind.EVENT:
             self.event(*logwire.read_event(payload))
+        elif kind is Kind.METADATA:
+            self._writer.add_metadata(*logwire.read_metadata(payload))
         self.tick()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:

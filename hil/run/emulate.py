@@ -56,10 +56,13 @@ class EmulatorProcess:
 
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
                  faults: tuple[FaultSpec, ...] = (), ready_timeout: float = 20.0,
-                 cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None) -> None:
-        cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--can-interface", "udp_multicast",
-               "--can-port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
+                 cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None,
+                 channel: str | None = None) -> None:
+        cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--interface", "udp_multicast",
+               "--port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
+        if channel is not None:
+            cmd += ["--channel", channel]
         if truth_log is not None:
             cmd += ["--truth-log", str(truth_log)]
         for f in faults:  # those of the config file the child reads itself

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import can
 
+from drivers.bringup import BringUpReport
 from drivers.errors import DriveError, DriveFault, DriveTimeoutError
+from drivers.identity import DriveIdentity
 from drivers.master import Master
 from drivers.monitor import FrameRecord
 from hil.config import Config
@@ -41,6 +43,8 @@ class SessionResult:
     message: str
     stats: LoopStats
     log_error: str = ""
+    identities: tuple[DriveIdentity, ...] = ()  # as read at bring-up (motor, load; fewer if it failed early)
+    warnings: tuple[str, ...] = ()  # bring-up's
 
 
 def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
@@ -69,6 +73,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                    make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
                    lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
     reason, message = StopReason.COMPLETED, ""
+    logged = False
     log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
               f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
     try:
@@ -79,6 +84,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
             announce("bring-up")
         master.bring_up()
         guard.raising = False
+        log_bringup(log, master.report, cfg)
+        logged = True
         log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
         reason = loop.run(cfg.loop.duration)
     except StopRequested as exc:
@@ -94,6 +101,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     finally:
         guard.raising = False
         master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+    if not logged:  # bring-up failed or was interrupted: what it found still goes into the log
+        log_bringup(log, master.report, cfg)
     code = peer_exit() if peer_exit is not None else None
     if code is not None and reason is not StopReason.COMPLETED:
         message += f" (the emulator process exited with code {code})"
@@ -108,7 +117,23 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         log.close()
     except LogError as exc:
         log_error = str(exc)
-    return SessionResult(reason, message, loop.stats, log_error)
+    report = master.report
+    return SessionResult(reason, message, loop.stats, log_error, tuple(report.identities.values()),
+                         tuple(w for _t, w in report.warnings))
+
+
+def log_bringup(log: RunLog | NullLog, report: BringUpReport, cfg: Config) -> None:
+    """Identities (events and one metadata record per drive), the PDO plan carried out, and the warnings."""
+    roles = {cfg.drives.motor.node_id: "motor", cfg.drives.load.node_id: "load"}
+    now = time.monotonic_ns()
+    for node, ident in report.identities.items():
+        log.event(now, EventKind.INFO, f"identity {ident.describe()}")
+        log.metadata(f"drive_{roles.get(node, node)}", {"role": str(roles.get(node, "")), **ident.as_record()})
+    for node, lines in report.pdo_lines.items():
+        for line in lines:
+            log.event(now, EventKind.INFO, f"node {node} PDO: {line}")
+    for t_ns, text in report.warnings:
+        log.event(t_ns, EventKind.WARNING, text)
 
 
 def _hex(words: tuple[int | None, int | None]) -> str:
