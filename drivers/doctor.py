@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from drivers import pdo
 from drivers.bringup import cycle_period_writes
-from drivers.codec import FunctionCode, NmtState, decode_statusword, make_sdo_upload_request, parse_sdo
+from drivers.codec import Cia402State, FunctionCode, NmtState, decode_statusword, make_sdo_upload_request, parse_sdo
 from drivers.errors import DriveError, DriveTimeoutError
 from drivers.identity import DriveIdentity, read_identity
 from drivers.monitor import Monitor, Port
@@ -39,6 +39,8 @@ class NodeReport:
     nmt: NmtState | None = None
     identity: DriveIdentity | None = None
     rated_torque: float = 0.0  # N*m bring-up would scale with (the drive's 0x6076, else the configured one)
+    heartbeat_ms: int | None = None  # 0x1017 as found
+    in_fault: bool = False
     values: dict[str, str] = field(default_factory=dict)  # label → value as printed
     pdos: dict[PdoKey, PdoState | None] = field(default_factory=dict)
     plan: list[str] = field(default_factory=list)
@@ -82,7 +84,8 @@ def _read_objects(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: Dri
     v["CiA 402 state"] = _opt(sw, lambda x: f"{decode_statusword(x).name} (statusword 0x{x:04X})")
     if sw is None:
         r.problems.append(f"node {n}: statusword 0x6041 absent")
-    elif decode_statusword(sw).name == "FAULT":
+    elif decode_statusword(sw) in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE):
+        r.in_fault = True
         r.warnings.append(f"node {n}: in FAULT now; bring-up will send a fault reset")
     mode = sdo.read_optional(Obj.MODES_DISPLAY, 0, I8)
     v["mode (0x6061)"] = _opt(mode, str)
@@ -111,7 +114,7 @@ def _read_objects(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: Dri
         r.problems.append(f"node {n}: torque limit {drive.torque_limit:g} N*m exceeds the per-mille range of "
                           f"{rated_nm:g} N*m")
     v["max torque (0x6072)"] = _opt(sdo.read_optional(Obj.MAX_TORQUE, 0, U16), lambda x: f"{x} permille")
-    heartbeat = sdo.read_optional(Obj.HEARTBEAT_TIME, 0, U16)
+    heartbeat = r.heartbeat_ms = sdo.read_optional(Obj.HEARTBEAT_TIME, 0, U16)
     v["heartbeat (0x1017)"] = _opt(heartbeat, lambda x: f"{x} ms" if x else "0 (none)")
     if heartbeat is None:
         r.problems.append(f"node {n}: producer heartbeat time 0x1017 absent: the run needs heartbeats")
@@ -144,11 +147,13 @@ def _plan(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: DrivesConfi
                   f"0x6071 = 0")
 
 
-def listen(port: Port, monitor: Monitor, reports: list[NodeReport], heartbeat_ms: dict[int, int]) -> None:
-    """Wait (at most 1.5 heartbeat periods, ≤ 3 s) for the heartbeat of every node that announces one."""
-    due = [n for n, ms in heartbeat_ms.items() if ms > 0 and not monitor.watch[n].heard]
+def listen(port: Port, monitor: Monitor, reports: list[NodeReport]) -> None:
+    """Wait (at most 1.5 heartbeat periods, ≤ 3 s) for the heartbeat of every node whose 0x1017 announces one;
+    then note each node's NMT state as its last heartbeat gave it."""
+    periods = {r.node: r.heartbeat_ms for r in reports if r.heartbeat_ms}
+    due = [n for n in periods if not monitor.watch[n].heard]
     if due:
-        wait = min(HEARTBEAT_WAIT_MAX, 1.5e-3 * max(heartbeat_ms[n] for n in due) + 0.05)
+        wait = min(HEARTBEAT_WAIT_MAX, 1.5e-3 * max(periods[n] or 0 for n in due) + 0.05)
         end = port.clock() + seconds_to_ns(wait)
         while any(not monitor.watch[n].heard for n in due) and (left := end - port.clock()) > 0:
             got = port.recv(left * 1e-9)

@@ -1,4 +1,4 @@
-"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``.
+"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``, ``hil doctor``.
 
 Exit codes: 0 ok, 1 run-time fault or infeasible design, 2 bad input. Errors are one line, no traceback.
 """
@@ -22,12 +22,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hil", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     from hil.cli import design as cmd_design
+    from hil.cli import doctor as cmd_doctor
     from hil.cli import replay as cmd_replay
     from hil.cli import run as cmd_run
 
     cmd_design.add_parser(sub)
     cmd_run.add_parser(sub)
     cmd_replay.add_parser(sub)
+    cmd_doctor.add_parser(sub)
     return parser
 
 

@@ -21,9 +21,10 @@ from drivers.bus import open_bus
 from drivers.master import Master, master_can_ids
 from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
+from hil.cli.busopts import add_bus_options, bus_from_args
 from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
-from hil.config import INTERFACES, Config, EmulatorMode, load_config, with_bus, with_overrides
+from hil.config import Config, EmulatorMode, load_config, with_overrides
 from hil.config.faults import FaultSpec, parse_faults
 from hil.log.candump import export_candump
 from hil.log.runlog import config_metadata
@@ -58,18 +59,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--wall-clock", action="store_const", const=EmulatorMode.WALL_CLOCK, dest="mode",
                       help="real-time loop on absolute deadlines; the emulator follows real time")
     p.set_defaults(func=run)
-
-
-def add_bus_options(p: argparse.ArgumentParser) -> None:
-    """``-i -c -b --port`` as python-can's tools have them; each overrides the ``bus`` section."""
-    p.add_argument("-i", "--interface", choices=INTERFACES, help="python-can interface (default: bus.interface)")
-    p.add_argument("-c", "--channel", help="channel, e.g. can0 (default: bus.channel)")
-    p.add_argument("-b", "--bitrate", type=float, help="bitrate [bit/s] (default: bus.bitrate)")
-    p.add_argument("--port", type=int, help="UDP port of udp_multicast (default: bus.port)")
-
-
-def bus_from_args(cfg: Config, args: argparse.Namespace) -> Config:
-    return with_bus(cfg, interface=args.interface, channel=args.channel, bitrate=args.bitrate, port=args.port)
 
 
 def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
