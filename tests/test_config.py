@@ -81,6 +81,19 @@ BAD = [
     ("drives.load.node_id", 1, "drives.load.node_id", "duplicates"),
     ("bus.interface", "pcan", "bus.interface", "unsupported interface"),
     ("controller.trajectory.kind", "spiral", "controller.trajectory.kind", "unknown value"),
+    ("drives.pdo_setup", "maybe", "drives.pdo_setup", "unknown value 'maybe' (one of: configure, verify)"),
+    ("drives.pdo", {"tpdo": {"number": 5}}, "drives.pdo.tpdo.number", "must be in [1, 4]"),
+    ("drives.pdo", {"tpdo": {"objects": ["statusword", "position_actual"]}}, "drives.pdo.tpdo.objects",
+     "must include torque_actual"),
+    ("drives.pdo", {"rpdo": {"objects": ["controlword"]}}, "drives.pdo.rpdo.objects",
+     "must be controlword and target_torque (in either order)"),
+    ("drives.pdo", {"tpdo": {"objects": ["statusword", "position_actual", "torque_actual", "velocity_actual"]}},
+     "drives.pdo.tpdo.objects", "12 bytes do not fit a CAN frame"),
+    ("drives.pdo", {"tpdo": {"objects": ["statusword", "speed"]}}, "drives.pdo.tpdo.objects", "unknown object 'speed'"),
+    ("drives.pdo", {"tpdo": {"objects": ["statusword", "statusword"]}}, "drives.pdo.tpdo.objects", "twice"),
+    ("drives.pdo", {"rpdo": {"numbr": 2}}, "drives.pdo.rpdo.numbr", "unknown key"),
+    ("drives.pdo", {"tdpo": {}}, "drives.pdo.tdpo", "unknown key (did you mean 'tpdo'?)"),
+    ("emulator.drive_profile", "vendor_x", "emulator.drive_profile", "(one of: project, cia402_default)"),
 ]
 
 
@@ -216,3 +229,22 @@ def test_the_typed_domain_of_the_config() -> None:
     doc["bus"]["interface"] = "pcan"
     with pytest.raises(ConfigError, match=r"bus\.interface: unsupported interface 'pcan' \(virtual, udp_multicast"):
         parse_config(doc, "t.yaml")
+
+
+def test_pdo_keys_parse_into_the_cyclic_layout() -> None:
+    """A TPDO3 with torque first and the velocity too, an RPDO2 with the torque first: the layouts follow."""
+    from drivers.pdo import cyclic_layout
+    from drivers.settings import PdoSetup
+
+    doc = paper_doc()
+    doc["drives"]["pdo_setup"] = "verify"
+    doc["drives"]["pdo"] = {"rpdo": {"number": 2, "objects": ["target_torque", "controlword"]},
+                            "tpdo": {"number": 3, "objects": ["torque_actual", "statusword", "position_actual"]}}
+    cfg = parse_config(doc, "x.yaml")
+    assert cfg.drives.pdo.setup is PdoSetup.VERIFY
+    layout = cyclic_layout(cfg.drives.pdo, 2)
+    assert (layout.tpdo_cob, layout.rpdo_cob, layout.tpdo_size) == (0x382, 0x302, 8)
+    assert layout.unpack(bytes.fromhex("f4 01 37 02 fe ff ff ff")) == (0x0237, -2, 500)
+    assert layout.pack_rpdo(0x000F, -500) == bytes.fromhex("0c fe 0f 00")
+    default = parse_config(paper_doc(), "x.yaml").drives.pdo
+    assert cyclic_layout(default, 1).pack_rpdo(0x000F, 500) == bytes.fromhex("0f 00 f4 01")

@@ -17,8 +17,8 @@ import pytest
 from drivers.codec import Cia402State, NmtState, decode_statusword
 from drivers.errors import DriveError
 from drivers.master import FrameRecord, Master
-from drivers.od import DriveProfile
-from drivers.settings import PdoConfig, PdoSetup
+from drivers.od import MAPPABLE, DriveProfile
+from drivers.settings import PdoConfig, PdoMapping, PdoSetup
 from hil.config import Config, load_config
 from sim_plant.emulator import Emulator
 from tests.test_master_peer import SHUTDOWN_WIRE
@@ -123,3 +123,31 @@ def test_verify_refuses_the_factory_mapping_and_writes_no_pdo(cfg: Config) -> No
         m.bring_up()
     assert not [d for i, d in ((r.arbitration_id, r.data) for r in records if not r.is_rx)
                 if i == 0x601 and d[0] & 0xE0 == 0x20]
+
+
+def test_another_mapping_on_other_pdos(cfg: Config) -> None:
+    """drives.pdo on RPDO2 (torque first) and TPDO3 (torque actual first): bring-up disables RPDO1, TPDO1 and
+    TPDO2, configures those two, and the cycle runs on 0x30n / 0x38n with the torque one period late."""
+    pdo = PdoConfig(PdoMapping(2, (MAPPABLE["target_torque"], MAPPABLE["controlword"])),
+                    PdoMapping(3, (MAPPABLE["torque_actual"], MAPPABLE["statusword"], MAPPABLE["position_actual"])))
+    other = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, pdo=pdo))
+    records: list[FrameRecord] = []
+    with rig(other, records) as (m, _emu):
+        m.bring_up()
+        sent, seen = [], []
+        for k in range(300):
+            s = m.sync_collect()
+            seen.append(s.motor.torque_permille)
+            sent.append(m.command(0.2 if k % 100 < 50 else -0.2, 0.0)[0])
+    assert (s.missing_count, s.unknown_count, s.wrong_dlc_count) == (0, 0, 0)
+    assert seen[2:] == sent[:-2] and {100, -100} <= set(sent)
+    assert m.report.pdo_lines[1] == [
+        "disable RPDO1 (was controlword on 0x201, event-driven (0xFF))",
+        "disable TPDO1 (was statusword on 0x181, event-driven (0xFF))",
+        "disable TPDO2 (was position_actual on 0x281, every SYNC)",
+        "map RPDO2 = target_torque + controlword on 0x301, every SYNC (was disabled)",
+        "map TPDO3 = torque_actual + statusword + position_actual on 0x381, every SYNC (was disabled)"]
+    rx_ids = {r.arbitration_id for r in records if r.is_rx}
+    tx_ids = {r.arbitration_id for r in records if not r.is_rx}
+    assert {0x381, 0x382} <= rx_ids and not rx_ids & {0x181, 0x182, 0x281, 0x282}
+    assert {0x301, 0x302} <= tx_ids and not tx_ids & {0x201, 0x202}

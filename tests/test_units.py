@@ -105,3 +105,14 @@ def test_the_scale_of_a_configured_drive() -> None:
     assert AxisScale.of_drive(RES, d, rated_torque=1.5) == AxisScale(RES, 1.5, 3.0, -1, 0.25)
     full = AxisScale.of_drive(RES, d, torque_limit=PERMILLE_SPAN * 2.0)
     assert full.torque_to_permille(1e9) == -PERMILLE_MAX and PERMILLE_SPAN == 32.767
+
+
+@pytest.mark.parametrize(("period", "pair"), [
+    (1e-3, (1, -3)), (250e-6, (25, -5)), (500e-6, (5, -4)), (2e-3, (2, -3)), (10e-3, (1, -2)), (1e-6, (1, -6)),
+    (1 / 3000, (33, -5)),  # no exact pair: the finest that fits in a u8
+])
+def test_interpolation_period(period: float, pair: tuple[int, int]) -> None:
+    from drivers.units import interpolation_period, seconds_to_us
+
+    assert interpolation_period(period) == pair
+    assert seconds_to_us(1e-3) == 1000
