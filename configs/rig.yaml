@@ -60,8 +60,13 @@ drives:
   sdo_timeout: 200 ms
   state_timeout: 500 ms
   watchdog_cycles: 5 cycles
+  pdo_setup: configure             # bring-up writes the PDOs by SDO (CiA 301); verify: a fixed mapping, only checked
+  pdo:                             # the one RPDO and one TPDO of each drive the cycle uses (PDO numbers 1-4)
+    rpdo: {number: 1, objects: [controlword, target_torque]}
+    tpdo: {number: 1, objects: [statusword, position_actual, torque_actual]}
 
 emulator:                          # unused on the rig
   mode: lockstep
   faults: []
   seed: 1
+  drive_profile: project           # or cia402_default: the emulated drives as they come out of the box

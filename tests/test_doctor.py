@@ -90,7 +90,7 @@ def test_doctor_reports_and_changes_nothing(profile: DriveProfile, capsys: pytes
 
 def test_doctor_lists_problems_and_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     text = PAPER.read_text(encoding="utf-8").replace("load:  {node_id: 2,", "load:  {node_id: 3,")
-    text = text.replace("  watchdog_cycles: 5 cycles", "  watchdog_cycles: 5 cycles\n  pdo_setup: verify")
+    text = text.replace("pdo_setup: configure", "pdo_setup: verify")
     assert "node_id: 3" in text and "pdo_setup: verify" in text
     cfg = tmp_path / "wrong.yaml"
     cfg.write_text(text, encoding="utf-8")

@@ -29,8 +29,7 @@ DURATION = 1.0
 
 def factory_config(tmp: Path, port: int) -> Path:
     text = (ROOT / "configs" / "paper.yaml").read_text(encoding="utf-8")
-    text = text.replace("  port: 0 ", f"  port: {port} ").replace(
-        "emulator:\n  mode: lockstep", "emulator:\n  drive_profile: cia402_default\n  mode: lockstep")
+    text = text.replace("  port: 0 ", f"  port: {port} ").replace("drive_profile: project", "drive_profile: cia402_default")
     assert f"port: {port}" in text and "cia402_default" in text
     path = tmp / "factory.yaml"
     path.write_text(text, encoding="utf-8")
