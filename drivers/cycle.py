@@ -13,6 +13,9 @@ flagged on sample k). Without a SYNC counter a frame for SYNC k−1 that arrives
 from the answer to SYNC k: it is taken as such, and the real answer then counts as a duplicate. Frames from
 unknown nodes and TPDOs with a wrong DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
 (which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault`.
+
+"TPDO1" stands for the cyclic TPDO of ``drives.pdo`` (TPDO1 by default); its COB-ID and layout come from
+:func:`drivers.pdo.cyclic_layout`.
 """
 
 from __future__ import annotations
