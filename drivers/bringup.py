@@ -150,7 +150,8 @@ def configure(sdo: SdoClient, drive: DriveConfig, drives: DrivesConfig, resoluti
               report: BringUpReport) -> AxisScale:
     """Step 2 for one node (NMT pre-operational already sent). Returns its scale with the rated torque read."""
     n = sdo.node
-    identity = report.identities[n] = read_identity(sdo)
+    identity = report.identities.get(n) or read_identity(sdo)  # prepare() may have read it already
+    report.identities[n] = identity
     check_cia402(identity)
     _writes, report.pdo_lines[n] = pdo.configure(sdo, drives.pdo)
     write_cycle_period(sdo, rate, report)

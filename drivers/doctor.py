@@ -61,8 +61,14 @@ def inspect(sdo: SdoClient, monitor: Monitor, drive: DriveConfig, role: str, dri
     try:
         r.identity = read_identity(sdo)
     except DriveTimeoutError:
-        r.problems.append(f"node {n} ({role}): no SDO answer (not on the bus, another node ID or bitrate, or in "
-                          f"NMT stopped)")
+        if monitor.watch[n].nmt_state is NmtState.STOPPED:
+            r.nmt = NmtState.STOPPED
+            r.problems.append(f"node {n} ({role}): in NMT stopped (its heartbeat says so), where it answers no SDO: "
+                              f"doctor cannot read it without changing its state (bring-up sends NMT "
+                              f"pre-operational first; or power-cycle the drive)")
+        else:
+            r.problems.append(f"node {n} ({role}): no SDO answer (not on the bus, another node ID or bitrate, or "
+                              f"in NMT stopped without heartbeat)")
         return r
     r.answered = True
     try:

@@ -60,6 +60,7 @@ class Phase(enum.IntEnum):
     BRINGING_UP = 1
     CYCLIC = 2
     SHUT_DOWN = 3
+    PREPARED = 4  # boot-up seen, NMT pre-operational, identities read: nothing moves yet
 
 
 def master_can_ids(drives: DrivesConfig) -> tuple[int, ...]:
@@ -133,14 +134,28 @@ class Master:
                  tb: TracebackType | None) -> None:
         self.shutdown()
 
-    def bring_up(self) -> None:
-        """Boot-up, NMT, SDO configuration and CiA 402 enable of both drives (see :mod:`drivers.bringup`)."""
+    def prepare(self) -> tuple[DriveIdentity, DriveIdentity]:
+        """The first steps of bring-up, which move nothing: boot-up or heartbeat (else NMT reset communication),
+        NMT pre-operational, the identities by SDO. Returns them (motor, load), e.g. for a confirmation."""
         if self.phase is not Phase.CREATED:
-            raise DriveError(f"master: bring_up() in phase {self.phase.name}, expected CREATED")
+            raise DriveError(f"master: prepare() in phase {self.phase.name}, expected CREATED")
         self.phase = Phase.BRINGING_UP
         d, port, nodes = self.drives, self.port, tuple(self.monitor.watch)
         bringup.wait_for_nodes(port, self.monitor, d.boot_timeout)
         bringup.send_nmt(port, NmtCommand.ENTER_PRE_OPERATIONAL, nodes)
+        for sdo in self._sdo:
+            self.report.identities[sdo.node] = read_identity(sdo)
+        self.phase = Phase.PREPARED
+        return self.report.identities[nodes[0]], self.report.identities[nodes[1]]
+
+    def bring_up(self) -> None:
+        """Boot-up, NMT, SDO configuration and CiA 402 enable of both drives (see :mod:`drivers.bringup`)."""
+        if self.phase is Phase.CREATED:
+            self.prepare()
+        if self.phase is not Phase.PREPARED:
+            raise DriveError(f"master: bring_up() in phase {self.phase.name}, expected CREATED or PREPARED")
+        self.phase = Phase.BRINGING_UP
+        d, port, nodes = self.drives, self.port, tuple(self.monitor.watch)
         self._scales = (bringup.configure(self._sdo[0], d.motor, d, self.resolution, self.rate, self.report),
                         bringup.configure(self._sdo[1], d.load, d, self.resolution, self.rate, self.report))
         bringup.send_nmt(port, NmtCommand.START, nodes)
@@ -189,21 +204,6 @@ class Master:
         self.port.send(cob_m, pack_m(controlword, permille_motor))
         self.port.send(cob_l, pack_l(controlword, permille_load))
 
-    def identify(self) -> tuple[DriveIdentity | DriveError, DriveIdentity | DriveError]:
-        """Read both drives' identity by SDO (nothing else: no NMT, no write) — before a run asks to go ahead.
-
-        A drive that does not answer gives its error instead (a drive in NMT *stopped* answers no SDO).
-        """
-        if self.phase is not Phase.CREATED:
-            raise DriveError(f"master: identify() in phase {self.phase.name}, expected CREATED")
-        out: list[DriveIdentity | DriveError] = []
-        for sdo in self._sdo:
-            try:
-                out.append(read_identity(sdo))
-            except DriveError as exc:
-                out.append(exc)
-        return out[0], out[1]
-
     # ---- shutdown --------------------------------------------------------------------------------------------
 
     def shutdown(self) -> None:
@@ -213,7 +213,7 @@ class Master:
         paced at the loop period; no SDO, so a dead drive cannot stall it. Errors are logged, not raised, so
         that they cannot mask the exception that led here.
         """
-        if self.phase in (Phase.CREATED, Phase.SHUT_DOWN):
+        if self.phase in (Phase.CREATED, Phase.PREPARED, Phase.SHUT_DOWN):  # nothing enabled: nothing to undo
             self.phase = Phase.SHUT_DOWN
             return
         self.phase = Phase.SHUT_DOWN

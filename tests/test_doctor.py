@@ -6,14 +6,17 @@ from __future__ import annotations
 
 import copy
 import threading
+import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import can
 import pytest
 
+from drivers import codec
+from drivers.codec import Frame, NmtCommand
 from drivers.od import DriveProfile
 from hil.cli.main import main
 from sim_plant.emulator import Emulator
@@ -23,16 +26,22 @@ SDO_READS = {0x40, 0x60, 0x70}  # upload initiate, upload segment (toggle 0 / 1)
 
 
 @contextmanager
-def emulated(profile: DriveProfile) -> Iterator[tuple[str, Emulator, list[can.Message]]]:
-    """The emulator serving a fresh virtual channel in a thread, and every frame seen on that channel."""
+def emulated(profile: DriveProfile, setup: Sequence[Frame] = ()) -> Iterator[tuple[str, Emulator, list[can.Message]]]:
+    """The emulator serving a fresh virtual channel in a thread, and every frame seen on that channel after the
+    ``setup`` frames (sent first, by the test)."""
     channel = f"doctor-{uuid.uuid4().hex}"
     ebus = can.Bus(interface="virtual", channel=channel)
-    spy = can.Bus(interface="virtual", channel=channel)
     emu = Emulator(paper_config(), ebus, profile=profile)
     emu.start(0)
     stop = threading.Event()
     thread = threading.Thread(target=emu.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
+    if setup:
+        with can.Bus(interface="virtual", channel=channel) as tester:
+            for f in setup:
+                tester.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
+            time.sleep(0.2)
+    spy = can.Bus(interface="virtual", channel=channel)
     seen: list[can.Message] = []
     try:
         yield channel, emu, seen
@@ -113,3 +122,15 @@ def test_doctor_bad_input_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["doctor", "--config", str(PAPER), "-i", "virtual", "-c", "x", "-b", "-1"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "-b/--bitrate: must be > 0" in err
+
+
+def test_a_stopped_drive_is_named_as_such(capsys: pytest.CaptureFixture[str]) -> None:
+    """After a run the drives are in NMT stopped (heartbeat on): doctor says so instead of "no answer"."""
+    setup = [codec.make_sdo_download(1, 0x1017, 0, (50).to_bytes(2, "little")), codec.make_nmt(NmtCommand.STOP, 1)]
+    with emulated(DriveProfile.PROJECT, setup) as (channel, _emu, seen):
+        code = doctor(channel)
+    out = capsys.readouterr().out
+    assert code == 1, out
+    assert_read_only(seen, silent=1)
+    assert "  - node 1 (motor): in NMT stopped (its heartbeat says so), where it answers no SDO" in out
+    assert "bring-up would fail (1 problem):" in out

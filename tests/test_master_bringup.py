@@ -31,6 +31,7 @@ from tests.test_master_peer import (
     nmt,
     pdo_steps,
     period_steps,
+    prepare_steps,
     read,
     rpdos,
     scale_steps,
@@ -63,8 +64,7 @@ def test_bring_up_cycle_and_shutdown_exact_frames() -> None:
 
 
 def test_sdo_abort_names_node_object_and_code() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1), *period_steps(1),
-             write(1, "2F", "60 60 00", "0A 00 00 00"),
+    steps = [*prepare_steps(), *pdo_steps(1), *period_steps(1), write(1, "2F", "60 60 00", "0A 00 00 00"),
              Step((0x601, "40 61 60 00 00 00 00 00"), ((0x581, "80 61 60 00 00 00 00 08"),))]
     with pytest.raises(DriveError, match=r"node 1: SDO read 6061:00 aborted with 0x08000000 \(GENERAL\)"), \
             session(steps) as (m, peer):
@@ -74,7 +74,7 @@ def test_sdo_abort_names_node_object_and_code() -> None:
 
 
 def test_drive_that_never_answers_sdo() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), Step((0x601, "40 00 10 00 00 00 00 00"))]
+    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), Step((0x601, "40 00 10 00 00 00 00 00"))]  # no answer
     t0 = time.monotonic()
     with pytest.raises(DriveTimeoutError, match=r"node 1: no SDO answer to read 1000:00 within 100 ms"), \
             session(steps) as (m, peer):
@@ -103,7 +103,7 @@ def test_reset_communication_brings_a_running_node_back() -> None:
 
 def test_drive_boots_in_fault_is_reset() -> None:
     enable = enable_steps(initial=("08 02", "40 02"))
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2),
+    steps = [*prepare_steps(), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2),
              enable[0],
              controlword(1, "00 00"), controlword(1, "80 00"),      # rising edge of bit 7
              statusword(1, "40 02"),                                # → switch on disabled
@@ -114,7 +114,7 @@ def test_drive_boots_in_fault_is_reset() -> None:
 
 
 def test_fault_that_will_not_reset_times_out_naming_state() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2),
+    steps = [*prepare_steps(), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2),
              statusword(1, "08 02"), controlword(1, "00 00"), controlword(1, "80 00"),
              *[statusword(1, "08 02")] * 200]
     with pytest.raises(DriveTimeoutError, match=r"node 1: after FAULT_RESET \(0x0080\) expected CiA 402 "
@@ -125,7 +125,7 @@ def test_fault_that_will_not_reset_times_out_naming_state() -> None:
 
 def test_wrong_pdo_mapping_names_expected_and_seen() -> None:
     """pdo_setup: verify (a drive with a fixed mapping): a mapping that differs is refused, nothing written."""
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1, mapping_tpdo3="08 00 77 60")]
+    steps = [*prepare_steps(), *pdo_steps(1, mapping_tpdo3="08 00 77 60")]
     drives = dataclasses.replace(drives_config(), pdo=PdoConfig(setup=PdoSetup.VERIFY))
     with pytest.raises(DriveError, match=r"node 1: TPDO1 is statusword \+ position_actual \+ 0x60770008 on 0x181, "
                                          r"every SYNC, expected statusword \+ position_actual \+ torque_actual on "
@@ -136,8 +136,8 @@ def test_wrong_pdo_mapping_names_expected_and_seen() -> None:
 
 
 def test_encoder_resolution_mismatch_is_a_config_error() -> None:
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdo_steps(1), *period_steps(1),
-             *mode_steps(1), *scale_steps(1, increments="00 00 10 00")]
+    steps = [*prepare_steps(), *pdo_steps(1), *period_steps(1), *mode_steps(1),
+             *scale_steps(1, increments="00 00 10 00")]
     with pytest.raises(ConfigError, match=r"node 1: encoder resolution 0x608F is 1048576 increments / 1 rev, "
                                           r"configured 8388608"), session(steps) as (m, _peer):
         m.bring_up()
@@ -190,7 +190,7 @@ def test_master_can_ids_are_exactly_what_the_master_consumes() -> None:
 
 def test_rated_torque_is_read_from_the_drive(caplog: pytest.LogCaptureFixture) -> None:
     """0x6076 = 2500 mN·m although 2 N·m is configured: the drive's value scales ‰ and sets 0x6072 (4000 ‰)."""
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1, rated="C4 09 00 00", max_torque="A0 0F 00 00"),
+    steps = [*prepare_steps(), *configure(1, rated="C4 09 00 00", max_torque="A0 0F 00 00"),
              *configure(2), nmt("01", 1), nmt("01", 2), *enable_steps(),
              sync(tpdo(1, "27 02", "00 00 00 00"), tpdo(2, "27 02", "00 00 00 00")), *rpdos("90 01", "F4 01")]
     with caplog.at_level("WARNING", logger="drivers.bringup"), session(steps) as (m, peer):
@@ -205,7 +205,7 @@ def test_rated_torque_is_read_from_the_drive(caplog: pytest.LogCaptureFixture) -
 def test_optional_objects_absent_are_warnings(caplog: pytest.LogCaptureFixture) -> None:
     """No 0x1006, no 0x6076 (the configured rated torque scales), no 0x608F, no 0x6072: warned, not refused."""
     def drive(n: int) -> list[Step]:
-        return [*identity_steps(n), *pdo_steps(n),
+        return [*pdo_steps(n),
                 Step((0x600 + n, "23 06 10 00 A8 61 00 00"), ((0x580 + n, "80 06 10 00 00 00 02 06"),)),
                 Step((0x600 + n, "2F C2 60 01 19 00 00 00"), ((0x580 + n, "80 C2 60 01 00 00 02 06"),)),
                 write(n, "2F", "60 60 00", "0A 00 00 00"),
@@ -216,7 +216,7 @@ def test_optional_objects_absent_are_warnings(caplog: pytest.LogCaptureFixture) 
                 Step((0x600 + n, "2B 72 60 00 88 13 00 00"), ((0x580 + n, "80 72 60 00 00 00 02 06"),)),
                 write(n, "2B", "71 60 00", "00 00 00 00")]
 
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *drive(1), *drive(2), nmt("01", 1), nmt("01", 2), *enable_steps()]
+    steps = [*prepare_steps(), *drive(1), *drive(2), nmt("01", 1), nmt("01", 2), *enable_steps()]
     with caplog.at_level("WARNING", logger="drivers.bringup"), session(steps) as (m, peer):
         m.bring_up()
         assert m.scale_motor.rated_torque == 2.0 and m.scale_load.resolution == RESOLUTION
@@ -237,7 +237,7 @@ def test_pdo_abort_names_step_object_and_code() -> None:
     pdos = pdo_steps(1)
     tpdo1_old = [read(1, "00 18 01", "43", "81 01 00 00"), read(1, "00 18 02", "4F", "FF 00 00 00"),
                  read(1, "00 1A 00", "4F", "01 00 00 00"), read(1, "00 1A 01", "43", "10 00 41 60")]
-    steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *pdos[:8], *tpdo1_old, *pdos[14:],
+    steps = [*prepare_steps(), *pdos[:8], *tpdo1_old, *pdos[14:],
              write(1, "23", "00 18 01", "81 01 00 80"), write(1, "2F", "00 1A 00", "00 00 00 00"),
              write(1, "23", "00 1A 01", "10 00 41 60"), write(1, "23", "00 1A 02", "20 00 64 60"),
              Step((0x601, "23 00 1A 03 10 00 77 60"), ((0x581, "80 00 1A 03 41 00 04 06"),))]
@@ -250,7 +250,7 @@ def test_pdo_abort_names_step_object_and_code() -> None:
 
 def test_not_a_cia402_device_is_refused() -> None:
     steps = [boot(1, 2), nmt("80", 1), nmt("80", 2), read(1, "00 10 00", "43", "91 01 00 00"),
-             *identity_steps(1)[1:]]
+             *identity_steps(1)[1:], *identity_steps(2)]
     with pytest.raises(DriveError, match=r"node 1: device type 0x1000 is 0x00000191, not a CiA 402 drive"), \
             session(steps) as (m, peer):
         m.bring_up()

@@ -173,9 +173,13 @@ def final_steps(n: int, max_torque: str = "88 13 00 00") -> list[Step]:
 
 
 def configure(n: int, rated: str = "D0 07 00 00", max_torque: str = "88 13 00 00") -> list[Step]:
-    """Bring-up's SDO exchange with one drive (project profile: nothing to write to its PDOs)."""
-    return [*identity_steps(n), *pdo_steps(n), *period_steps(n), *mode_steps(n), *scale_steps(n, rated=rated),
-            *final_steps(n, max_torque)]
+    """Bring-up's SDO configuration of one drive after the identities (project profile: no PDO write)."""
+    return [*pdo_steps(n), *period_steps(n), *mode_steps(n), *scale_steps(n, rated=rated), *final_steps(n, max_torque)]
+
+
+def prepare_steps() -> list[Step]:
+    """Boot-up, NMT pre-operational, both identities (Master.prepare)."""
+    return [boot(1, 2), nmt("80", 1), nmt("80", 2), *identity_steps(1), *identity_steps(2)]
 
 
 def statusword(n: int, value: str) -> Step:
@@ -196,8 +200,7 @@ def enable_steps(initial: tuple[str, str] = ("40 02", "40 02")) -> list[Step]:
 
 
 def bringup_script() -> list[Step]:
-    return [boot(1, 2), nmt("80", 1), nmt("80", 2), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2),
-            *enable_steps()]
+    return [*prepare_steps(), *configure(1), *configure(2), nmt("01", 1), nmt("01", 2), *enable_steps()]
 
 
 # The master's shutdown on the wire: zero torque, shutdown, disable voltage (×2), each RPDO1 pair then a SYNC,

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from drivers.errors import DriveError
 from drivers.identity import DriveIdentity
 from hil.config import Config, TrajectoryConfig, TrajectoryKind
 from observer.errors import ConfigError
@@ -44,15 +43,14 @@ def reach(t: TrajectoryConfig, unit: str) -> str:
     return f"{what}, offset {t.offset:g} {unit} (peak {p:g} {unit}{degrees})"
 
 
-def describe(cfg: Config, identities: Sequence[DriveIdentity | DriveError]) -> list[str]:
+def describe(cfg: Config, identities: Sequence[DriveIdentity]) -> list[str]:
     """The lines shown before the question."""
     b = cfg.bus
     bus = f"{b.interface} {b.channel}" + (f" port {b.port}" if b.interface == "udp_multicast" else "")
     lines = [f"about to move a real rig: bus {bus} at {b.bitrate:g} bit/s, loop {cfg.loop.rate:g} Hz for "
              f"{cfg.loop.duration:g} s"]
     for role, drive, ident in (("motor", cfg.drives.motor, identities[0]), ("load", cfg.drives.load, identities[1])):
-        who = ident.describe() if isinstance(ident, DriveIdentity) else f"node {drive.node_id}: {ident}"
-        lines.append(f"  {role}: {who}")
+        lines.append(f"  {role}: {ident.describe()}")
         lines.append(f"         torque limit {drive.torque_limit:g} N*m (rated {drive.rated_torque:g} N*m configured), "
                      f"direction {drive.direction:+d}")
     c = cfg.controller

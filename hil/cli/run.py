@@ -16,6 +16,8 @@ from collections.abc import Mapping
 from contextlib import ExitStack
 from pathlib import Path
 
+import can
+
 from drivers.budget import check_budget
 from drivers.bus import open_bus
 from drivers.master import Master, master_can_ids
@@ -186,10 +188,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None, master_can_ids(cfg.drives))
         stack.callback(bus.shutdown)
         if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
-            identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
-                                LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline, lockstep=lockstep).identify()
-            confirm(describe(cfg, identities), assume_yes=args.yes, interactive=sys.stdin.isatty(),
-                    show=lambda line: print(line, file=sys.stderr, flush=True), ask=input)
+            _confirm(args, cfg, bus, guard, lockstep)
         # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
         # collection window keeps the run deterministic.
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,
@@ -199,6 +198,19 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result
+
+
+def _confirm(args: argparse.Namespace, cfg: Config, bus: can.BusABC, guard: SignalGuard, lockstep: bool) -> None:
+    """Bring-up's first steps (boot-up, NMT pre-operational, identity: nothing moves) by a master of its own, then
+    the operator's go-ahead. Ctrl-C at the prompt ends the run here (StopRequested)."""
+    guard.raising = True
+    try:
+        identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
+                            LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline, lockstep=lockstep).prepare()
+        confirm(describe(cfg, identities), assume_yes=args.yes, interactive=sys.stdin.isatty(),
+                show=lambda line: print(line, file=sys.stderr, flush=True), ask=input)
+    finally:
+        guard.raising = False
 
 
 def _announce(phase: str) -> None:
