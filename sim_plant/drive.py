@@ -357,11 +357,11 @@ class DriveNode:
             self._emit.append(self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)))
             return
         self._rpdo_seen = True
-        received = dict(zip(pdo.layout.keys, pdo.layout.struct.unpack(data), strict=True))
+        received = zip(pdo.layout.keys, pdo.layout.struct.unpack(data), strict=True)
         if pdo.synchronous:
             self._pending.update(received)
         else:
-            self._apply(received)
+            self._apply(dict(received))
             self._async_tpdos()
 
     def _apply(self, received: dict[tuple[int, int], int]) -> None:
@@ -401,7 +401,8 @@ class DriveNode:
             self._manufacturer = (0x0100 if self.values[K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
             self.values[K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
         if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
-            out += shape(self.faults.tpdo_action(t), frames, self.faults.delay)
+            action = self.faults.tpdo_action(t)
+            out += [Outgoing(f) for f in frames] if not action else shape(action, frames, self.faults.delay)
         if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
@@ -431,7 +432,7 @@ class DriveNode:
 
     def _async_tpdos(self) -> None:
         """Event-driven TPDOs (0xFE/0xFF) whose data changed go out now (operational only)."""
-        if self.nmt is NmtState.OPERATIONAL:
+        if self.nmt is NmtState.OPERATIONAL and self.pdos.runtime().event_tx:
             self._emit += self.pdos.event_frames()
 
     def _activate(self, scale: AxisScale) -> None:

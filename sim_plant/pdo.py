@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from drivers.codec import Frame, SdoAbort
 from drivers.od import (
@@ -73,6 +74,12 @@ class RuntimePdo:
         return self.transmission <= SYNC_MAX
 
 
+class _View(NamedTuple):
+    rx: dict[int, RuntimePdo]  # by COB-ID
+    sync_tx: tuple[RuntimePdo, ...]
+    event_tx: tuple[RuntimePdo, ...]
+
+
 class PdoTable:
     """The drive's PDO objects in its ``values``; :meth:`check_write` vetoes, :meth:`runtime` is the live view."""
 
@@ -82,11 +89,11 @@ class PdoTable:
         self._types: dict[tuple[int, int], DataType] = {
             k: e.dtype for k, e in entries.items() if e.pdo_mappable and not e.dtype.is_string}
         self._writable = frozenset(k for k, e in entries.items() if e.access in (Access.RW, Access.WO))
-        self._runtime: tuple[list[RuntimePdo], list[RuntimePdo]] | None = None
+        self._view: _View | None = None
 
     def invalidate(self) -> None:
         """The PDO objects changed (a write, a reset): rebuild the runtime view when next asked."""
-        self._runtime = None
+        self._view = None
 
     def check_write(self, entry: ObjectEntry, value: int) -> SdoAbort | None:
         """The abort code for writing ``value`` to the PDO object ``entry``, or None (see the module docstring)."""
@@ -128,10 +135,12 @@ class PdoTable:
             return SdoAbort.NOT_MAPPABLE
         return None
 
-    def runtime(self) -> tuple[list[RuntimePdo], list[RuntimePdo]]:
-        """(valid RPDOs, valid TPDOs), in PDO number order."""
-        if self._runtime is None:
-            out: tuple[list[RuntimePdo], list[RuntimePdo]] = ([], [])
+    def runtime(self) -> _View:
+        """The valid PDOs (rebuilt after a change of the PDO objects): the hot path reads only this."""
+        if self._view is None:
+            rx: dict[int, RuntimePdo] = {}
+            sync_tx: list[RuntimePdo] = []
+            event_tx: list[RuntimePdo] = []
             for direction in Direction:
                 for n in range(1, PDO_COUNT + 1):
                     cob = self.values[(comm_index(direction, n), 1)]
@@ -140,17 +149,17 @@ class PdoTable:
                     index = mapping_index(direction, n)
                     count = min(self.values[(index, 0)], MAX_MAPPED)
                     layout = layout_of([self.values[(index, i)] for i in range(1, count + 1)], self._types)
-                    transmission = self.values[(comm_index(direction, n), 2)]
-                    out[direction].append(RuntimePdo(direction, n, cob & 0x7FF, transmission, layout))
-            self._runtime = out
-        return self._runtime
+                    pdo = RuntimePdo(direction, n, cob & 0x7FF, self.values[(comm_index(direction, n), 2)], layout)
+                    if direction is Direction.RX:
+                        rx.setdefault(pdo.cob_id, pdo)
+                    else:
+                        (sync_tx if pdo.synchronous else event_tx).append(pdo)
+            self._view = _View(rx, tuple(sync_tx), tuple(event_tx))
+        return self._view
 
     def rpdo(self, cob_id: int) -> RuntimePdo | None:
         """The valid RPDO received on ``cob_id``, if any."""
-        for pdo in self.runtime()[Direction.RX]:
-            if pdo.cob_id == cob_id:
-                return pdo
-        return None
+        return self.runtime().rx.get(cob_id)
 
     def _pack(self, pdo: RuntimePdo) -> bytes:
         values = self.values
@@ -159,14 +168,12 @@ class PdoTable:
     def sync_frames(self) -> list[Frame]:
         """The synchronous TPDOs due at this SYNC (type n: every n-th; type 0: when the data changed)."""
         frames = []
-        for pdo in self.runtime()[Direction.TX]:
-            if not pdo.synchronous:
-                continue
+        for pdo in self.runtime().sync_tx:
             data = self._pack(pdo)
             if pdo.transmission == 0:
                 if data == pdo.last:
                     continue
-            else:
+            elif pdo.transmission > 1:
                 pdo.syncs += 1
                 if pdo.syncs % pdo.transmission:
                     continue
@@ -177,9 +184,7 @@ class PdoTable:
     def event_frames(self) -> list[Frame]:
         """The event-driven TPDOs (0xFE/0xFF) whose data changed since they were last sent."""
         frames = []
-        for pdo in self.runtime()[Direction.TX]:
-            if pdo.synchronous:
-                continue
+        for pdo in self.runtime().event_tx:
             data = self._pack(pdo)
             if data != pdo.last:
                 pdo.last = data
@@ -188,5 +193,5 @@ class PdoTable:
 
     def forget_sent(self) -> None:
         """Entering NMT operational: every event-driven TPDO sends its data once."""
-        for pdo in self.runtime()[Direction.TX]:
+        for pdo in self.runtime().event_tx:
             pdo.last = None

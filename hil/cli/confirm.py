@@ -47,7 +47,7 @@ def describe(cfg: Config, identities: Sequence[DriveIdentity]) -> list[str]:
     """The lines shown before the question."""
     b = cfg.bus
     bus = f"{b.interface} {b.channel}" + (f" port {b.port}" if b.interface == "udp_multicast" else "")
-    lines = [f"about to move a real rig: bus {bus} at {b.bitrate:g} bit/s, loop {cfg.loop.rate:g} Hz for "
+    lines = [f"about to move a real rig: bus {bus} at {b.bitrate:.0f} bit/s, loop {cfg.loop.rate:g} Hz for "
              f"{cfg.loop.duration:g} s"]
     for role, drive, ident in (("motor", cfg.drives.motor, identities[0]), ("load", cfg.drives.load, identities[1])):
         lines.append(f"  {role}: {ident.describe()}")

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     print(f"bus {b.interface} {b.channel}" + (f" port {b.port}" if b.interface == "udp_multicast" else "")
-          + f" at {b.bitrate:g} bit/s")
+          + f" at {b.bitrate:.0f} bit/s")
     if found is not None:
         print(f"nodes answering an SDO read of 0x1000: {', '.join(map(str, found)) or 'none'}")
     for r in reports:
