@@ -1,4 +1,4 @@
-"""Fixed-rate discrete observers behind one interface (see :mod:`observer.discrete.base` for the semantics)."""
+"""Discrete observers on the sample instants behind one interface (see :mod:`observer.discrete.base` for the semantics)."""
 
 from __future__ import annotations
 

@@ -1,19 +1,24 @@
-"""The fixed-rate observer interface and its sampling semantics.
+"""The observer interface and its sampling semantics.
 
 Sampling semantics (followed by the HIL loop and by replay alike)
 ------------------------------------------------------------------
-Samples are taken at t_k = t_0 + kΔt. :meth:`Observer.reset` is called once with the state at t_0; then, for
-k = 1, 2, ..., :meth:`Observer.step` is called once with
+Samples are taken at instants t_0 < t_1 < … (the drives sample at the SYNC; in lockstep t_k = t_0 + kΔt exactly),
+h_k = t_k − t_{k−1}. :meth:`Observer.reset` is called once with the state at t_0; then, for k = 1, 2, ...,
+:meth:`Observer.step_at` is called once with
 
 * ``theta_m`` = θm(t_k), the motor encoder at t_k [rad];
-* ``acc_l``   = a_k = (θl_k − 2θl_{k−1} + θl_{k−2})/Δt², the second difference of the load encoder [rad/s²]
-  (for k = 1 the loop uses θl_{−1} := θl_0 − Δt·ωl_0, i.e. θl_{−1} = θl_0 from rest);
+* ``acc_l``   = a_k, the second difference of the load encoder on the instants [rad/s²] (see
+  :mod:`observer.discrete.implicit`; for k = 1 the loop uses θl_{−1} := θl_0 and h_0 := h_1, i.e. from rest);
 * ``tau``     = the motor torque that was applied over [t_{k−1}, t_k) [N m] (the one commanded one period
-  earlier, not the one about to be sent).
+  earlier, not the one about to be sent);
+* ``h`` = h_k and ``h_mid`` = (h_k + h_{k−1})/2 [s].
+
+A sample without θm_k (a gap) is :meth:`Observer.predict` instead: the same step without the correction.
+:meth:`Observer.step` is :meth:`Observer.step_at` with h = h_mid = Δt (bit for bit).
 
 It returns the estimate at t_k. The step is deterministic IEEE float64 arithmetic (compiled without fastmath, see
 :mod:`observer.discrete.kernel`): the same sequence of inputs gives bit-identical estimates online, one
-:meth:`Observer.step` per cycle, and in replay, one :meth:`Observer.run` per block of cycles.
+:meth:`Observer.step_at` per cycle, and in replay, one :meth:`Observer.run` per block of cycles.
 """
 
 from __future__ import annotations
@@ -48,7 +53,15 @@ class Observer(Protocol):
         ...
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
-        """Advance from t_{k−1} to t_k and return the estimate at t_k."""
+        """Advance from t_{k−1} to t_k = t_{k−1} + Δt and return the estimate at t_k."""
+        ...
+
+    def step_at(self, theta_m: float, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h [s] to t_k with the motor sample θm_k and return the estimate at t_k."""
+        ...
+
+    def predict(self, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h [s] without a motor sample (a gap): the prediction, no correction."""
         ...
 
     def snapshot(self) -> Any:
@@ -59,7 +72,8 @@ class Observer(Protocol):
         """Return to a :meth:`snapshot`: the next step computes exactly what it would have then."""
         ...
 
-    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
-        """:meth:`step` over n samples at once (replay): an (n, 4) array of (θl, ωl, θm, ωm), bit-identical to
-        n calls of :meth:`step`."""
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray, h: FloatArray | None = None,
+            h_mid: FloatArray | None = None) -> FloatArray:
+        """:meth:`step_at` over n samples at once (replay; ``h``/``h_mid`` None: Δt): an (n, 4) array of
+        (θl, ωl, θm, ωm), bit-identical to n calls of :meth:`step_at`."""
         ...

@@ -1,15 +1,25 @@
-r"""Observer (7) at a fixed rate: exact inverse of the second difference on the link side, Radau IIA on the motor side.
+r"""Observer (7) on the sample instants: exact inverse of the second difference on the link side, Radau IIA on the
+motor side, each step as long as the interval between its two samples.
 
-One step k−1 → k (Δt = h, inputs θm_k, a_k, τ held over [t_{k−1}, t_k)):
+Samples are taken at instants t_0 < t_1 < …, not necessarily Δt apart (a SYNC leaves late, a TPDO is missing);
+h_k = t_k − t_{k−1}. One step k−1 → k (inputs θm_k, a_k, τ held over [t_{k−1}, t_k)):
 
-1. **Link side**, the exact inverse of a_k = (θl_k − 2θl_{k−1} + θl_{k−2})/h²:
+1. **Link side**, the exact inverse of the non-uniform second difference of the load encoder
 
-   .. math:: v^-_k = v_{k-1} + h a_k,\qquad \theta_l^- = \theta_{l,k-1} + h v^-_k
+   .. math::
+       a_k = \frac{2}{h_k + h_{k-1}}\left(\frac{\theta_{l,k} - \theta_{l,k-1}}{h_k}
+             - \frac{\theta_{l,k-1} - \theta_{l,k-2}}{h_{k-1}}\right)
 
-   v is the backward-difference velocity (θl_k − θl_{k−1})/h. Fed the load encoder, this reproduces it exactly;
-   the observer only has to find the two constants (θl_0, v_0), which it does through the motor side. Inside the
-   interval the link moves on the parabola of acceleration a_k through θl_{k−1} and θl_k:
-   θl(t_{k−1}+s) = θl_{k−1} + (v_k − a_k h/2) s + a_k s²/2, ωl = v_k − a_k h/2 + a_k s.
+   (the divided difference: exact for a constant acceleration, on any instants; on uniform instants
+   a_k = (θl_k − 2θl_{k−1} + θl_{k−2})/h², see :class:`hil.accel.SecondDifference`). With
+   :math:`\bar h_k = (h_k + h_{k-1})/2`, the distance between the midpoints of the two intervals,
+
+   .. math:: v^-_k = v_{k-1} + \bar h_k a_k,\qquad \theta_l^- = \theta_{l,k-1} + h_k v^-_k
+
+   v is the backward-difference velocity (θl_k − θl_{k−1})/h_k, the link speed at the middle of the interval. Fed
+   the load encoder, this reproduces it exactly; the observer only has to find the two constants (θl_0, v_0),
+   which it does through the motor side. Inside the interval the link moves on the parabola of acceleration a_k
+   through θl_{k−1} and θl_k: θl(t_{k−1}+s) = θl_{k−1} + (v_k − a_k h_k/2) s + a_k s²/2, ωl = v_k − a_k h_k/2 + a_k s.
 
 2. **Motor side**, rows 3-4 of (7) without the correction term,
 
@@ -18,20 +28,27 @@ One step k−1 → k (Δt = h, inputs θm_k, a_k, τ held over [t_{k−1}, t_k))
        J_m\dot\omega_m = D(\omega_l - \omega_m) + k_1(\theta_l - \theta_m) - \phi(\theta_m - \theta_l)
                          - \psi(\omega_m) + \tau,
 
-   advanced over [t_{k−1}, t_k] by the 2-stage Radau IIA method (order 3, L-stable, stiffly accurate;
-   c = (1/3, 1), A = [[5/12, −1/12], [3/4, 1/4]]). θm is eliminated from the stage equations, leaving the two
-   stage increments z_j of ωm, solved by Newton with the analytic slopes φ', ψ' of ``observer.model``:
+   advanced over [t_{k−1}, t_k] by the implicit 2-stage Radau IIA method with the step h_k (order 3, L-stable,
+   stiffly accurate; c = (1/3, 1), A = [[5/12, −1/12], [3/4, 1/4]]). θm is eliminated from the stage equations,
+   leaving the two stage increments z_j of ωm, solved by Newton with the analytic slopes φ', ψ' of
+   ``observer.model``:
 
    .. math::
-       F_i(z) = z_i - h\sum_j a_{ij}\,g(t_j, \theta_{m,0} + h(c_j\omega_{m,0} + \textstyle\sum_m a_{jm}z_m),
-       \omega_{m,0} + z_j) = 0
+       F_i(z) = z_i - h_k\sum_j a_{ij}\,g\big(t_{k-1} + c_j h_k,\ \theta_{m,k-1} + h_k(c_j\omega_{m,k-1}
+       + \textstyle\sum_m a_{jm}z_m),\ \omega_{m,k-1} + z_j\big) = 0,
+       \qquad \theta^-_{m,k} = \theta_{m,k-1} + h_k(\omega_{m,k-1} + \textstyle\sum_m a_{2m} z_m),
+       \quad \omega^-_{m,k} = \omega_{m,k-1} + z_2
 
-   The motor mode (−D/J_m ≈ −5.8e5 s⁻¹ for Table 1) is damped, not amplified (R(−∞) = 0), and the δ mode
-   (−k1/D ≈ −2.5e3 s⁻¹, h·k1/D = 2.5 at 1 kHz) is followed to 3rd order, which backward Euler does not do.
+   The motor mode (−D/J_m ≈ −5.8e5 s⁻¹ for Table 1) is damped, not amplified (R(−∞) = 0) for any h_k, and the δ
+   mode (−k1/D ≈ −2.5e3 s⁻¹, h·k1/D = 2.5 at 1 kHz) is followed to 3rd order, which backward Euler does not do.
 
 3. **Correction** with the innovation of the same instant, implicit in θm_k (stable for any L3 > 0):
 
-   .. math:: e_k = \frac{\theta_{m,k} - \theta_m^-}{1 + hL_3},\qquad x_k = x^-_k + hL\,e_k
+   .. math:: e_k = \frac{\theta_{m,k} - \theta_m^-}{1 + h_kL_3},\qquad x_k = x^-_k + h_kL\,e_k
+
+   A sample without θm_k (a gap: the motor TPDO missing or late) skips the correction: x_k = x⁻_k, a prediction
+   (:meth:`ImplicitObserver.predict`). On uniform instants (h_k = Δt) every operation is the one of the fixed-rate
+   step, in the same order: the bits are those of :meth:`ImplicitObserver.step`.
 
 Variants (``Nonlinearity``): the proposed observer uses φ and ψ = F_m (2); the conventional one (the paper's
 ref. [9] is not available) is the same observer with ψ ≡ 0; the Luenberger observer keeps only the linear part:
@@ -90,26 +107,27 @@ class ImplicitObserver:
     gain : sequence of 4 floats
         L = [L1, L2, L3, L4] in [1/s, 1/s², 1/s, 1/s²].
     dt : float
-        Sample period h [s].
+        Nominal sample period Δt [s]: the step of :meth:`step` and of :meth:`run` without instants.
     nonlinearity : Nonlinearity
         Terms of Ω kept in the model.
     """
 
-    __slots__ = ("_fk", "_k", "_mode", "_pk", "_x", "name", "newton_iterations")
+    __slots__ = ("_h", "_k", "_mode", "_x", "name", "newton_iterations")
 
     def __init__(self, name: str, params: PlantParams, gain: Sequence[float], dt: float,
                  nonlinearity: Nonlinearity) -> None:
         self.name = name
         self._mode = int(nonlinearity)
+        self._h = float(dt)
         self._x = (0.0, 0.0, 0.0, 0.0)  # θl, v (backward-difference link velocity), θm, ωm
         self.newton_iterations = 0  # total, for diagnostics and the bench
         g = (float(gain[0]), float(gain[1]), float(gain[2]), float(gain[3]))
-        self._k = kernel.step_constants(float(dt), params.J_m, params.D, params.k1, params.f_v, g)
-        self._fk = np.array(model.friction_coefficients(params), dtype=np.float64)
-        self._pk = np.array(model.phi_coefficients(params), dtype=np.float64)
+        self._k = kernel.step_constants(params.J_m, params.D, params.k1, params.f_v, g,
+                                        model.friction_coefficients(params), model.phi_coefficients(params))
         # The first call of a compiled function in a process costs ≈ 0.5 s (numba loads its cache and LLVM):
         # pay it here, before bring-up, not in the loop's first cycle.
-        kernel.implicit_step(self._mode, self._k, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        kernel.implicit_step(self._mode, self._k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h,
+                             self._h, True)
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -132,66 +150,118 @@ class ImplicitObserver:
         self._x = snap
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
-        """Advance to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k); see the module docstring."""
+        """Advance by the nominal Δt to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k)."""
+        h = self._h
         tl0, v0, tm0, wm0 = self._x
-        tl, v, tm, wm, wl, it = kernel.implicit_step(self._mode, self._k, self._fk, self._pk, tl0, v0, tm0, wm0,
-                                                     theta_m, acc_l, tau)
+        tl, v, tm, wm, wl, it = kernel.implicit_step(self._mode, self._k, tl0, v0, tm0, wm0,
+                                                     theta_m, acc_l, tau, h, h, True)
         self.newton_iterations += it
         self._x = (tl, v, tm, wm)
         return _estimate(tl, wl, tm, wm)
 
-    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
-        """:meth:`step` over arrays of inputs (samples k+1..k+n): an (n, 4) array of (θl, ωl, θm, ωm), the same
-        bits as n calls of :meth:`step`."""
-        out = np.empty((theta_m.shape[0], 4))
+    def step_at(self, theta_m: float, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h = t_k − t_{k−1} [s]; ``h_mid`` = (h_k + h_{k−1})/2 weighs a_k (module docstring)."""
+        tl0, v0, tm0, wm0 = self._x
+        tl, v, tm, wm, wl, it = kernel.implicit_step(self._mode, self._k, tl0, v0, tm0, wm0,
+                                                     theta_m, acc_l, tau, h, h_mid, True)
+        self.newton_iterations += it
+        self._x = (tl, v, tm, wm)
+        return _estimate(tl, wl, tm, wm)
+
+    def predict(self, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h without a motor sample (a gap): steps 1 and 2 of the module docstring, no correction."""
+        tl0, v0, tm0, wm0 = self._x
+        tl, v, tm, wm, wl, it = kernel.implicit_step(self._mode, self._k, tl0, v0, tm0, wm0,
+                                                     0.0, acc_l, tau, h, h_mid, False)
+        self.newton_iterations += it
+        self._x = (tl, v, tm, wm)
+        return _estimate(tl, wl, tm, wm)
+
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray, h: FloatArray | None = None,
+            h_mid: FloatArray | None = None) -> FloatArray:
+        """:meth:`step_at` over arrays of inputs (samples k+1..k+n; ``h``/``h_mid`` None: the nominal Δt): an
+        (n, 4) array of (θl, ωl, θm, ωm), the same bits as n calls of :meth:`step_at` (or :meth:`step`)."""
+        n = theta_m.shape[0]
+        out = np.empty((n, 4))
         x = np.array(self._x)
-        self.newton_iterations += kernel.implicit_run(self._mode, self._k, self._fk, self._pk, x,
+        hs = np.full(n, self._h) if h is None else np.ascontiguousarray(h, dtype=np.float64)
+        hm = hs if h_mid is None else np.ascontiguousarray(h_mid, dtype=np.float64)
+        self.newton_iterations += kernel.implicit_run(self._mode, self._k, x,
                                                       np.ascontiguousarray(theta_m, dtype=np.float64),
                                                       np.ascontiguousarray(acc_l, dtype=np.float64),
-                                                      np.ascontiguousarray(tau, dtype=np.float64), out)
+                                                      np.ascontiguousarray(tau, dtype=np.float64), hs, hm, out)
         self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
         return out
 
 
 class RigidObserver:
-    """Rigid baseline: θ̂l = θ̂m = θm_k, ω̂l = ω̂m = (θm_k − θm_{k−1})/Δt (backward difference)."""
+    """Rigid baseline: θ̂l = θ̂m = θm_k, ω̂l = ω̂m = (θm_k − θm_j)/(t_k − t_j), j the last sample with θm.
 
-    __slots__ = ("_h", "_prev", "name")
+    Across a gap it extrapolates: θ̂ = θm_j + ω̂ (t − t_j).
+    """
+
+    __slots__ = ("_age", "_h", "_prev", "_w", "name")
 
     def __init__(self, name: str, dt: float) -> None:
         self.name = name
         self._h = float(dt)
-        self._prev = 0.0
+        self._prev = 0.0  # θm_j
+        self._age = 0.0  # t − t_j [s]
+        self._w = 0.0
 
     def reset(self, x0: Sequence[float]) -> None:
         """Start from x0 = [θl, ωl, θm, ωm]; only θm_0 is used."""
         self._prev = float(x0[2])
+        self._age = 0.0
+        self._w = 0.0
 
-    def snapshot(self) -> float:
-        """The state (the previous θm), for :meth:`restore`."""
-        return self._prev
+    def snapshot(self) -> tuple[float, float, float]:
+        """The state (θm_j, t − t_j, ω̂), for :meth:`restore`."""
+        return self._prev, self._age, self._w
 
-    def restore(self, snap: float) -> None:
-        self._prev = snap
+    def restore(self, snap: tuple[float, float, float]) -> None:
+        self._prev, self._age, self._w = snap
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
-        """θ̂l = θm; the velocities are the backward difference of θm (acc_l and tau are not used)."""
-        w = (theta_m - self._prev) / self._h
+        """θ̂l = θm; the velocities are the backward difference of θm over Δt (acc_l and tau are not used)."""
+        w = (theta_m - self._prev) / (self._age + self._h)
         self._prev = theta_m
+        self._age = 0.0
+        self._w = w
         return _estimate(theta_m, w, theta_m, w)
 
-    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
-        """:meth:`step` over an array of samples: (n, 4), bit-identical (IEEE subtraction and division)."""
+    def step_at(self, theta_m: float, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """θ̂l = θm; ω̂ = (θm_k − θm_j)/(t_k − t_j) (on uniform instants (θm_k − θm_{k−1})/Δt, bit for bit)."""
+        w = (theta_m - self._prev) / (self._age + h)
+        self._prev = theta_m
+        self._age = 0.0
+        self._w = w
+        return _estimate(theta_m, w, theta_m, w)
+
+    def predict(self, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """No θm_k: θ̂ = θm_j + ω̂ (t_k − t_j)."""
+        self._age += h
+        th = self._prev + self._w * self._age
+        return _estimate(th, self._w, th, self._w)
+
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray, h: FloatArray | None = None,
+            h_mid: FloatArray | None = None) -> FloatArray:
+        """:meth:`step_at` over an array of samples: (n, 4), bit-identical (IEEE subtraction and division)."""
         tm = np.asarray(theta_m, dtype=np.float64)
-        out = np.empty((tm.shape[0], 4))
-        if tm.shape[0]:
+        n = tm.shape[0]
+        out = np.empty((n, 4))
+        if n:
+            span = np.full(n, self._h) if h is None else np.array(h, dtype=np.float64)
+            span[0] = self._age + span[0]
             prev = np.empty_like(tm)
             prev[0] = self._prev
             prev[1:] = tm[:-1]
-            w = (tm - prev) / self._h
+            w = (tm - prev) / span
             out[:, 0] = tm
             out[:, 1] = w
             out[:, 2] = tm
             out[:, 3] = w
             self._prev = float(tm[-1])
+            self._age = 0.0
+            self._w = float(w[-1])
         return out

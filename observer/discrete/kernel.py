@@ -6,11 +6,14 @@ without ``fastmath`` (no reassociation, no contraction into FMA), so a step give
 from the loop one sample at a time or from :func:`implicit_run` — the replay's bit-identity rests on this and is
 asserted by the tests.
 
-Constants (:func:`step_constants`) travel as one float64 array: numba types an array argument in ~0.1 µs, a tuple of
-twenty floats in microseconds.
+Constants (:func:`step_constants`) travel as one float64 array — the observer's, friction (2) and stiffness (3) in
+one: numba types each argument of a call (≈ 30 ns a scalar, more for an array, microseconds for a tuple of twenty
+floats), so the step h and its gap flag cost no more than the two arrays they replace.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -33,37 +36,61 @@ STIFFNESS_ONLY = 1
 LINEAR = 2
 
 
-def step_constants(h: float, j_m: float, d: float, k1: float, f_v: float,
-                   gain: tuple[float, float, float, float]) -> FloatArray:
-    """Everything parameter-derived that a step needs, in the order :func:`implicit_step` reads it."""
+_FRICTION = slice(8, 16)  # observer.model.friction_coefficients
+_PHI = slice(16, 21)  # observer.model.phi_coefficients
+
+
+def step_constants(j_m: float, d: float, k1: float, f_v: float, gain: tuple[float, float, float, float],
+                   friction: Sequence[float], phi: Sequence[float]) -> FloatArray:
+    """The parameter-derived constants a step reads: 1/J_m, D, k1, f_v, L1..L4, then ``friction``
+    (:func:`observer.model.friction_coefficients`, 8) and ``phi`` (:func:`observer.model.phi_coefficients`, 5).
+
+    Nothing here depends on the step h: the products with h are formed in the step itself, operand for operand as
+    they were precomputed before h became an input (``h * a_ij``, then ``· 1/J_m``), so a step with h = Δt gives
+    the bits it gave then.
+    """
     l1, l2, l3, l4 = gain
-    inv_j = 1.0 / j_m
-    return np.array([h, _C1 * h, h * _A11, h * _A12, h * _A21, h * _A22, h * _A11 * inv_j, h * _A12 * inv_j,
-                     h * _A21 * inv_j, h * _A22 * inv_j, d, k1, f_v, h * l1, h * l2, h * l3, h * l4,
-                     1.0 / (1.0 + h * l3)], dtype=np.float64)
+    if len(friction) != _FRICTION.stop - _FRICTION.start or len(phi) != _PHI.stop - _PHI.start:
+        raise ValueError(f"step_constants: 8 friction and 5 stiffness coefficients, got {len(friction)}, {len(phi)}")
+    return np.array([1.0 / j_m, d, k1, f_v, l1, l2, l3, l4, *friction, *phi], dtype=np.float64)
 
 
 @njit(cache=True)
-def implicit_step(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, tl0: float, v0: float, tm0: float,
-                  wm0: float, theta_m: float, acc_l: float, tau: float
+def implicit_step(mode: int, k: FloatArray, tl0: float, v0: float, tm0: float, wm0: float, theta_m: float,
+                  acc_l: float, tau: float, h: float, h_mid: float, measured: bool
                   ) -> tuple[float, float, float, float, float, int]:
-    """One step k−1 → k; returns (θl, v, θm, ωm, ωl, Newton iterations), v the backward-difference link velocity.
+    r"""One step k−1 → k of length h; returns (θl, v, θm, ωm, ωl, Newton iterations), v the backward-difference
+    link velocity.
+
+    ``h_mid`` = (h_k + h_{k−1})/2 is the distance between the midpoints of the two intervals of the non-uniform
+    second difference, the weight of a_k in v (see :mod:`observer.discrete.implicit`); h_mid = h on uniform
+    instants. ``measured`` False: no θm_k (a gap) — the step predicts, without the correction.
 
     Newton: the Jacobian at the initial guess, then reused (simplified Newton) unless |Δz| shrank by less than
     10⁻³; it stops when |Δz|₁ ≤ tol = 10⁻¹²(1 + |ωm|) or, from the second iteration on, when the contraction rate
     θ = |Δz|/|Δz_prev| < 1 bounds the remaining error, θ/(1 − θ)·|Δz| ≤ tol (Hairer & Wanner, as in RADAU5).
     """
-    h, s1, b11, b12, b21, b22 = k[0], k[1], k[2], k[3], k[4], k[5]
-    c11, c12, c21, c22, d, k1, f_v = k[6], k[7], k[8], k[9], k[10], k[11], k[12]
-    hl1, hl2, hl3, hl4, c3 = k[13], k[14], k[15], k[16], k[17]
-    # 1. link side: exact inverse of the second difference, and the parabola inside the interval
-    ha = h * acc_l
+    inv_j, d, k1, f_v = k[0], k[1], k[2], k[3]
+    fk = k[_FRICTION]
+    pk = k[_PHI]
+    s1 = _C1 * h
+    b11 = h * _A11
+    b12 = h * _A12
+    b21 = h * _A21
+    b22 = h * _A22
+    c11 = b11 * inv_j
+    c12 = b12 * inv_j
+    c21 = b21 * inv_j
+    c22 = b22 * inv_j
+    # 1. link side: exact inverse of the non-uniform second difference, and the parabola inside the interval
+    hb = h * acc_l  # the parabola's change of speed over [t_{k−1}, t_k]
+    ha = h_mid * acc_l  # the change of the backward-difference velocity (= hb on uniform instants)
     v = v0 + ha
     tl = tl0 + h * v
-    w_start = v - 0.5 * ha
+    w_start = v - 0.5 * hb
     tl1 = tl0 + s1 * (w_start + 0.5 * acc_l * s1)
     wl1 = w_start + acc_l * s1
-    wl2 = v + 0.5 * ha
+    wl2 = v + 0.5 * hb
     # 2. motor side: Radau IIA on the stage increments z1, z2 of ωm; with δ_j = θm_j − θl_j and G_j = J_m g_j
     #    the residual is r = z − (hA/J_m) G, c_jm = h a_jm / J_m.
     e1 = tm0 - tl1 + s1 * wm0
@@ -71,7 +98,7 @@ def implicit_step(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, tl0:
     u1 = d * (wl1 - wm0) + tau  # the parts of G_j that do not depend on z
     u2 = d * (wl2 - wm0) + tau
     z1 = acc_l * s1  # initial guess: the motor accelerates with the link
-    z2 = ha
+    z2 = hb
     tol = _NEWTON_RTOL * (1.0 + abs(wm0))
     i11 = i12 = i21 = i22 = 0.0
     jacobian = True
@@ -127,25 +154,29 @@ def implicit_step(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, tl0:
         jacobian = dz > _REFRESH_RATE * last > 0.0  # slow contraction (start-up): refresh the Jacobian
         last = dz
     tm = tm0 + h * wm0 + b21 * z1 + b22 * z2
+    if not measured:  # a gap: the prediction is the estimate
+        return tl, v, tm, wm0 + z2, v + 0.5 * hb, it
     # 3. correction with the innovation of the same instant (implicit in θm_k)
-    e = (theta_m - tm) * c3
-    tl += hl1 * e
-    v += hl2 * e
-    tm += hl3 * e
-    wm = wm0 + z2 + hl4 * e
-    return tl, v, tm, wm, v + 0.5 * ha, it
+    l1, l2, l3, l4 = k[4], k[5], k[6], k[7]
+    e = (theta_m - tm) * (1.0 / (1.0 + h * l3))
+    tl += (h * l1) * e
+    v += (h * l2) * e
+    tm += (h * l3) * e
+    wm = wm0 + z2 + (h * l4) * e
+    return tl, v, tm, wm, v + 0.5 * hb, it
 
 
 @njit(cache=True)
-def implicit_run(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, x0: FloatArray, theta_m: FloatArray,
-                 acc_l: FloatArray, tau: FloatArray, out: FloatArray) -> int:
-    """Steps 1..n from the state x0 = (θl, v, θm, ωm): ``out[i]`` = (θl, ωl, θm, ωm) after the step with the
-    inputs ``theta_m[i]``, ``acc_l[i]``, ``tau[i]``; ``x0`` is overwritten with the final state. Returns the
-    Newton iterations in all."""
+def implicit_run(mode: int, k: FloatArray, x0: FloatArray, theta_m: FloatArray,
+                 acc_l: FloatArray, tau: FloatArray, h: FloatArray, h_mid: FloatArray, out: FloatArray) -> int:
+    """Steps 1..n from the state x0 = (θl, v, θm, ωm): ``out[i]`` = (θl, ωl, θm, ωm) after the measured step with
+    the inputs ``theta_m[i]``, ``acc_l[i]``, ``tau[i]``, ``h[i]``, ``h_mid[i]``; ``x0`` is overwritten with the
+    final state. Returns the Newton iterations in all."""
     tl, v, tm, wm = x0[0], x0[1], x0[2], x0[3]
     total = 0
     for i in range(theta_m.shape[0]):
-        tl, v, tm, wm, wl, it = implicit_step(mode, k, fk, pk, tl, v, tm, wm, theta_m[i], acc_l[i], tau[i])
+        tl, v, tm, wm, wl, it = implicit_step(mode, k, tl, v, tm, wm, theta_m[i], acc_l[i], tau[i], h[i],
+                                              h_mid[i], True)
         total += it
         out[i, 0] = tl
         out[i, 1] = wl
