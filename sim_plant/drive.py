@@ -377,22 +377,33 @@ class DriveNode:
                 self.values[key] = value
 
     def sync(self, theta: float, omega: float, t: float, now_ns: int) -> list[Outgoing]:
-        """SYNC at plant time ``t`` with this axis' true angle and speed: fault events, TPDOs, activation, watchdog."""
+        """SYNC at plant time ``t`` with this axis' true angle and speed: :meth:`sample`, then :meth:`activate`."""
+        out = self.sample(theta, omega, t, now_ns)
+        return out + self.activate()
+
+    def sample(self, theta: float, omega: float, t: float, now_ns: int) -> list[Outgoing]:
+        """The first half of a SYNC, what goes on the bus at once: fault events, the encoder, the synchronous TPDOs.
+
+        The emulator sends these frames of both drives before it does anything else (:meth:`activate`, the truth
+        log, the next period's integration): the SYNC → TPDO time is the drives' reply time on the real rig.
+        """
         if self.faults.silent:
             return []
-        self._emit = []
         self._now_ns = now_ns
-        for spec in self.faults.events(t):
-            if spec.kind is FaultKind.SILENT:
-                self.torque = 0.0  # a dead drive applies no torque
-                return []
-            if spec.kind is FaultKind.EMCY:
-                self._emit += self.fault(spec.code)
-            elif spec.kind is FaultKind.ENCODER_GLITCH:
-                self.encoder.glitch(spec.counts)
-            elif spec.kind is FaultKind.LEAVE_ENABLED and self.state is S.OPERATION_ENABLED:
-                self._set_state(S.SWITCH_ON_DISABLED)
-        out = [Outgoing(f) for f in self._emit if f is not None]
+        out: list[Outgoing] = []
+        if self.faults.pending:
+            self._emit = []
+            for spec in self.faults.events(t):
+                if spec.kind is FaultKind.SILENT:
+                    self.torque = 0.0  # a dead drive applies no torque
+                    return []
+                if spec.kind is FaultKind.EMCY:
+                    self._emit += self.fault(spec.code)
+                elif spec.kind is FaultKind.ENCODER_GLITCH:
+                    self.encoder.glitch(spec.counts)
+                elif spec.kind is FaultKind.LEAVE_ENABLED and self.state is S.OPERATION_ENABLED:
+                    self._set_state(S.SWITCH_ON_DISABLED)
+            out = [Outgoing(f) for f in self._emit if f is not None]
         scale = self.encoder.scale = self.scale()
         self.values[K_POSITION] = self.encoder.sample(theta)
         self.values[K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
@@ -403,13 +414,19 @@ class DriveNode:
         if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
             action = self.faults.tpdo_action(t)
             out += [Outgoing(f) for f in frames] if not action else shape(action, frames, self.faults.delay)
+        return out
+
+    def activate(self) -> list[Outgoing]:
+        """The second half of a SYNC: the fault reaction shown → fault, then the RPDO received since the last SYNC,
+        the watchdog (the torque for [k, k+1)) and the event-driven TPDOs."""
+        if self.faults.silent:
+            return []
         if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
-        self._activate(scale)
+        self._activate(self.scale())
         self._async_tpdos()
-        out += [Outgoing(f) for f in self._emit if f is not None]
-        return out
+        return [Outgoing(f) for f in self._emit if f is not None]
 
     def tick_without_sync(self) -> list[Frame]:
         """A period passed without SYNC (the master is gone): the RPDO watchdog counts it; no TPDO is sent.

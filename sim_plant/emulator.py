@@ -1,10 +1,19 @@
 """The emulated rig on the bus: two CiA 402 drive nodes around one :class:`~sim_plant.plant.Plant`.
 
-Per SYNC k, in this order: advance the plant from SYNC k−1 to SYNC k with the torques active over that
-interval (lockstep: exactly 1/rate; wall-clock: the real time elapsed between the two SYNCs, from the
-bus timestamps of the frames when they have them, else from the time they were handled); sample both
-encoders and send the TPDOs; activate the RPDO commands received since SYNC k−1 for [k, k+1); log the truth.
+Per SYNC k, in this order: bring the plant to the SYNC's instant t_k with the torques active since SYNC k−1; sample
+both encoders and send both TPDOs; then activate the RPDO commands received since SYNC k−1 for [t_k, t_{k+1}), log
+the truth, and integrate the next period ahead (:meth:`Emulator._look_ahead`).
 The motor drive measures (θm, ωm) and drives τm; the load drive measures (θl, ωl) and drives τl on the link.
+
+The instants (wall-clock mode): on a CAN bus every node sees a SYNC within a bit time of its transmission, and a
+CiA 402 drive samples when it sees it. The emulator therefore keeps the bus's time, not its own: t_k is the
+SYNC's bus timestamp (python-can ``Message.timestamp``) — on ``udp_multicast`` the kernel's receive stamp of the
+datagram, taken as the sender's ``sendto`` loops it back, and the same for every socket of the group (the master's
+echo of its own SYNC carries the very same value); on ``virtual`` the sender's clock at ``send``; on SocketCAN
+the kernel's. So the truth is sampled where the master's estimation puts its samples, whatever UDP's delivery
+jitter and this process's scheduling, and h_k = t_k − t_{k−1} is the same float on both sides. In lockstep
+t_k = kΔt exactly. A drive acting ``sample_latency`` after the SYNC (both sampling and applying its RPDO) shifts
+every instant by that constant; the intervals, hence the plant, are the same.
 
 :meth:`Emulator.serve` is a deadline loop on ``bus.recv(timeout)``: it wakes for the next frame, the next
 heartbeat or delayed TPDO, and at least every ``STOP_CHECK`` seconds for the ``stop`` event (no polling of the
@@ -46,7 +55,9 @@ STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen prompt
 # scheduling outliers of this VM (REFERENCE.md §4: ~6 ms; 100s of ms under load). The silent gap itself is
 # not integrated: the plant advances only the watchdog periods, and a later SYNC measures from the expiry.
 SILENCE_LOCKSTEP = 1.0  # s
-WALL_CLOCK_TOLERANCE = Tolerance(theta=1e-8, deflection=1e-9, omega=1e-5)
+# Wall-clock: the look-ahead stops this share of a period short of the next nominal SYNC, so that a SYNC a little
+# early (after a late one) still finds the plant behind it and the reply path integrates only the short rest.
+LOOK_AHEAD_SHORT = 0.1
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
@@ -69,11 +80,13 @@ class Emulator:
         SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
     profile : DriveProfile, optional
         The drives' dictionary and behaviour (:mod:`sim_plant.quirks`), overriding ``cfg.emulator.drive_profile``.
+    sample_latency_ns : int
+        The drives act (sample, apply the RPDO) this long after the SYNC: added to every truth instant.
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
-                 profile: DriveProfile | None = None) -> None:
+                 profile: DriveProfile | None = None, sample_latency_ns: int = 0) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -97,13 +110,16 @@ class Emulator:
             self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
                                          node_faults, profile))
         self.motor, self.load = self.drives
-        # Wall-clock: the sampling instants jitter by ~100 µs (≈ 3e-4 rad at 3 rad/s), so 1e-9 rad per period buys
-        # nothing there, and from rest it costs up to 1.6 ms per 1 ms period — more than real time allows.
-        self.plant = Plant(cfg.plant, tolerance=WALL_CLOCK_TOLERANCE if self.mode is EmulatorMode.WALL_CLOCK
-                           else Tolerance())
-        self.t_ns = 0  # plant time [ns]
-        self._ahead: tuple[tuple[tuple[float, float, float, float], float, float, int, int], int] | None = None
-        self._lag_ns = 0  # wall-clock: SYNC time minus plant time, under half a period
+        # The same tolerances in both modes (compiled RODAS4: p99 ≈ 4 µs a period), so that the truth of a
+        # wall-clock run is as exact as that of a lockstep one.
+        self.plant = Plant(cfg.plant, tolerance=Tolerance())
+        self.t_ns = int(sample_latency_ns)  # plant time [ns] at the last SYNC (+ the drives' latency)
+        self._ahead: tuple[tuple[tuple[float, float, float, float], float, float, int, int], float] | None = None
+        self._ahead_s = (self.period_ns * 1e-9 if self.mode is EmulatorMode.LOCKSTEP
+                         else round(self.period_ns * (1.0 - LOOK_AHEAD_SHORT)) * 1e-9)
+        self._instant: float | None = None  # wall-clock: bus time [s] of the last SYNC; None: none since start/expiry
+        self._stamped = True  # the instants are bus timestamps (else the times the SYNCs were handled)
+        self._base: tuple[float, int] = (0.0, 0)  # (bus time [s], t_ns) that t_ns is counted from
         self._sync_state = self.plant.state
         self.syncs = 0
         self.tau = (0.0, 0.0)  # (τm, τl) over the current SYNC interval [N m]
@@ -113,7 +129,6 @@ class Emulator:
                    else max(SILENCE_WALL_CLOCK_FLOOR, cfg.drives.watchdog_cycles * self.period_ns * 1e-9))
         self.silence_ns = round(silence * 1e9)
         self.watchdog_expiries = 0
-        self._last_sync_stamp = 0.0  # bus timestamp [s] of the last SYNC; 0: none
         self._delayed: list[tuple[int, int, Frame]] = []
         self._seq = 0
         self._started = False
@@ -188,29 +203,26 @@ class Emulator:
                 self._send(frame)
 
     def _sync(self, now_ns: int, stamp: float) -> None:
-        if self.mode is EmulatorMode.LOCKSTEP:
-            dt_ns = self.period_ns
-        elif stamp > 0.0 and self._last_sync_stamp > 0.0:
-            # bus timestamps: the real interval between the SYNCs even if this loop handled them late
-            dt_ns = round((stamp - self._last_sync_stamp) * 1e9)
-        else:
-            dt_ns = now_ns - (self._last_sync_ns if self._last_sync_ns is not None else now_ns)
         self._last_sync_ns = now_ns
         self._last_sync_wall_ns = now_ns
-        self._last_sync_stamp = stamp
-        self._catch_up(dt_ns)
-        if dt_ns > 0:
-            self.t_ns += dt_ns
+        if self.mode is EmulatorMode.LOCKSTEP:
+            self._advance_by(self.period_ns * 1e-9)
+            self.t_ns += self.period_ns
+        else:
+            self._to_instant(stamp if stamp > 0.0 else now_ns * 1e-9, stamp > 0.0)
         self.syncs += 1
         t = self.t_ns * 1e-9
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
-        for drive, theta, omega in ((self.motor, th_m, w_m), (self.load, th_l, w_l)):
-            for out in drive.sync(theta, omega, t, now_ns):
-                if out.delay_ns > 0:
-                    self._send_later(out.frame, now_ns + out.delay_ns)
-                else:
-                    self._send(out.frame)
-        self.tau = (self.motor.torque, self.load.torque)
+        motor, load = self.motor, self.load
+        # The reply path: both TPDOs out first, everything else after them.
+        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns):
+            if out.delay_ns > 0:
+                self._send_later(out.frame, now_ns + out.delay_ns)
+            else:
+                self._send(out.frame)
+        for out in motor.activate() + load.activate():
+            self._send(out.frame)
+        self.tau = (motor.torque, load.torque)
         if self.truth is not None:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
         self._look_ahead()
@@ -218,12 +230,12 @@ class Emulator:
     @property
     def state(self) -> tuple[float, float, float, float]:
         """The plant state (θl, ωl, θm, ωm) at the last SYNC — what the TPDOs reported; the plant itself is
-        already integrated one period further (see :meth:`_look_ahead`)."""
+        already integrated towards the next one (see :meth:`_look_ahead`)."""
         return self._sync_state
 
-    def _advance(self, dt_ns: int) -> None:
+    def _advance(self, dt: float) -> None:
         try:
-            self.plant.advance(dt_ns * 1e-9, self.tau[0], self.tau[1])
+            self.plant.advance(dt, self.tau[0], self.tau[1])
         except PlantError:
             raise
         except ArithmeticError as exc:  # e.g. an overflow in the model at a runaway speed
@@ -233,40 +245,56 @@ class Emulator:
     def _look_ahead(self) -> None:
         """Integrate the period that has just begun right away, with the torques now in force.
 
-        The torques of [t_k, t_k+1) are fixed at SYNC k (an RPDO received later acts from SYNC k+1), so the
-        state at SYNC k+1 can be computed while the master works: its TPDOs then go out without waiting for the
-        plant. In lockstep this is the same computation in the same order, only earlier. In wall-clock mode the
-        next SYNC comes a little early or late; :meth:`_catch_up` keeps the difference (under half a period) and
-        this period's length takes it back, so plant time follows SYNC time without drift.
+        The torques of [t_k, t_k+1) are fixed at SYNC k (an RPDO received later acts from SYNC k+1), so most of the
+        way to SYNC k+1 can be computed while the master works, and the TPDOs of SYNC k+1 then wait for little
+        plant work (:meth:`_advance_by`). Lockstep integrates the whole period (Δt); wall-clock stops
+        ``LOOK_AHEAD_SHORT`` of a period short, since the next SYNC's instant is not known yet.
         """
-        length = self.period_ns + self._lag_ns
-        self._ahead = (self.plant.snapshot(), length)
-        self._advance(length)
+        self._ahead = (self.plant.snapshot(), self._ahead_s)
+        self._advance(self._ahead_s)
 
-    def _catch_up(self, dt_ns: int) -> None:
-        """Bring the plant to the SYNC that came ``dt_ns`` after the previous one (see :meth:`_look_ahead`).
+    def _advance_by(self, h: float) -> None:
+        """Bring the plant to ``h`` [s] after the previous SYNC, using the look-ahead of that SYNC.
 
-        After the look-ahead the plant stands one period past the previous SYNC, so this SYNC finds it
-        ``lag = dt − period`` behind (ahead when negative). Wall-clock keeps a lag under half a period for the
-        next look-ahead to take back; a larger one (a SYNC missing, or far too early) is integrated exactly.
+        After the look-ahead the plant stands ``length`` past the previous SYNC: the rest h − length is integrated
+        now; a SYNC earlier than that (rest < 0) takes the plant back to the previous SYNC and integrates h in
+        full. In lockstep h = length: nothing is left to do (the same computation as integrating at the SYNC).
         """
         ahead, self._ahead = self._ahead, None
-        lag = 0
         if ahead is None:
-            if dt_ns > 0:
-                self._advance(dt_ns)
-        else:
-            snap, length = ahead
-            lag = dt_ns - self.period_ns
-            if lag > self.period_ns // 2:
-                self._advance(lag)
-                lag = 0
-            elif lag < -(self.period_ns // 2):
-                self.plant.restore(snap)  # back to the previous SYNC (less its lag) and the true interval
-                if dt_ns + length - self.period_ns > 0:
-                    self._advance(dt_ns + length - self.period_ns)
-                lag = 0
-        self._lag_ns = lag
+            if h > 0.0:
+                self._advance(h)
+            return
+        snap, length = ahead
+        rest = h - length
+        if rest > 0.0:
+            self._advance(rest)
+        elif rest < 0.0:
+            self.plant.restore(snap)
+            if h > 0.0:
+                self._advance(h)
+
+    def _to_instant(self, instant: float, stamped: bool) -> None:
+        """Wall-clock: bring the plant to the SYNC at bus time ``instant`` [s] (h = instant − previous instant, a
+        difference of two bus timestamps, exact in float64), and count plant time from it without drift.
+
+        Without a bus timestamp (``stamped`` False) the time the frame was handled stands in; the two clocks are
+        never mixed in one interval (a switch starts the count anew, as after a watchdog expiry).
+        """
+        last = self._instant if stamped == self._stamped else None
+        self._instant = instant
+        self._stamped = stamped
+        if last is None or not instant > last:
+            # the first SYNC, the first after a watchdog expiry or a switch of clocks, or a clock stepped back:
+            # the plant's time goes on from here, after the look-ahead it has integrated already
+            if self._ahead is not None:
+                self.t_ns += round(self._ahead[1] * 1e9)
+                self._ahead = None
+            self._base = (instant, self.t_ns)
+            return
+        self._advance_by(instant - last)
+        base_s, base_ns = self._base
+        self.t_ns = base_ns + round((instant - base_s) * 1e9)
 
     def drain(self) -> None:
         """Handle every frame already received (without waiting): called once the serve loop has stopped."""
@@ -287,7 +315,7 @@ class Emulator:
         for _ in range(self.cfg.drives.watchdog_cycles + 1):
             if not any(d.applying_torque for d in self.drives) and self.tau == (0.0, 0.0):
                 break
-            self._catch_up(self.period_ns)
+            self._advance_by(self.period_ns * 1e-9)
             self.t_ns += self.period_ns
             for drive in self.drives:
                 for frame in drive.tick_without_sync():
@@ -297,7 +325,7 @@ class Emulator:
                 th_l, w_l, th_m, w_m = self.plant.state
                 self.truth.write(self.t_ns, now_ns, (self.t_ns * 1e-9, th_l, w_l, th_m, w_m, *self.tau))
         self._last_sync_wall_ns = now_ns
-        self._last_sync_stamp = 0.0  # the next SYNC (if any) measures its interval from now
+        self._instant = None  # the next SYNC (if any) starts the plant's time anew from the expiry
         self._last_sync_ns = now_ns
         return True
 

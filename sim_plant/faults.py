@@ -47,6 +47,11 @@ class NodeFaults:
     def delay(self) -> float:
         return max((s.delay for s in self.specs if s.kind is FaultKind.DELAY_TPDO), default=0.0)
 
+    @property
+    def pending(self) -> bool:
+        """One-shot faults are configured: :meth:`events` has something to look at."""
+        return self._pending_events
+
     def events(self, t: float) -> list[FaultSpec]:
         """One-shot faults (silent, emcy, encoder glitch, leave enabled) that fire at this SYNC."""
         out: list[FaultSpec] = []

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -23,6 +24,7 @@ from observer.errors import ConfigError
 from sim_plant.emulator import Emulator
 from sim_plant.plant import Plant
 from tests.drive_master import Rig, paper_config, tpdos
+from tests.reference import radau_step_deflection
 from tests.scoring_ref import read_truth
 
 COUNTS = 2**23 / (2 * math.pi)
@@ -114,7 +116,7 @@ def test_lockstep_is_deterministic(tmp_path: Path) -> None:
     assert logs[0] == logs[1]
 
 
-def test_wall_clock_mode_advances_by_elapsed_time() -> None:
+def test_wall_clock_mode_counts_plant_time_on_the_sync_instants() -> None:
     with can.Bus(interface="virtual", channel="wall") as bus, \
             Emulator(paper_config(), bus, mode=EmulatorMode.WALL_CLOCK) as emu:
         emu.start(0)
@@ -122,10 +124,43 @@ def test_wall_clock_mode_advances_by_elapsed_time() -> None:
         for step in (1_500_000, 700_000, 2_000_000):  # no bus timestamps: the handling times count
             now += step
             emu.handle(can.Message(arbitration_id=0x080, is_extended_id=False), now)
-        assert emu.t_ns == 4_200_000 and emu.plant.t == pytest.approx(4.2e-3 + 1e-3, abs=1e-15)  # one period ahead
-        for stamp in (100.0, 100.0025, 100.0035):  # bus timestamps win over late handling
+        assert emu.t_ns == 2_700_000  # from the first SYNC
+        assert emu.plant.t == pytest.approx(2.7e-3 + 0.9e-3, abs=1e-15)  # the look-ahead: 0.9 of a period
+        for stamp in (100.0, 100.0025, 100.0035):  # bus timestamps win over late handling; never mixed with them
             emu.handle(can.Message(timestamp=stamp, arbitration_id=0x080, is_extended_id=False), now)
-        assert emu.t_ns == 4_200_000 + 3_500_000
+        # the switch of clocks starts the count anew after the look-ahead already integrated (0.9 ms)
+        assert emu.t_ns == 2_700_000 + 900_000 + 3_500_000
+        assert emu.plant.t == pytest.approx(7.1e-3 + 0.9e-3, abs=1e-12)
+
+
+def test_wall_clock_truth_is_the_plant_on_jittered_sync_instants(tmp_path: Path) -> None:
+    """SYNCs with jittered bus timestamps (some early, some late by more than the look-ahead leaves): each truth
+    record is the state at its SYNC's instant — checked period by period against scipy Radau from the previous
+    record with the torque the truth says was applied."""
+    path = tmp_path / "truth.mcap"
+    p = paper_config().plant
+    rng = np.random.default_rng(7)
+    # bus clock: epoch seconds after those of the virtual bus's SYNCs of the bring-up
+    stamps = time.time() + 10.0 + np.cumsum(1e-3 + rng.uniform(-300e-6, 300e-6, 60))
+    with Rig(truth_log=path, mode=EmulatorMode.WALL_CLOCK) as rig:
+        rig.start()
+        rig.enable_cst()
+        for k, stamp in enumerate(stamps):
+            rig.send(codec.make_rpdo1(1, 0x0F, round(400 * math.sin(k / 7.0))), codec.make_rpdo1(2, 0x0F, 0))
+            rig.emu.handle(can.Message(timestamp=float(stamp), arbitration_id=0x080, is_extended_id=False), rig.now)
+            rig.received()
+    rec = read_truth(path)[-len(stamps):]
+    t = np.array([r["log_time"] for r in rec])
+    # plant time [ns] counted from a base instant, not summed: within a rounding of the instants' differences
+    assert np.max(np.abs(np.diff(t) - np.diff(stamps) * 1e9)) <= 1.0
+    worst = 0.0
+    for a, b, h in zip(rec[:-1], rec[1:], np.diff(stamps), strict=True):
+        x0 = np.array([a["theta_l"], a["omega_l"], a["theta_m"], a["omega_m"]])
+        x1, _ = radau_step_deflection(p, x0, float(h), a["tau_m"], a["tau_l"], rtol=1e-12, atol=1e-15)
+        got = np.array([b["theta_l"], b["omega_l"], b["theta_m"], b["omega_m"]])
+        worst = max(worst, float(np.max(np.abs(got[[0, 2]] - x1[[0, 2]]))))
+    assert any(abs(r["tau_m"]) > 0.1 for r in rec)  # the torque did act
+    assert worst < 1e-9, worst
 
 
 def test_rate_override_sets_the_lockstep_period() -> None:
