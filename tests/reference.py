@@ -174,6 +174,37 @@ def pid_sine_run(p: PlantParams, rate: float = 1000.0, duration: float = 6.0, am
     return Run(np.arange(n + 1) * dt, x, tau)
 
 
+def jittered_instants(rate: float, duration: float, seed: int) -> np.ndarray:
+    """Sample instants t_k = kΔt + j_k of a SYNC that leaves late: j_k = 20 µs·|N(0, 1)|, and in 2 % of the periods
+    up to 400 µs more (a scheduling outlier); t_0 = 0. Increasing: h_k = t_k − t_{k−1} lies in (0.6Δt, 1.4Δt)."""
+    rng = np.random.default_rng(seed)
+    n = round(duration * rate)
+    late = 20e-6 * np.abs(rng.standard_normal(n + 1))
+    late += np.where(rng.random(n + 1) < 0.02, rng.uniform(0.0, 400e-6, n + 1), 0.0)
+    late[0] = 0.0
+    return np.arange(n + 1) / rate + late
+
+
+def pid_sine_run_at(p: PlantParams, t: np.ndarray, rate: float = 1000.0, amplitude: float = 1.0,
+                    frequency: float = 0.5, resolution: int | None = 1 << 23, rtol: float = 1e-10,
+                    atol: float = 1e-14) -> Run:
+    """:func:`pid_sine_run` on the sample instants ``t``: the drives sample at t_k and apply the torque from t_k to
+    t_{k+1}; the PID runs at its nominal period 1/``rate`` on the k-th reference point, as the loop does."""
+    dt = 1.0 / rate
+    n = len(t) - 1
+    x = np.zeros((n + 1, 4))
+    tau = np.zeros(n)
+    pid = Pid()
+    for k in range(n):
+        th_m = x[k, 2]
+        if resolution is not None:
+            th_m = round(th_m * resolution / (2 * math.pi)) * 2 * math.pi / resolution
+        ref = amplitude * math.sin(2 * math.pi * frequency * k * dt)
+        tau[k] = pid(ref - th_m, dt)
+        x[k + 1] = radau_step(p, x[k], float(t[k + 1] - t[k]), tau[k], 0.0, rtol, atol)
+    return Run(np.asarray(t, dtype=float), x, tau)
+
+
 class Steppable(Protocol):
     """Anything advanced one control period at a time (``sim_plant.plant.Plant``)."""
 

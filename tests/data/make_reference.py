@@ -24,7 +24,7 @@ from drivers.units import TWO_PI, UNITS, AxisScale
 from hil.config import load_config
 from observer.discrete import Observer, ObserverKind, make_observer
 from observer.params import PlantParams
-from tests.reference import pid_sine_run
+from tests.reference import jittered_instants, pid_sine_run, pid_sine_run_at
 
 HERE = Path(__file__).resolve().parent
 CONFIG = HERE.parent.parent / "configs" / "paper.yaml"
@@ -33,6 +33,9 @@ RTOL = 1e-9
 ATOL = 1e-12  # atol 1e-14 stalls Radau (>10 min for one period) at the first velocity reversal
 # (rate [Hz], duration [s]): the issue's 6 s at 1 kHz; shorter runs at 500 Hz and 10 kHz (stability checks).
 RUNS = ((1000.0, 6.0), (500.0, 2.0), (10000.0, 1.5))
+# The same PID at 1 kHz on jittered sample instants (tests.reference.jittered_instants): the wall-clock case.
+JITTER_RUN = (1000.0, 4.0, 20261217)  # rate [Hz], duration [s], seed
+JITTER_FILE = HERE / "paper_pid_sine_1000hz_jitter.npz"
 
 
 def file_name(rate: float) -> Path:
@@ -41,9 +44,13 @@ def file_name(rate: float) -> Path:
 
 
 def main() -> None:
-    """Generate every run of RUNS, or only those whose rates are given on the command line."""
+    """Generate every run of RUNS and the jittered run, or only those named on the command line (rates, ``jitter``)."""
     p = load_config(CONFIG).plant
-    wanted = {float(a) for a in sys.argv[1:]}
+    if not sys.argv[1:] or "jitter" in sys.argv[1:]:
+        make_jitter_run(p)
+    wanted = {float(a) for a in sys.argv[1:] if a != "jitter"}
+    if "jitter" in sys.argv[1:] and not wanted:
+        return
     for rate, duration in RUNS:
         if wanted and rate not in wanted:
             continue
@@ -55,6 +62,20 @@ def main() -> None:
             plant=np.array([p.J_m, p.J_l, p.D, p.k1, p.k2, p.theta_B, p.f_v, p.f_c, p.mu_k, p.alpha, p.beta, p.mgl]),
         )
         print(f"{file_name(rate).name}: {len(run.tau)} periods in {time.perf_counter() - t0:.1f} s")
+
+
+def make_jitter_run(p: PlantParams) -> None:
+    """JITTER_RUN: the PID run on jittered instants, stored with its instants ``t``."""
+    rate, duration, seed = JITTER_RUN
+    t0 = time.perf_counter()
+    run = pid_sine_run_at(p, jittered_instants(rate, duration, seed), rate=rate, resolution=RESOLUTION, rtol=RTOL,
+                          atol=ATOL)
+    np.savez_compressed(
+        JITTER_FILE, t=run.t, x=run.x, tau=run.tau, rate=rate, duration=duration, seed=seed, resolution=RESOLUTION,
+        rtol=RTOL, atol=ATOL,
+        plant=np.array([p.J_m, p.J_l, p.D, p.k1, p.k2, p.theta_B, p.f_v, p.f_c, p.mu_k, p.alpha, p.beta, p.mgl]),
+    )
+    print(f"{JITTER_FILE.name}: {len(run.tau)} periods in {time.perf_counter() - t0:.1f} s")
 
 
 if __name__ == "__main__":
