@@ -9,11 +9,14 @@ from collections.abc import Sequence
 
 import can
 
+from drivers.codec import FunctionCode
 from drivers.errors import BusError
 from drivers.settings import BusConfig, BusInterface
 
+SYNC_ID = int(FunctionCode.SYNC)
 
-def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = ()) -> can.BusABC:
+
+def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (), sync_echo: bool = False) -> can.BusABC:
     """Open the configured bus.
 
     Parameters
@@ -24,14 +27,21 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
         UDP port for ``udp_multicast`` (overrides ``cfg.port``; one per run so parallel runs cannot hear each other).
     can_ids : sequence of int
         Exact 11-bit identifiers to receive; set as kernel filters where the interface supports them.
+    sync_echo : bool
+        Also receive the echo of this bus's own SYNC frames, stamped with their time on the wire (``virtual`` and
+        ``socketcan``: own messages received, SYNC added to the filters; ``udp_multicast`` loops every datagram
+        back to the group's local sockets anyway, with one kernel stamp for all of them).
 
     Raises
     ------
     BusError
         The interface or channel cannot be opened (e.g. no SocketCAN in this kernel), naming both.
     """
-    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in can_ids] or None
+    ids = (*can_ids, SYNC_ID) if sync_echo and can_ids else tuple(can_ids)
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids] or None
     kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
+    if sync_echo and cfg.interface is not BusInterface.UDP_MULTICAST:  # python-can's udp_multicast refuses it
+        kwargs["receive_own_messages"] = True
     if cfg.interface is BusInterface.UDP_MULTICAST:
         kwargs["port"] = port if port is not None else cfg.port
         kwargs["hop_limit"] = 0

@@ -4,7 +4,14 @@ Per cycle k (all times on the master's monotonic clock, ns)::
 
     drain   frames already queued (answers to SYNC k−1 that came after its collection ended)
     t_k     SYNC sent
-    collect until both TPDO1 are in or t_k + tpdo_deadline, whichever is first — never later
+    collect until both TPDO1 (and, with ``sync_echo``, the echo of the SYNC) are in or t_k + tpdo_deadline,
+            whichever is first — never later
+
+The SYNC's wire time: the drives sample when the SYNC is on the bus, not when the master handed it to its socket.
+The echo of the master's own SYNC carries that instant as its bus timestamp (SocketCAN with own messages received:
+the kernel's stamp of the transmitted frame; ``udp_multicast``: the kernel's receive stamp of the looped-back
+datagram, the very value every other socket of the group gets; ``virtual`` with own messages: the sender's clock)
+— ``CycleSample.sync_wire`` [s, the bus's clock], NaN when no echo came in the window.
 
 Flags of an :class:`AxisSample`: ``missing`` — no valid TPDO1 of this axis in the window (the fields then hold the
 last values received); ``duplicate`` — a second TPDO1 of the same axis for one SYNC (the first one is kept);
@@ -20,6 +27,8 @@ unknown nodes and TPDOs with a wrong DLC are counted and ignored. Heartbeat and 
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass
 
 from drivers.codec import (
@@ -53,7 +62,9 @@ class CycleSample:
     """One transaction. The ``*_count`` fields are totals since bring-up (both axes)."""
 
     cycle: int
-    sync_time_ns: int
+    sync_time_ns: int  # master clock just before the SYNC was handed to the bus
+    sync_wire: float  # bus timestamp [s] of the SYNC's echo: its instant on the wire; NaN without an echo
+    sync_wire_ns: int  # the same instant on the master clock (sync_time_ns without an echo)
     motor: AxisSample
     load: AxisSample
     missing_count: int
@@ -83,7 +94,7 @@ class _Axis:
 
 
 _SYNC = make_sync()
-_TPDO, _HEARTBEAT, _EMCY = 1, 2, 3
+_TPDO, _HEARTBEAT, _EMCY, _ECHO = 1, 2, 3, 4
 _ENABLED_MASK, _ENABLED_VALUE = 0x6F, 0x27
 
 
@@ -91,8 +102,10 @@ class CycleCollector:
     """Runs :meth:`transaction`; holds the unwrappers and the counters."""
 
     def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int,
-                 pdo: PdoConfig | None = None) -> None:
+                 pdo: PdoConfig | None = None, sync_echo: bool = False) -> None:
         self.port = port
+        self.sync_echo = sync_echo  # wait for the echo of the SYNC too (the bus delivers the master's own frames)
+        self._wire = math.nan  # bus timestamp of this cycle's SYNC echo
         self.monitor = monitor
         self.deadline_ns = tpdo_deadline_ns
         cfg = PdoConfig() if pdo is None else pdo
@@ -100,20 +113,24 @@ class CycleCollector:
         self.load = _Axis(load_node, cyclic_layout(cfg, load_node))
         self.cycle = 0
         self.missing = self.late = self.duplicate = 0
-        self._route: dict[int, tuple[int, _Axis | None, int]] = {}
+        self._route: dict[int, tuple[int, _Axis | None, int]] = {FunctionCode.SYNC: (_ECHO, None, 0)}
         for ax in (self.motor, self.load):
             n = ax.node
             self._route[cyclic_layout(cfg, n).tpdo_cob] = (_TPDO, ax, n)
             self._route[cob_id(FunctionCode.HEARTBEAT, n)] = (_HEARTBEAT, None, n)
             self._route[cob_id(FunctionCode.EMCY, n)] = (_EMCY, None, n)
 
-    def _handle(self, aid: int, data: bytearray, t: int, open_window: bool) -> None:
+    def _handle(self, aid: int, data: bytearray, t: int, open_window: bool, stamp: float) -> None:
         route = self._route.get(aid)
         mon = self.monitor
         if route is None:
             mon.unknown_frames += 1
             return
         kind, ax, node = route
+        if kind == _ECHO:  # the master is the only SYNC producer: this is its own SYNC, back from the bus
+            if open_window and math.isnan(self._wire):  # the first one in the window
+                self._wire = stamp
+            return
         if kind == _HEARTBEAT:
             mon.on_heartbeat(node, data, t)
             return
@@ -149,12 +166,15 @@ class CycleCollector:
         port, motor, load = self.port, self.motor, self.load
         motor.late = motor.duplicate = load.late = load.duplicate = False
         while (got := port.recv(0.0)) is not None:
-            self._handle(got[0].arbitration_id, got[0].data, got[1], False)
+            self._handle(got[0].arbitration_id, got[0].data, got[1], False, 0.0)
         motor.got = load.got = False
+        self._wire = math.nan
+        echo = not self.sync_echo  # True: not waited for
+        rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's, for sync_wire_ns
         t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
         deadline = t_sync + self.deadline_ns
         clock = port.clock
-        while not (motor.got and load.got):
+        while not (motor.got and load.got and echo):
             remaining = deadline - clock()
             if remaining <= 0:
                 break
@@ -162,7 +182,8 @@ class CycleCollector:
             if got is None:
                 break
             msg, t = got
-            self._handle(msg.arbitration_id, msg.data, t, t <= deadline)
+            self._handle(msg.arbitration_id, msg.data, t, t <= deadline, msg.timestamp)
+            echo = echo or not math.isnan(self._wire)
         self.cycle += 1
         self.missing += (not motor.got) + (not load.got)
         if supervise:
@@ -171,7 +192,9 @@ class CycleCollector:
                 if ax.got and ax.statusword & _ENABLED_MASK != _ENABLED_VALUE:
                     self._left_enabled(ax)
         mon = self.monitor
-        return CycleSample(self.cycle, t_sync, motor.sample(), load.sample(), self.missing, self.late,
+        wire = self._wire
+        wire_ns = t_sync if math.isnan(wire) else t_sync + round((wire - rt) * 1e9)
+        return CycleSample(self.cycle, t_sync, wire, wire_ns, motor.sample(), load.sample(), self.missing, self.late,
                            self.duplicate, mon.unknown_frames, mon.wrong_dlc)
 
     def _left_enabled(self, ax: _Axis) -> None:

@@ -93,11 +93,14 @@ class Master:
         Monotonic clock [ns] used for every deadline and timestamp.
     frame_sink : callable, optional
         Receives a :class:`FrameRecord` for every frame sent and received; must be cheap.
+    sync_echo : bool
+        The bus delivers the master's own SYNC back (:func:`drivers.bus.open_bus` with ``sync_echo``): each
+        transaction also waits for it, for the SYNC's wire time (:mod:`drivers.cycle`).
     """
 
     def __init__(self, bus: can.BusABC, drives: DrivesConfig, resolution: int, rate: float, tpdo_deadline: float,
                  *, clock: Callable[[], int] = time.monotonic_ns, frame_sink: FrameSink | None = None,
-                 lockstep: bool = False) -> None:
+                 lockstep: bool = False, sync_echo: bool = False) -> None:
         if not rate > 0:
             raise ConfigError(f"master: loop rate must be positive, got {rate!r} Hz")
         if not (tpdo_deadline > 0 and (lockstep or tpdo_deadline < 1.0 / rate)):
@@ -115,7 +118,7 @@ class Master:
         self.monitor = Monitor(nodes, seconds_to_ns(drives.heartbeat_timeout))
         self._sdo = tuple(SdoClient(self.port, n, drives.sdo_timeout, self.monitor.dispatch) for n in nodes)
         self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline),
-                                        drives.pdo)
+                                        drives.pdo, sync_echo)
         self._rpdo = tuple((layout.rpdo_cob, layout.pack_rpdo) for layout in (cyclic_layout(drives.pdo, n)
                                                                                for n in nodes))
         self.rate = rate
