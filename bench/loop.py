@@ -48,7 +48,7 @@ def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool) -> di
     # drive's SYNC -> TPDO time has a tail past 500 us on this VM, so the hold-over is 20 cycles. Both printed.
     period_us = 1e6 / rate
     doc["loop"]["tpdo_deadline"] = f"{max(0.5 * period_us, period_us - 200.0):.0f} us"
-    doc["safety"]["tpdo_holdover"] = "20 cycles"
+    doc["safety"]["tpdo_holdover"] = "20 ms"
     cfg = tmp / f"{wait}_{rate:.0f}.yaml"
     cfg.write_text(yaml.safe_dump(doc))
     summary = tmp / f"{wait}_{rate:.0f}_{log}.json"

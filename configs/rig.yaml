@@ -43,7 +43,7 @@ controller:                        # the paper's "pre-installed PID" on motor po
 
 safety:
   following_error: 0.2 rad
-  tpdo_holdover: 3 cycles
+  tpdo_holdover: 5 ms              # the longest an axis may go without a fresh TPDO (its gap bridged by the observers)
 
 bus:
   interface: socketcan
@@ -64,9 +64,11 @@ drives:
   pdo:                             # the one RPDO and one TPDO of each drive the cycle uses (PDO numbers 1-4)
     rpdo: {number: 1, objects: [controlword, target_torque]}
     tpdo: {number: 1, objects: [statusword, position_actual, torque_actual]}
+  sample_latency: 0 us             # a drive samples (and applies its RPDO) this long after the SYNC is on the wire
 
 emulator:                          # unused on the rig
   mode: lockstep
   faults: []
   seed: 1
   drive_profile: project           # or cia402_default: the emulated drives as they come out of the box
+  rt_priority: 20                  # SCHED_FIFO of the emulator process in wall-clock mode (0: normal)

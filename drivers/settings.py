@@ -83,3 +83,6 @@ class DrivesConfig:
     state_timeout: float  # s per CiA 402 transition
     watchdog_cycles: int  # emulator RPDO watchdog
     pdo: PdoConfig = PdoConfig()  # frozen: one shared default is safe
+    # s: a drive samples its encoder (and applies the RPDO it has) this long after the SYNC is on the wire; the
+    # sample instants are the SYNC's wire time plus this
+    sample_latency: float = 0.0

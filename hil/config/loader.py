@@ -165,7 +165,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
 
     s = top.section("safety")
     safety = SafetyConfig(following_error=s.quantity("following_error", "angle", positive=True),
-                          tpdo_holdover=s.integer("tpdo_holdover", lo=0))
+                          tpdo_holdover=_holdover(s, loop.rate))
     s.done()
 
     s = top.section("bus")
@@ -189,6 +189,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         state_timeout=s.quantity("state_timeout", "time", "500 ms", positive=True),
         watchdog_cycles=s.integer("watchdog_cycles", default=5, lo=1),
         pdo=parse_pdo(s),
+        sample_latency=s.quantity("sample_latency", "time", "0 us", nonneg=True),
     )
     if drives.motor.node_id == drives.load.node_id:
         s.fail(s.key("load.node_id"), f"duplicates the motor's node ID {drives.motor.node_id}")
@@ -208,7 +209,8 @@ def parse_config(data: object, source: str = "<config>") -> Config:
             s.fail(f"{s.key('faults')}[{i}]", str(exc))
     emulator = EmulatorConfig(mode=s.choice("mode", EmulatorMode, "lockstep"), faults=tuple(specs),
                               seed=s.integer("seed", default=1, lo=0),
-                              drive_profile=s.choice("drive_profile", DriveProfile, "project"))
+                              drive_profile=s.choice("drive_profile", DriveProfile, "project"),
+                              rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99))
     s.done()
     top.done()
     return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
@@ -235,6 +237,22 @@ def with_bus(cfg: Config, *, interface: str | None = None, channel: str | None =
             raise ConfigError(f"--port: must be in [0, 65535], got {port}")
         bus = dataclasses.replace(bus, port=port)
     return dataclasses.replace(cfg, bus=bus)
+
+
+def _holdover(s: Section, rate: float) -> float:
+    """``safety.tpdo_holdover``: a time (``5 ms``). The count of cycles it was before (``3 cycles``, in the
+    configurations recorded in older run logs) reads as that many loop periods: the same stop, at the N+1-th cycle."""
+    value = s.raw("tpdo_holdover", "5 ms")
+    if isinstance(value, str):
+        try:
+            si, dim = parse_quantity(value)
+        except ValueError as exc:
+            s.fail(s.key("tpdo_holdover"), str(exc))
+        if dim == "cycles" and si >= 0 and si == int(si):
+            return si / rate
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        s.fail(s.key("tpdo_holdover"), f"needs a unit of time (e.g. '5 ms'), got {value!r}")
+    return s.quantity("tpdo_holdover", "time", "5 ms", nonneg=True)
 
 
 def _cpu(s: Section) -> dict[str, Any]:

@@ -115,7 +115,7 @@ class ControllerConfig:
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
     following_error: float  # rad
-    tpdo_holdover: int  # cycles
+    tpdo_holdover: float  # s: the longest an axis may go without a fresh TPDO (its last sample held over)
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,6 +124,9 @@ class EmulatorConfig:
     faults: tuple[FaultSpec, ...]  # parsed once; each keeps its text (FaultSpec.text) for the emulator child
     seed: int
     drive_profile: DriveProfile = DriveProfile.PROJECT  # the emulated drives' dictionary and behaviour
+    # SCHED_FIFO priority of the emulator process in wall-clock mode (1..99; 0: normal scheduling). It blocks in
+    # its receive call, so a real-time priority costs no CPU; it answers a SYNC at once whatever else runs there.
+    rt_priority: int = 20
 
 
 @dataclass(frozen=True, slots=True)
