@@ -17,7 +17,7 @@ import pytest
 
 from hil.analysis.replay import scales
 from hil.config import AccelFilter, Config, load_config, parse_config, with_overrides
-from hil.run.acceleration import LowPassFir
+from hil.run.acceleration import LowPassFir, SecondDifference
 from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
 from observer.errors import ConfigError
 from tests.data.make_reference import load
@@ -85,6 +85,18 @@ def _rmse_vs_truth(est: np.ndarray, i: int) -> float:
     return float(np.sqrt(np.mean((est[1000:, i] - truth[1000:]) ** 2)))
 
 
+class _DelayIgnored(SecondDifference):
+    """The low-pass applied to the second difference as if it had no delay (the plain pipeline steps with it)."""
+
+    def __init__(self, dt: float, fir: LowPassFir) -> None:
+        super().__init__(dt)
+        self.fir = fir
+
+    def at(self, theta: float, h: float) -> tuple[float, float]:
+        a, h_mid = super().at(theta, h)
+        return self.fir(a), h_mid
+
+
 @pytest.fixture(scope="module")
 def rmse() -> dict[str, float]:
     sm, sl = scales(CFG)
@@ -92,8 +104,7 @@ def rmse() -> dict[str, float]:
     plain = _run(CFG, EstimationPipeline(build_observers(CFG), sm, sl, 1e-3, make_lowpass(CFG)))
     accounted = _run(lp, EstimationPipeline(build_observers(lp), sm, sl, 1e-3, make_lowpass(lp)))
     ignored_p = EstimationPipeline(build_observers(lp), sm, sl, 1e-3)
-    second, fir = ignored_p._accel, LowPassFir(1e-3, 200.0)
-    ignored_p._accel = lambda theta: fir(second(theta))  # type: ignore[assignment, method-assign]
+    ignored_p._accel = _DelayIgnored(1e-3, LowPassFir(1e-3, 200.0))  # type: ignore[misc]
     ignored = _run(lp, ignored_p)
     i = CFG.observer.run.index("proposed")
     out = {"plain": _rmse_vs_truth(plain, i), "accounted": _rmse_vs_truth(accounted, i),

@@ -1,19 +1,37 @@
 """The estimation path of one cycle — counts → rad → link acceleration → every observer — shared by the online
 loop and by replay, so that replay with the recorded configuration is bit-identical to the run.
 
+Sample instants: cycle k's encoders were sampled h_k after cycle k−1's (the SYNC's wire time, plus the drives'
+constant latency; exactly Δt in lockstep). Every step is that long (:mod:`observer.discrete.implicit`), and the
+acceleration is the second difference on those instants (:class:`hil.run.acceleration.SecondDifference`).
+
 Torque timing (CiA 402 synchronous semantics): the command sent after SYNC j is applied from SYNC j+1 to j+2, so
 the torque that acted over [t_{k−1}, t_k) — what the observers take at sample k — is the command of cycle k−2.
+It is fed in every cycle, gaps included.
+
+Gaps (:class:`Gap`): a missing or late TPDO is no sample, never a repeated value.
+
+- Motor sample missing: the observers step without the correction (:meth:`Observer.predict`).
+- Load sample missing: the acceleration of the interval is not known before the next load sample. The cycle's
+  estimate is a prediction — the committed state carried over the gap with the last acceleration held (and θm where
+  it was measured) — and the observers' state stays where it was. When the load sample comes, the second difference
+  spans the gap on its real instants (:meth:`SecondDifference.span`) and the observers step over each cycle of the
+  gap with its acceleration, its torque and its motor sample if there was one, then over the current one.
 
 Acceleration (``observer.acceleration``): the plain second difference a_k, whose inverse the observers' link side
 is; or :class:`hil.run.acceleration.LowPassFir`, whose output ã_k estimates a_{k−d}. The delay is accounted for, not
 ignored: the observers run d samples behind, stepping sample j = k − d with θm_j, ã_k and the torque of sample j
 (inputs of one instant), and the estimate at t_k is that state carried forward over samples j+1..k with the
-measured θm_i, their torques and ã_k held (a prediction; the observers' own state stays at sample j).
+measured θm_i, their torques and ã_k held (a prediction; the observers' own state stays at sample j). Across a load
+gap the low-pass gets the last acceleration again (the FIR needs one value a cycle; its link side is not an exact
+inverse anyway), and the next sample's acceleration spans the gap.
 """
 
 from __future__ import annotations
 
 import collections
+import enum
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,6 +41,18 @@ from drivers.units import AxisScale
 from hil.config import AccelFilter, Config
 from hil.run.acceleration import LowPassFir, SecondDifference
 from observer.discrete import Estimate, Observer, ObserverKind, make_observer
+
+FloatArray = npt.NDArray[np.float64]
+Pending = tuple[float, float, float, bool]  # a load gap's cycle: (h, θm, τ, θm measured)
+Lagged = tuple[float, float, float, float, bool]  # low-pass: a sample not yet stepped (h, h̄, θm, τ, θm measured)
+
+
+class Gap(enum.IntFlag):
+    """Which samples a cycle lacks (its TPDO missing or late); the ``gap`` field of /hil/cycle."""
+
+    NONE = 0
+    MOTOR = 1
+    LOAD = 2
 
 
 def build_observers(cfg: Config, names: Sequence[str] | None = None,
@@ -46,99 +76,175 @@ class EstimationPipeline:
 
     The first sample resets every observer to [θl_0, 0, θm_0, 0] (the run starts from rest) and returns that
     state; every later sample steps them (see :mod:`observer.discrete.base` for the sampling semantics, and the
-    module docstring for the low-pass ``lowpass``).
+    module docstring for gaps and for the low-pass ``lowpass``).
     """
 
-    __slots__ = ("_accel", "_delay", "_lag", "_lp", "_obs", "_sl", "_sm", "_started")
+    __slots__ = ("_acc", "_accel", "_delay", "_dt", "_lag", "_lp", "_obs", "_pending", "_sl", "_sm", "_started")
 
     def __init__(self, observers: Sequence[Observer], scale_motor: AxisScale, scale_load: AxisScale,
                  dt: float, lowpass: LowPassFir | None = None) -> None:
         self._obs = tuple(observers)
         self._sm = scale_motor
         self._sl = scale_load
+        self._dt = float(dt)
         self._accel = SecondDifference(dt)
         self._lp = lowpass
-        self._lag: collections.deque[tuple[float, float]] = collections.deque()  # (θm_i, τ_i), i = j+1..k
+        self._lag: collections.deque[Lagged] = collections.deque()  # low-pass: samples j+1..k
+        self._pending: list[Pending] = []  # the cycles of a load gap, not yet stepped
+        self._acc = (0.0, 0.0)  # the last (a, h) of a load sample: held across a load gap
         self._delay = [0.0, 0.0]  # motor torque commanded in cycles k−1 and k−2 [N m]
         self._started = False
 
-    def estimate(self, counts_m: int, counts_l: int) -> tuple[float, float, float, float, list[Estimate]]:
-        """(θm, θl, a_l, τ used, estimates) at this sample."""
+    def estimate(self, counts_m: int, counts_l: int, h: float | None = None, gap: Gap = Gap.NONE
+                 ) -> tuple[float, float, float, float, list[Estimate]]:
+        """(θm, θl, a_l, τ used, estimates) at this sample, ``h`` [s] after the previous one (None: Δt).
+
+        ``gap`` names the axes whose counts are not a sample of this cycle (the loop passes the last ones held);
+        a_l is NaN when the load sample is missing (the acceleration of that interval is not known yet).
+        """
+        h = self._dt if h is None else h
         theta_m = self._sm.counts_to_rad(counts_m)
         theta_l = self._sl.counts_to_rad(counts_l)
-        acc_l = self._accel(theta_l)
         tau = self._delay[1]
-        if not self._started:
+        if not self._started:  # the first sample starts everything (the loop waits for both axes' first TPDO)
             self._started = True
+            acc_l = self._accel.at(theta_l, h)[0]
             x0 = (theta_l, 0.0, theta_m, 0.0)
             for o in self._obs:
                 o.reset(x0)
             est = Estimate(theta_l, 0.0, theta_m, 0.0)
             return theta_m, theta_l, acc_l, tau, [est] * len(self._obs)
-        if self._lp is None:
-            return theta_m, theta_l, acc_l, tau, [o.step(theta_m, acc_l, tau) for o in self._obs]
-        return theta_m, theta_l, *self._delayed(theta_m, self._lp(acc_l), tau)
+        measured = not gap & Gap.MOTOR
+        if self._lp is not None:
+            return theta_m, theta_l, *self._delayed(theta_m, theta_l, tau, h, gap)
+        if gap & Gap.LOAD:
+            self._pending.append((h, theta_m, tau, measured))
+            return theta_m, theta_l, math.nan, tau, self._predicted()
+        if self._pending:
+            self._bridge(theta_l, h)
+            acc_l, h_mid = self._acc[0], self._accel.last_mid
+        else:
+            acc_l, h_mid = self._accel.at(theta_l, h)
+            self._acc = (acc_l, h)
+        if measured:
+            return theta_m, theta_l, acc_l, tau, [o.step_at(theta_m, acc_l, tau, h, h_mid) for o in self._obs]
+        return theta_m, theta_l, acc_l, tau, [o.predict(acc_l, tau, h, h_mid) for o in self._obs]
 
-    def _delayed(self, theta_m: float, acc_f: float, tau: float) -> tuple[float, float, list[Estimate]]:
-        """(ã_k, τ used, estimates at t_k) with the low-pass: step sample k − d, predict to k (module docstring)."""
-        lag = self._lag
-        lag.append((theta_m, tau))
-        if len(lag) > self._lp.delay:  # type: ignore[union-attr]
-            tm_j, tau_j = lag.popleft()
+    def _bridge(self, theta_l: float, h: float) -> None:
+        """The load sample after a gap: step every observer over the gap's cycles on the spanning second difference;
+        leaves the current sample's (a, h̄) in ``_acc`` / ``_accel.last_mid`` for the caller's step."""
+        pending = self._pending
+        steps = self._accel.span([p[0] for p in pending], theta_l, h)
+        for (hp, tm, tau, measured), (a, h_mid) in zip(pending, steps[:-1], strict=True):
             for o in self._obs:
-                o.step(tm_j, acc_f, tau_j)
+                if measured:
+                    o.step_at(tm, a, tau, hp, h_mid)
+                else:
+                    o.predict(a, tau, hp, h_mid)
+        pending.clear()
+        self._acc = (steps[-1][0], h)
+
+    def _predicted(self) -> list[Estimate]:
+        """The estimates across a load gap: the committed state carried over the gap's cycles with the last
+        acceleration held; the observers' state stays where it was."""
+        a, h_prev = self._acc
         out = []
         for o in self._obs:
             snap = o.snapshot()
-            for tm_i, tau_i in lag:
-                est = o.step(tm_i, acc_f, tau_i)
+            before = h_prev
+            est = None
+            for hp, tm, tau, measured in self._pending:
+                h_mid = hp if hp == before else 0.5 * (hp + before)
+                est = o.step_at(tm, a, tau, hp, h_mid) if measured else o.predict(a, tau, hp, h_mid)
+                before = hp
             o.restore(snap)
+            assert est is not None
+            out.append(est)
+        return out
+
+    def _delayed(self, theta_m: float, theta_l: float, tau: float, h: float, gap: Gap
+                 ) -> tuple[float, float, list[Estimate]]:
+        """(ã_k, τ used, estimates at t_k) with the low-pass: step sample k − d, predict to k (module docstring)."""
+        assert self._lp is not None
+        if gap & Gap.LOAD:
+            self._pending.append((h, theta_m, tau, False))
+            acc, before = self._acc
+            h_mid = h if h == before else 0.5 * (h + before)
+        else:
+            if self._pending:
+                self._acc = (self._accel.span([p[0] for p in self._pending], theta_l, h)[-1][0], h)
+                self._pending.clear()
+                h_mid = self._accel.last_mid
+            else:
+                a, h_mid = self._accel.at(theta_l, h)
+                self._acc = (a, h)
+            acc = self._acc[0]
+        acc_f = self._lp(acc)
+        lag = self._lag
+        lag.append((h, h_mid, theta_m, tau, not gap & Gap.MOTOR))
+        if len(lag) > self._lp.delay:
+            item = lag.popleft()
+            for o in self._obs:
+                _step_one(o, item, acc_f)
+        out = []
+        for o in self._obs:
+            snap = o.snapshot()
+            est = None
+            for item in lag:
+                est = _step_one(o, item, acc_f)
+            o.restore(snap)
+            assert est is not None
             out.append(est)
         return acc_f, tau, out
 
     def estimate_block(self, counts_m: npt.NDArray[np.int64], counts_l: npt.NDArray[np.int64],
-                       tau_cmd: npt.NDArray[np.float64]
-                       ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], list[npt.NDArray[np.float64]]]:
+                       tau_cmd: FloatArray, h: FloatArray | None = None, gap: npt.NDArray[np.int64] | None = None
+                       ) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
         """:meth:`estimate` then :meth:`commanded` for each of n cycles, at once (replay): (θm, θl, estimates),
-        one (n, 4) array of (θl, ωl, θm, ωm) per observer; bit-identical to the cycle-by-cycle calls."""
+        one (n, 4) array of (θl, ωl, θm, ωm) per observer; bit-identical to the cycle-by-cycle calls.
+
+        The runs of cycles without a gap go to the observers' block step (:meth:`Observer.run`); the first sample,
+        the gaps and the cycle that ends a load gap go cycle by cycle, as do all cycles with the low-pass.
+        """
         n = counts_m.shape[0]
-        if self._lp is not None:  # the low-pass path steps and predicts per cycle: run it as such
-            return self._block_by_cycles(counts_m, counts_l, tau_cmd)
+        hs = np.full(n, self._dt) if h is None else np.asarray(h, dtype=np.float64)
+        gaps = np.zeros(n, dtype=np.int64) if gap is None else np.asarray(gap, dtype=np.int64)
         theta_m = self._sm.counts_to_rad_array(counts_m)
         theta_l = self._sl.counts_to_rad_array(counts_l)
-        if n == 0:
-            return theta_m, theta_l, [np.empty((0, 4)) for _ in self._obs]
-        acc_l = self._accel.block(theta_l)
-        seq = np.concatenate(([self._delay[1], self._delay[0]], tau_cmd))  # the torque used at i is seq[i]
-        self._delay = [float(seq[-1]), float(seq[-2])]
-        first = 0
-        if not self._started:
-            self._started = True
-            first = 1
-            for o in self._obs:
-                o.reset((float(theta_l[0]), 0.0, float(theta_m[0]), 0.0))
-        out = []
-        for o in self._obs:
-            est = o.run(theta_m[first:], acc_l[first:], seq[first:n])
-            if first:
-                est = np.concatenate(([[theta_l[0], 0.0, theta_m[0], 0.0]], est))
-            out.append(est)
+        out = [np.empty((n, 4)) for _ in self._obs]
+        flagged = np.flatnonzero(gaps)
+        i = 0
+        while i < n:
+            if self._lp is not None or not self._started or self._pending or gaps[i]:
+                _tm, _tl, _a, _t, est = self.estimate(int(counts_m[i]), int(counts_l[i]), float(hs[i]),
+                                                      Gap(int(gaps[i])))
+                self.commanded(float(tau_cmd[i]))
+                for o, e in zip(out, est, strict=True):
+                    o[i] = (e.theta_l, e.omega_l, e.theta_m, e.omega_m)
+                i += 1
+                continue
+            nxt = flagged[flagged > i]
+            j = int(nxt[0]) if nxt.size else n
+            self._run(theta_m[i:j], theta_l[i:j], tau_cmd[i:j], hs[i:j], [o[i:j] for o in out])
+            i = j
         return theta_m, theta_l, out
 
-    def _block_by_cycles(self, counts_m: npt.NDArray[np.int64], counts_l: npt.NDArray[np.int64],
-                         tau_cmd: npt.NDArray[np.float64]
-                         ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], list[npt.NDArray[np.float64]]]:
-        n = counts_m.shape[0]
-        theta_m, theta_l = np.empty(n), np.empty(n)
-        out = [np.empty((n, 4)) for _ in self._obs]
-        for i, (cm, cl, tau) in enumerate(zip(counts_m.tolist(), counts_l.tolist(), tau_cmd.tolist(), strict=True)):
-            theta_m[i], theta_l[i], _a, _t, est = self.estimate(cm, cl)
-            self.commanded(tau)
-            for o, e in zip(out, est, strict=True):
-                o[i] = (e.theta_l, e.omega_l, e.theta_m, e.omega_m)
-        return theta_m, theta_l, out
+    def _run(self, theta_m: FloatArray, theta_l: FloatArray, tau_cmd: FloatArray, h: FloatArray,
+             out: list[FloatArray]) -> None:
+        """Cycles without a gap after the first sample, into ``out``: the block step of every observer."""
+        acc_l, h_mid = self._accel.block_at(theta_l, h)
+        self._acc = (float(acc_l[-1]), float(h[-1]))
+        seq = np.concatenate(([self._delay[1], self._delay[0]], tau_cmd))  # the torque used at i is seq[i]
+        self._delay = [float(seq[-1]), float(seq[-2])]
+        for o, dst in zip(self._obs, out, strict=True):
+            dst[:] = o.run(theta_m, acc_l, seq[:theta_m.shape[0]], h, h_mid)
 
     def commanded(self, tau_motor: float) -> None:
         """Record the motor torque [N m] actually sent this cycle (after saturation and ‰ quantisation)."""
         self._delay[1] = self._delay[0]
         self._delay[0] = tau_motor
+
+
+def _step_one(o: Observer, item: Lagged, acc: float) -> Estimate:
+    h, h_mid, tm, tau, measured = item
+    return o.step_at(tm, acc, tau, h, h_mid) if measured else o.predict(acc, tau, h, h_mid)
