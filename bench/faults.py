@@ -51,7 +51,7 @@ IN_PROCESS: list[Case] = [
     ("TPDO wrong DLC", lambda t: run_in_process(t, campaign_config(1.0), ["wrong_dlc:node=2,at=0.5"])),
     ("drive leaves operation enabled", lambda t: run_in_process(t, campaign_config(1.0), ["leave_enabled:node=1,at=0.5"])),
     ("drive sends EMCY", lambda t: run_in_process(t, campaign_config(1.0), ["emcy:node=2,at=0.5,code=0x2310"])),
-    ("drive heartbeat stops", lambda t: run_in_process(t, campaign_config(2.5, tpdo_holdover=10), ["silent:node=2,at=0.3"])),
+    ("drive heartbeat stops", lambda t: run_in_process(t, campaign_config(2.5, tpdo_holdover=0.010), ["silent:node=2,at=0.3"])),
     ("drive boots in fault", lambda t: run_in_process(t, campaign_config(0.5), ["boot_in_fault:node=1"])),
     ("CAN bus raises", lambda t: run_in_process(t, campaign_config(1.0), wrap_bus=lambda b: FailingBus(b, 1500))),
 ]

@@ -7,6 +7,7 @@ one line. ``udp_multicast`` is opened only through :func:`drivers.bus.open_bus` 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -79,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         except LogError as exc:
             raise ConfigError(str(exc)) from None
         with emu:
+            if emu.mode is EmulatorMode.WALL_CLOCK:
+                realtime_priority(cfg.emulator.rt_priority)
             freeze_the_heap()  # before "ready": no full collection while SYNCs wait
             print("ready", flush=True)
             emu.serve(stop)
@@ -89,6 +92,22 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     return 0
+
+
+def realtime_priority(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` (0: leave the process alone) for the emulator's receive path: it blocks in its
+    receive call and wakes for a SYNC at once, ahead of whatever else runs on its CPU — the rig's drives answer
+    in microseconds, whatever the PC does. A busy-waiting process must not have it (RT throttling stalls it);
+    this one sleeps between frames. Returns whether it was set (not permitted: normal scheduling, said on stderr).
+    """
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        print(f"{PROG}: SCHED_FIFO {priority} not permitted ({exc}); normal scheduling", file=sys.stderr)
+        return False
+    return True
 
 
 def main(argv: Sequence[str] | None = None) -> int:

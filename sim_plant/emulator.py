@@ -80,13 +80,11 @@ class Emulator:
         SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
     profile : DriveProfile, optional
         The drives' dictionary and behaviour (:mod:`sim_plant.quirks`), overriding ``cfg.emulator.drive_profile``.
-    sample_latency_ns : int
-        The drives act (sample, apply the RPDO) this long after the SYNC: added to every truth instant.
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
-                 profile: DriveProfile | None = None, sample_latency_ns: int = 0) -> None:
+                 profile: DriveProfile | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -113,7 +111,8 @@ class Emulator:
         # The same tolerances in both modes (compiled RODAS4: p99 ≈ 4 µs a period), so that the truth of a
         # wall-clock run is as exact as that of a lockstep one.
         self.plant = Plant(cfg.plant, tolerance=Tolerance())
-        self.t_ns = int(sample_latency_ns)  # plant time [ns] at the last SYNC (+ the drives' latency)
+        # plant time [ns] at the last SYNC, plus the drives' latency (drives.sample_latency: they act that late)
+        self.t_ns = round(cfg.drives.sample_latency * 1e9)
         self._ahead: tuple[tuple[tuple[float, float, float, float], float, float, int, int], float] | None = None
         self._ahead_s = (self.period_ns * 1e-9 if self.mode is EmulatorMode.LOCKSTEP
                          else round(self.period_ns * (1.0 - LOOK_AHEAD_SHORT)) * 1e-9)

@@ -48,9 +48,9 @@ def test_following_error_limit_stops_a_runaway(tmp_path: Path) -> None:
 
 
 def test_holdover_zero_stops_at_the_first_missing_tpdo(tmp_path: Path) -> None:
-    o = run_in_process(tmp_path, campaign_config(1.0, tpdo_holdover=0), ["drop_tpdo:node=1,at=0.3,count=1"])
+    o = run_in_process(tmp_path, campaign_config(1.0, tpdo_holdover=0.0), ["drop_tpdo:node=1,at=0.3,count=1"])
     assert o.result is not None and o.result.reason is StopReason.TPDO_LOST
-    assert "motor TPDO missing for 1 cycles (hold-over 0)" in safe_stop_event(o, StopReason.TPDO_LOST).message
+    assert "motor TPDO missing for 1 ms (hold-over 0 ms)" in safe_stop_event(o, StopReason.TPDO_LOST).message
     assert assert_safe_state(o) <= 2
 
 

@@ -3,7 +3,8 @@
 Inputs of cycle k, as logged by the loop: the unwrapped encoder counts ``counts_m``, ``counts_l`` and the motor
 torque actually sent ``tau_cmd`` [N m] (after saturation and ‰ quantisation). They go through
 :class:`hil.run.pipeline.EstimationPipeline` exactly as online — ``estimate(counts_m, counts_l)`` then
-``commanded(tau_cmd)`` — so with the recorded configuration every estimate is bit-identical to the logged one
+``commanded(tau_cmd)``, on the logged sample intervals ``h`` and gap marks ``gap`` — so with the recorded
+configuration every estimate is bit-identical to the logged one
 (checked here, per observer, on every cycle).
 
 The observers always run from the first cycle (their state at the start of a window depends on everything
@@ -43,6 +44,7 @@ from observer.errors import ConfigError, HilError
 
 Gain = tuple[float, float, float, float]
 _NEEDED_FIELDS = ("cycle", "t", "counts_m", "counts_l", "theta_l", "tau_cmd", "late_us", "compute_us")
+_INSTANT_FIELDS = ("h", "gap")  # logged since issue 17; a log without them ran on uniform instants, without gaps
 _FORMATS = tuple(str(f) for f in range(1, LOG_FORMAT + 1))  # 1: /hil/cycle only; 2: + /hil/columns
 _MAX_SERIES = 120_000
 _BATCH = 2000  # cycles replayed per batch  # samples kept per plotted series; longer logs are decimated for the plots only
@@ -260,10 +262,13 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     next_progress = time.perf_counter() + 0.5
     expected_s = rec.expected_cycles * dt
     try:
-        needed = (*_NEEDED_FIELDS, *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
+        instants = all(f in rec.fields for f in _INSTANT_FIELDS)
+        needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()),
+                  *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
         for b in batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH):
             n = b["t_ns"].shape[0]
-            _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"])
+            _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"],
+                                                    b["h"] if instants else None, b["gap"] if instants else None)
             t = b["t"]
             last_t = float(t[-1])
             for i, name in logged:
@@ -279,7 +284,8 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
             traces["truth"].append(true_l[pick])
             for name, e in zip(names, est, strict=True):
                 traces[name].append(e[pick, 0])
-            total.add_block(t, enc, [e[:, 0] for e in est], true_l if aligner is not None else None, (t_from, t_to))
+            total.add_block(t, enc, [e[:, 0] for e in est], true_l if aligner is not None else None, (t_from, t_to),
+                            b["gap"] if instants else None)
             k += n
             if progress is not None and time.perf_counter() >= next_progress:
                 next_progress += 0.5

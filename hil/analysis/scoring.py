@@ -20,6 +20,7 @@ import numpy as np
 from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks
 from hil.log.read import RunLogReader
 from hil.run.metrics import ErrorStats
+from hil.run.pipeline import Gap
 
 __all__ = ["Scores", "score_log"]
 
@@ -39,18 +40,21 @@ class Scores:
         return cls(names, {n: ErrorStats() for n in names}, {n: ErrorStats() for n in names} if truth else {})
 
     def add_block(self, t: np.ndarray, theta_l: np.ndarray, estimates: Iterable[np.ndarray],
-                  true_l: np.ndarray | None, window: tuple[float, float]) -> None:
+                  true_l: np.ndarray | None, window: tuple[float, float], gap: np.ndarray | None = None) -> None:
         """One block of cycles: times ``t`` [s], load encoder θl, each observer's θ̂l (in :attr:`observers`
-        order), the true θl (NaN where the truth log has no record; None: no truth log)."""
+        order), the true θl (NaN where the truth log has no record; None: no truth log), the gap marks (None: a
+        log from before them). A cycle without a load sample has no encoder value to score against (the logged θl
+        is the last one held over); against the truth it counts."""
         if true_l is not None:
             self.truth_cycles += int(np.count_nonzero(~np.isnan(true_l)))
         scored = (t >= window[0]) & (t <= window[1])
         if not scored.any():
             return
         have_truth = scored & ~np.isnan(true_l) if true_l is not None else scored
-        enc = theta_l[scored]
+        sampled = scored & ((gap & Gap.LOAD) == 0) if gap is not None else scored
+        enc = theta_l[sampled]
         for name, e in zip(self.observers, estimates, strict=True):
-            self.vs_encoder[name].add_array(e[scored] - enc)
+            self.vs_encoder[name].add_array(e[sampled] - enc)
             if true_l is not None:
                 self.vs_truth[name].add_array(e[have_truth] - true_l[have_truth])
 
@@ -69,7 +73,8 @@ def score_log(reader: RunLogReader, observers: Sequence[str], settle: float,
     aligner = TruthByCycle(truth) if truth is not None else None
     keys = [f"{n}_theta_l" for n in s.observers]
     window = (settle, math.inf)
-    for b in batches(column_blocks(reader, CYCLES, ("cycle", "t", "theta_l", *keys)), batch):
+    gaps = ("gap",) if "gap" in reader.fields() else ()
+    for b in batches(column_blocks(reader, CYCLES, ("cycle", "t", "theta_l", *keys, *gaps)), batch):
         true_l = aligner.theta_l(b["cycle"]) if aligner is not None else None
-        s.add_block(b["t"], b["theta_l"], [b[k] for k in keys], true_l, window)
+        s.add_block(b["t"], b["theta_l"], [b[k] for k in keys], true_l, window, b["gap"] if gaps else None)
     return s

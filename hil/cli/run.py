@@ -185,7 +185,8 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                                                            truth_path, extra_faults,
                                                            cancelled=lambda: guard.received, cpus=helper_cpus,
                                                            channel=cfg.bus.channel))
-        bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None, master_can_ids(cfg.drives))
+        bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
+                       master_can_ids(cfg.drives), sync_echo=True)
         stack.callback(bus.shutdown)
         if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
             _confirm(args, cfg, bus, guard, lockstep)
@@ -194,7 +195,8 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,
                              tpdo_deadline=LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline,
                              overwrite=args.overwrite, peer_exit=None if emulator is None else emulator.exit_code,
-                             progress=_progress(cfg.loop.duration), announce=_announce, helper_cpus=helper_cpus)
+                             progress=_progress(cfg.loop.duration), announce=_announce, helper_cpus=helper_cpus,
+                             sync_echo=True)
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result

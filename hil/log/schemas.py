@@ -52,7 +52,7 @@ CYCLE_HEAD = ("cycle", "t", "counts_m", "counts_l", "theta_m", "theta_l", "acc_l
               "tau_actual")
 CYCLE_TAIL = ("late_us", "compute_us")
 OBSERVER_SUFFIXES = ("theta_l", "omega_l", "theta_m", "omega_m")
-INTEGER_FIELDS = frozenset({"cycle", "counts_m", "counts_l", "t_ns"})
+INTEGER_FIELDS = frozenset({"cycle", "counts_m", "counts_l", "t_ns", "gap"})
 
 _DESCRIPTIONS = {
     "cycle": "cycle index k", "t": "time since the run's start [s]", "t_ns": "log time [ns, monotonic]",
@@ -61,6 +61,10 @@ _DESCRIPTIONS = {
     "acc_l": "link acceleration from the load encoder [rad/s^2]", "reference": "motor position reference [rad]",
     "tau_cmd": "commanded motor torque [N m]", "tau_actual": "motor torque actual [N m]",
     "late_us": "wake lateness after the deadline [us]", "compute_us": "compute time of the cycle [us]",
+    "sync_wire": "the SYNC's wire time: bus timestamp of its echo [s, the bus clock; null without an echo]",
+    "wire_late_us": "the SYNC's wire time after the cycle's deadline (lockstep: after the wake-up) [us]",
+    "h": "interval from the previous cycle's sample instant, the step of the estimation [s]",
+    "gap": "samples this cycle lacks (TPDO missing or late): 1 motor, 2 load, 3 both",
 }
 
 

@@ -2,11 +2,18 @@
 
 Absolute deadlines on the monotonic clock (t_k = t_0 + k·Δt): a late cycle is counted and logged, and the schedule
 never drifts. In lockstep the emulator advances exactly one period per SYNC and the loop does not wait at all.
+
+Sample instants (:class:`SampleClock`): the drives sample when the SYNC is on the wire, so the estimation runs on
+the SYNC's wire time (the bus timestamp of its echo, ``CycleSample.sync_wire``), not on the deadline: h_k is the
+difference of two wire times — exactly Δt in lockstep. A missing or late TPDO is a gap for the estimation
+(:class:`hil.run.pipeline.Gap`): the observers bridge it; the PID holds the axis' last position, for at most
+``safety.tpdo_holdover`` (a time), then a safe stop.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -19,7 +26,7 @@ from hil.config import Config
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.run.controller import Pid
 from hil.run.metrics import ErrorStats
-from hil.run.pipeline import EstimationPipeline, make_lowpass
+from hil.run.pipeline import EstimationPipeline, Gap, make_lowpass
 from hil.run.trajectory import Trajectory
 from hil.timing import wait_until
 from observer.discrete import Observer
@@ -69,6 +76,40 @@ class LoopStats:
         return np.asarray(self.late_ns, dtype=np.int64), np.asarray(self.compute_ns, dtype=np.int64)
 
 
+# The /hil/cycle fields the loop adds to the run log's (RunLog extra_fields), in this order.
+TIMING_FIELDS = ("sync_wire", "wire_late_us", "h", "gap")
+
+
+class SampleClock:
+    """h_k = t_k − t_{k−1} of the cycles' sample instants, t_k the SYNC's wire time (plus the drives' constant
+    latency, which cancels).
+
+    Lockstep: Δt exactly. Wall-clock: the difference of the two SYNCs' echo timestamps (bus clock, exact in
+    float64); a cycle without an echo takes the interval of the master's send times instead, and the next one too
+    (its predecessor has no wire time).
+    """
+
+    __slots__ = ("_dt", "_lockstep", "_prev_ns", "_prev_wire")
+
+    def __init__(self, dt: float, lockstep: bool) -> None:
+        self._dt = dt
+        self._lockstep = lockstep
+        self._prev_ns: int | None = None
+        self._prev_wire = math.nan
+
+    def interval(self, sample: CycleSample) -> float:
+        """h [s] from the previous cycle's SYNC to this one's (Δt for the first)."""
+        if self._lockstep:
+            return self._dt
+        wire, prev_wire = sample.sync_wire, self._prev_wire
+        prev_ns, self._prev_ns, self._prev_wire = self._prev_ns, sample.sync_time_ns, wire
+        if prev_ns is None:
+            return self._dt
+        if not (math.isnan(wire) or math.isnan(prev_wire)):
+            return wire - prev_wire
+        return (sample.sync_time_ns - prev_ns) * 1e-9
+
+
 class HilLoop:
     """Runs the cycle at ``cfg.loop.rate`` until ``duration`` or a safe stop.
 
@@ -114,7 +155,7 @@ class HilLoop:
         n_cycles = round(duration * cfg.loop.rate)
         wait = cfg.loop.wait
         margin_ns = round(cfg.loop.spin_margin * 1e9)
-        holdover = cfg.safety.tpdo_holdover
+        holdover_ns = round(cfg.safety.tpdo_holdover * 1e9)
         following = cfg.safety.following_error
         sm = self.master.scale_motor
         names = [n for n, _ in self.observers]
@@ -123,7 +164,8 @@ class HilLoop:
         stats = self.stats
         vs_enc = [stats.vs_encoder[n] for n in names]
         settle_k = round(self.settle * cfg.loop.rate)
-        hold_m, hold_l = _HoldOver("motor", holdover), _HoldOver("load", holdover)
+        hold_m, hold_l = _HoldOver("motor", holdover_ns), _HoldOver("load", holdover_ns)
+        instants = SampleClock(self.dt, self.lockstep)
         log_cycle = self.log.cycle
         progress = self.progress
         progress_every = max(1, round(cfg.loop.rate))
@@ -147,17 +189,22 @@ class HilLoop:
             sample: CycleSample = self.master.sync_collect()
             got = clock()  # compute time runs from here: waiting for the drives is not computation
             m, ld = sample.motor, sample.load
+            h = instants.interval(sample)
+            h_ns = period_ns if self.lockstep else round(h * 1e9)
             if (sample.late_count != stats.late or sample.duplicate_count != stats.duplicate
                     or sample.wrong_dlc_count != stats.wrong_dlc or sample.unknown_count != stats.unknown):
                 self._anomaly(sample, k)
+            gap = Gap.NONE
             if m.missing:
                 stats.held_over += 1
-                held_m = hold_m.held(k, got, self.log)
+                gap |= Gap.MOTOR
+                held_m = hold_m.held(k, h_ns, got, self.log)
             else:
                 held_m = hold_m.fresh(m)
             if ld.missing:
                 stats.held_over += 1
-                held_l = hold_l.held(k, got, self.log)
+                gap |= Gap.LOAD
+                held_l = hold_l.held(k, h_ns, got, self.log)
             else:
                 held_l = hold_l.fresh(ld)
             if held_m is None or held_l is None:
@@ -169,7 +216,7 @@ class HilLoop:
             m, ld = held_m, held_l
 
             t = k * self.dt
-            theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position)
+            theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position, h, gap)
 
             ref = self.reference.value(t)
             if abs(ref - theta_m) > following:
@@ -184,11 +231,13 @@ class HilLoop:
             stats.late_ns.append(late)
             stats.compute_ns.append(compute)
             stats.cycles += 1
-            if k >= settle_k:
+            if k >= settle_k and not gap & Gap.LOAD:  # a held-over load position is no encoder sample
                 for e, st in zip(estimates, vs_enc, strict=True):
                     st.add(e.theta_l - theta_l)
+            wire_late = sample.sync_wire_ns - (woke if self.lockstep else deadline)
             log_cycle(sample.sync_time_ns, (k, t, m.position, ld.position, theta_m, theta_l, acc_l, ref, tau_sent,
-                                            sm.permille_to_torque(m.torque_permille)), estimates, late, compute)
+                                            sm.permille_to_torque(m.torque_permille)), estimates, late, compute,
+                      (sample.sync_wire, wire_late * 1e-3, h, int(gap)))
         return StopReason.COMPLETED
 
     def _anomaly(self, sample: CycleSample, k: int) -> None:
@@ -204,30 +253,30 @@ class HilLoop:
 
 
 class _HoldOver:
-    """A missing TPDO is replaced by the axis' last sample for at most ``limit`` cycles in a row, then a safe stop."""
+    """A missing TPDO is replaced by the axis' last sample (for the PID; the estimation sees a gap) while that
+    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since."""
 
-    __slots__ = ("last", "limit", "name", "run")
+    __slots__ = ("age_ns", "last", "limit_ns", "name")
 
-    def __init__(self, name: str, limit: int) -> None:
+    def __init__(self, name: str, limit_ns: int) -> None:
         self.name = name
-        self.limit = limit
-        self.run = 0
+        self.limit_ns = limit_ns
+        self.age_ns = 0
         self.last: AxisSample | None = None
 
     def fresh(self, sample: AxisSample) -> AxisSample:
-        self.run = 0
+        self.age_ns = 0
         self.last = sample
         return sample
 
-    def held(self, k: int, t_ns: int, log: RunLog | NullLog) -> AxisSample | None:
+    def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog) -> AxisSample | None:
         """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
-        self.run += 1
-        if self.run > self.limit:
-            raise SafeStop(StopReason.TPDO_LOST,
-                           f"{self.name} TPDO missing for {self.run} cycles (hold-over {self.limit})")
+        self.age_ns += h_ns
+        age, limit = f"{self.age_ns * 1e-6:.3g} ms", f"{self.limit_ns * 1e-6:.3g} ms"
+        if self.age_ns > self.limit_ns:
+            raise SafeStop(StopReason.TPDO_LOST, f"{self.name} TPDO missing for {age} (hold-over {limit})")
         if self.last is None:
-            log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({self.run}/{self.limit})")
+            log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({age} of {limit})")
             return None
-        log.event(t_ns, EventKind.FAULT, f"cycle {k}: {self.name} TPDO missing, held over ({self.run}/{self.limit})")
+        log.event(t_ns, EventKind.FAULT, f"cycle {k}: {self.name} TPDO missing, held over ({age} of {limit})")
         return self.last
-

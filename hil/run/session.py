@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 
 from drivers.bringup import BringUpReport
+from drivers.bus import SYNC_ID
 from drivers.errors import DriveError, DriveFault, DriveTimeoutError
 from drivers.identity import DriveIdentity
 from drivers.master import Master
@@ -22,7 +23,7 @@ from hil.config import Config
 from hil.log.errors import LogError
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.run.controller import Pid, make_load_torque
-from hil.run.loop import HilLoop, LoopStats, SafeStop, StopReason
+from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
 from hil.run.pipeline import build_observers
 from hil.run.signals import SignalGuard, StopRequested
 from hil.run.trajectory import make_trajectory
@@ -52,23 +53,29 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 peer_exit: Callable[[], int | None] | None = None,
                 progress: Callable[[float, int, int], None] | None = None,
                 announce: Callable[[str], None] | None = None,
-                helper_cpus: frozenset[int] | None = None) -> SessionResult:
+                helper_cpus: frozenset[int] | None = None, sync_echo: bool = False) -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
     (:meth:`Master.shutdown`) before the reason is logged; the log is then closed. Signals are polled through
     ``guard`` (they raise only during bring-up). ``peer_exit`` returns the emulator's exit code once it has died.
+    ``sync_echo``: the bus was opened to deliver the master's own SYNC back (:func:`drivers.bus.open_bus`), whose
+    timestamp is the SYNC's wire time, the sample instant of the estimation.
     """
     dt = 1.0 / cfg.loop.rate
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
-                             else RunLog(log_path, cfg.observer.run, metadata, overwrite=overwrite, cpus=helper_cpus))
+                             else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS,
+                                         overwrite=overwrite, cpus=helper_cpus))
 
     def sink(r: FrameRecord) -> None:
-        log.frame(r.t_ns, r, r.is_rx)
+        # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
+        # sent (a candump trace shows each frame once); its bus timestamp is the cycle's sync_wire.
+        if not (r.is_rx and r.arbitration_id == SYNC_ID):
+            log.frame(r.t_ns, r, r.is_rx)
 
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, frame_sink=sink,
-                    lockstep=lockstep)
+                    lockstep=lockstep, sync_echo=sync_echo)
     loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
                    make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
                    lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)

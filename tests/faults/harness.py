@@ -47,7 +47,7 @@ DISABLED = (Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT, Cia402State.FAULT
 
 
 def campaign_config(duration: float = 1.5, rate: float = 1000.0, *, following_error: float | None = None,
-                    tpdo_holdover: int | None = None) -> Config:
+                    tpdo_holdover: float | None = None) -> Config:
     cfg = load_config(CONFIG)
     safety = cfg.safety
     if following_error is not None:

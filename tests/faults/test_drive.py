@@ -30,7 +30,7 @@ def test_emcy_is_a_drive_fault_naming_the_code(tmp_path: Path) -> None:
 def test_heartbeat_stops_is_drive_lost(tmp_path: Path) -> None:
     # a silent drive sends nothing at all: no TPDO either, so the hold-over would also stop the run; with a
     # hold-over longer than the heartbeat timeout the heartbeat consumer is what stops it.
-    o = run_in_process(tmp_path, campaign_config(2.5, tpdo_holdover=10), ["silent:node=2,at=0.3"])
+    o = run_in_process(tmp_path, campaign_config(2.5, tpdo_holdover=0.010), ["silent:node=2,at=0.3"])
     assert o.result is not None and o.result.reason is StopReason.DRIVE_LOST
     ev = safe_stop_event(o, StopReason.DRIVE_LOST)
     assert "node 2: no heartbeat" in ev.message

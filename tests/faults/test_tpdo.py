@@ -4,6 +4,7 @@ window, duplicated, wrong DLC, a frame from an unknown node."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import can
@@ -19,7 +20,7 @@ def test_dropped_once_is_held_over_counted_and_the_run_completes(tmp_path: Path)
     # (a machine stalled for longer than the window adds held-over cycles of its own: only ours is asserted)
     assert o.result.stats.held_over >= 1 and o.result.stats.cycles == 1200
     held = [e.message for e in o.events() if "held over" in e.message]
-    assert "cycle 499: motor TPDO missing, held over (1/3)" in held
+    assert "cycle 499: motor TPDO missing, held over (1 ms of 5 ms)" in held
     assert len(o.cycles()) == 1200  # the held-over cycle is logged too
     assert replay_ok(o, tmp_path / "replay") == 0
 
@@ -27,12 +28,13 @@ def test_dropped_once_is_held_over_counted_and_the_run_completes(tmp_path: Path)
 def test_dropped_longer_than_the_holdover_is_a_safe_stop(tmp_path: Path) -> None:
     o = run_in_process(tmp_path, campaign_config(1.5), ["drop_tpdo:node=2,at=0.5,count=10"])
     assert o.result is not None and o.result.reason is StopReason.TPDO_LOST and o.exit_code == 1
-    assert o.result.stats.held_over >= 4  # 3 held over, the 4th stops
+    assert o.result.stats.held_over >= 6  # 5 held over (5 ms), the 6th stops
     ev = safe_stop_event(o, StopReason.TPDO_LOST)
-    assert "load TPDO missing for 4 cycles (hold-over 3)" in ev.message
+    assert "load TPDO missing for 6 ms (hold-over 5 ms)" in ev.message
     assert assert_safe_state(o) <= 2
     cycles = o.cycles()
-    assert abs(cycles[-1]["t"] - 0.501) < 1e-9  # logged up to the last cycle run (0.499 first missing, 2 more held)
+    assert abs(cycles[-1]["t"] - 0.503) < 1e-9  # logged up to the last cycle run (0.499 first missing, 4 more held)
+    assert [c["gap"] for c in cycles[-5:]] == [2] * 5  # marked as load gaps
     assert replay_ok(o, tmp_path / "replay") == 0
 
 
@@ -45,7 +47,7 @@ WALL_RATE, WALL_DEADLINE = 100.0, 0.004
 
 def wall_config() -> Config:
     """100 Hz: the paper's PID (tuned for 1 kHz) is unstable there, so a softer one (ω ≈ 16 rad/s, ζ ≈ 0.3)."""
-    c = campaign_config(1.0, rate=WALL_RATE, following_error=2.0)
+    c = campaign_config(1.0, rate=WALL_RATE, following_error=2.0, tpdo_holdover=0.035)  # 3 periods and a margin for jitter
     return dataclasses.replace(c, controller=dataclasses.replace(c.controller, kp=0.5, ki=0.0, kd=0.02))
 
 
@@ -55,7 +57,9 @@ def test_delayed_past_the_window_is_late_then_a_safe_stop(tmp_path: Path) -> Non
     assert o.result is not None and o.result.reason is StopReason.TPDO_LOST, o.result
     assert o.result.stats.late >= 1
     assert any("late TPDO" in e.message for e in o.events())
-    assert "motor TPDO missing for 4 cycles" in safe_stop_event(o, StopReason.TPDO_LOST).message
+    # 3 missing periods ≈ 30 ms are held over; the 4th (≈ 40 ms > 35 ms) stops
+    assert re.search(r"motor TPDO missing for 4\d(\.\d)? ms \(hold-over 35 ms\)",
+                     safe_stop_event(o, StopReason.TPDO_LOST).message)
     assert assert_safe_state(o) <= 2
 
 
