@@ -11,13 +11,18 @@ The SYNC's wire time: the drives sample when the SYNC is on the bus, not when th
 The echo of the master's own SYNC carries that instant as its bus timestamp (SocketCAN with own messages received:
 the kernel's stamp of the transmitted frame; ``udp_multicast``: the kernel's receive stamp of the looped-back
 datagram, the very value every other socket of the group gets; ``virtual`` with own messages: the sender's clock)
-— ``CycleSample.sync_wire`` [s, the bus's clock], NaN when no echo came in the window.
+— ``CycleSample.sync_wire`` [s, the bus's clock], NaN when no echo came in the window. It also tells a late
+answer to SYNC k−1 that arrives in window k from the answer to SYNC k (TPDO1 has no SYNC counter): its bus
+timestamp is earlier than the SYNC echo's (or it is received before the echo: the bus delivers the echo once the
+SYNC is on the wire, and no drive answers a SYNC before that), and it is counted late, not taken as this cycle's
+sample.
 
 Flags of an :class:`AxisSample`: ``missing`` — no valid TPDO1 of this axis in the window (the fields then hold the
 last values received); ``duplicate`` — a second TPDO1 of the same axis for one SYNC (the first one is kept);
 ``late`` — a TPDO1 received after its window had closed (discarded; found while draining before SYNC k, it is
-flagged on sample k). Without a SYNC counter a frame for SYNC k−1 that arrives inside window k cannot be told
-from the answer to SYNC k: it is taken as such, and the real answer then counts as a duplicate. Frames from
+flagged on sample k). Without a SYNC counter and without the SYNC's echo (below) a frame for SYNC k−1 that
+arrives inside window k cannot be told from the answer to SYNC k: it is taken as such, and the real answer then
+counts as a duplicate. Frames from
 unknown nodes and TPDOs with a wrong DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
 (which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault`.
 
@@ -141,7 +146,9 @@ class CycleCollector:
         if len(data) != ax.size:
             mon.wrong_dlc += 1
             return
-        if not open_window:  # arrived after its collection window had closed
+        if not open_window or (self.sync_echo and not stamp >= self._wire):
+            # arrived after its collection window had closed — or inside it, but before this cycle's SYNC was on
+            # the wire (received before the SYNC's echo, or stamped earlier): a late answer to an earlier SYNC
             ax.late = True
             self.late += 1
             return

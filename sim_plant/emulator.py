@@ -58,7 +58,15 @@ SILENCE_LOCKSTEP = 1.0  # s
 # Wall-clock: the look-ahead stops this share of a period short of the next nominal SYNC, so that a SYNC a little
 # early (after a late one) still finds the plant behind it and the reply path integrates only the short rest.
 LOOK_AHEAD_SHORT = 0.1
+# Wall-clock: a SYNC handled this share of a period after its bus timestamp (this process was stalled) gets no
+# TPDOs: they would reach the master in the next SYNC's window and be taken for that SYNC's samples, a period off.
+# A drive on a real bus answers within its cycle or not at all.
+STALE_REPLY = 0.75
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
+
+
+def _is_tpdo(frame: Frame) -> bool:
+    return FunctionCode.TPDO1 <= frame.arbitration_id < FunctionCode.TPDO1 + 0x80
 
 
 class Emulator:
@@ -128,6 +136,8 @@ class Emulator:
                    else max(SILENCE_WALL_CLOCK_FLOOR, cfg.drives.watchdog_cycles * self.period_ns * 1e-9))
         self.silence_ns = round(silence * 1e9)
         self.watchdog_expiries = 0
+        self.stale_syncs = 0  # wall-clock SYNCs handled too late to answer (STALE_REPLY)
+        self._stale_s = STALE_REPLY * self.period_ns * 1e-9
         self._delayed: list[tuple[int, int, Frame]] = []
         self._seq = 0
         self._started = False
@@ -213,8 +223,12 @@ class Emulator:
         t = self.t_ns * 1e-9
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         motor, load = self.motor, self.load
-        # The reply path: both TPDOs out first, everything else after them.
-        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns):
+        # The reply path: both TPDOs out first, everything else after them — none at all for a stale SYNC.
+        replies = motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns)
+        if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 and time.time() - stamp > self._stale_s:
+            self.stale_syncs += 1
+            replies = [r for r in replies if not _is_tpdo(r.frame)]
+        for out in replies:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
             else:

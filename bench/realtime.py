@@ -1,0 +1,129 @@
+"""The paper's result on the clock: N wall-clock runs of ``hil run --emulate`` against one lockstep run.
+
+Run from the repository root::
+
+    python bench/realtime.py [--config configs/paper.yaml] [--runs 10] [--duration 10] [--out DIR]
+
+Each run is the command a user types (``hil run --config … --emulate --wall-clock --duration …``, logging on), in a
+process of its own, one after the other. Printed per run: how it ended, the shares of missed cycles (woke more than
+a period late) and of held-over TPDOs (of 2 per cycle), the cycles with a gap, and the link-position RMSE of the
+proposed and the conventional observer against the load encoder (the paper's metric) and against the emulator's
+true link angle, each as a ratio to the lockstep run of the same trajectory, and conventional/proposed. Then the
+complete runs out of N and the medians over the complete runs. The issue's targets (issue 17): N/N complete,
+proposed vs encoder within 10× of lockstep (≤ 2.5e-7 rad), conventional/proposed ≥ 10. The machine's load average
+is printed before and after: on a shared machine the figures are those of its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[0] = str(ROOT)  # the repository, not bench/, first on the path (as bench/observer_step.py)
+
+from hil.log.read import RunLogReader  # noqa: E402
+
+OBSERVERS = ("proposed", "conventional")
+TARGET_ENCODER = 2.5e-7  # rad, proposed vs load encoder (issue 17)
+
+
+def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, Any]:
+    """One ``hil run``; its summary (JSON), exit code, wall time, and the count of cycles with a gap in its log."""
+    summary = log.with_suffix(".json")
+    cmd = [sys.executable, "-m", "hil.cli", "run", "--config", str(config), "--emulate", f"--{mode}",
+           "--duration", repr(duration), "--log", str(log), "--summary-json", str(summary)]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
+    out: dict[str, Any] = {"code": proc.returncode, "wall_s": time.perf_counter() - t0}
+    if not summary.exists():
+        out["error"] = proc.stderr.strip().splitlines()[-1:] or ["no summary"]
+        return out
+    out.update(json.loads(summary.read_text(encoding="utf-8")))
+    try:
+        gaps = [int(c.get("gap", 0)) for c in RunLogReader(log).cycles()]
+        out["gap_cycles"] = sum(1 for g in gaps if g)
+    except (OSError, ValueError):
+        out["gap_cycles"] = -1
+    return out
+
+
+def rmse(s: dict[str, Any], table: str, name: str) -> float:
+    return float(s.get("errors", {}).get(table, {}).get(name, {}).get("rmse_rad", math.nan))
+
+
+def figures(s: dict[str, Any]) -> dict[str, float]:
+    """RMSE [rad] of proposed/conventional against encoder (enc) and truth (tru)."""
+    return {f"{n}_{k}": rmse(s, t, n) for n in OBSERVERS for k, t in (("enc", "vs_load_encoder"),
+                                                                         ("tru", "vs_true_link_angle"))}
+
+
+def median(values: list[float]) -> float:
+    v = sorted(x for x in values if math.isfinite(x))
+    if not v:
+        return math.nan
+    return v[len(v) // 2] if len(v) % 2 else 0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "paper.yaml")
+    ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--out", type=Path, help="directory for the logs (default: a temporary one, removed)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="realtime-") as tmp:
+        out = args.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        print(f"{args.config.name}, {args.runs} wall-clock runs of {args.duration:g} s and one lockstep run; "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} "
+              f"{os.getloadavg()[2]:.2f}")
+        lock = run_once(args.config, "lockstep", args.duration, out / "lockstep.mcap")
+        ref = figures(lock)
+        print(f"lockstep: {lock.get('stop', lock.get('error'))}, proposed {ref['proposed_enc']:.3e} rad vs encoder, "
+              f"{ref['proposed_tru']:.3e} rad vs truth; conventional {ref['conventional_enc']:.3e} / "
+              f"{ref['conventional_tru']:.3e} rad; conventional/proposed vs encoder "
+              f"{ref['conventional_enc'] / ref['proposed_enc']:.1f}")
+        print(f"{'run':>4} {'end':<16}{'missed':>8}{'held':>8}{'gaps':>6}   "
+              f"{'proposed enc':>14}{'x lock':>8}{'truth':>11}{'x lock':>8}   "
+              f"{'convent. enc':>13}{'x lock':>8}{'truth':>11}{'x lock':>8}{'conv/prop':>10}")
+        rows = []
+        for i in range(args.runs):
+            s = run_once(args.config, "wall-clock", args.duration, out / f"wall{i}.mcap")
+            f = figures(s)
+            cycles = max(1, int(s.get("cycles", 0)))
+            done = s.get("stop") == "COMPLETED"
+            rows.append((done, s, f))
+            end = s.get("stop", "no summary")
+            print(f"{i:>4} {end:<16}{100 * s.get('missed', 0) / cycles:>7.2f}%{100 * s.get('held_over', 0) / (2 * cycles):>7.2f}%"
+                  f"{s.get('gap_cycles', 0):>6}   "
+                  f"{f['proposed_enc']:>14.3e}{f['proposed_enc'] / ref['proposed_enc']:>8.1f}"
+                  f"{f['proposed_tru']:>11.3e}{f['proposed_tru'] / ref['proposed_tru']:>8.2f}   "
+                  f"{f['conventional_enc']:>13.3e}{f['conventional_enc'] / ref['conventional_enc']:>8.2f}"
+                  f"{f['conventional_tru']:>11.3e}{f['conventional_tru'] / ref['conventional_tru']:>8.2f}"
+                  f"{f['conventional_enc'] / f['proposed_enc']:>10.1f}")
+        ok = [r for r in rows if r[0]]
+        print(f"complete: {len(ok)}/{len(rows)}; load average now {os.getloadavg()[0]:.2f}")
+        if ok:
+            med = {k: median([r[2][k] for r in ok]) for k in ref}
+            miss = median([r[1].get("missed", 0) / max(1, r[1]["cycles"]) for r in ok])
+            held = median([r[1].get("held_over", 0) / max(1, 2 * r[1]["cycles"]) for r in ok])
+            print(f"medians over the complete runs: missed {100 * miss:.3f} %, held over {100 * held:.3f} %; "
+                  f"proposed {med['proposed_enc']:.3e} rad vs encoder ({med['proposed_enc'] / ref['proposed_enc']:.1f}x "
+                  f"lockstep; target <= 10x, <= {TARGET_ENCODER:.1e} rad), {med['proposed_tru']:.3e} rad vs truth "
+                  f"({med['proposed_tru'] / ref['proposed_tru']:.2f}x); conventional {med['conventional_enc']:.3e} / "
+                  f"{med['conventional_tru']:.3e} rad; conventional/proposed vs encoder "
+                  f"{med['conventional_enc'] / med['proposed_enc']:.1f} (target >= 10), vs truth "
+                  f"{med['conventional_tru'] / med['proposed_tru']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
