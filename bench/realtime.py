@@ -8,7 +8,8 @@ Each run is the command a user types (``hil run --config … --emulate --wall-cl
 process of its own, one after the other. Printed per run: how it ended, the shares of missed cycles (woke more than
 a period late) and of held-over TPDOs (of 2 per cycle), the cycles with a gap, and the link-position RMSE of the
 proposed and the conventional observer against the load encoder (the paper's metric) and against the emulator's
-true link angle, each as a ratio to the lockstep run of the same trajectory, and conventional/proposed. Then the
+true link angle, each as a ratio to the lockstep run of the same trajectory, and conventional/proposed; and the
+proposed one against the truth on the cycles with both samples only (without the predictions across gaps). Then the
 complete runs out of N and the medians over the complete runs. The issue's targets (issue 17): N/N complete,
 proposed vs encoder within 10× of lockstep (≤ 2.5e-7 rad), conventional/proposed ≥ 10. The machine's load average
 is printed before and after: on a shared machine the figures are those of its load.
@@ -31,6 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # the repository, not bench/, first on the path (as bench/observer_step.py)
 
 from hil.log.read import RunLogReader  # noqa: E402
+from hil.log.truth import read_truth  # noqa: E402
 
 OBSERVERS = ("proposed", "conventional")
 TARGET_ENCODER = 2.5e-7  # rad, proposed vs load encoder (issue 17)
@@ -49,11 +51,20 @@ def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, A
         return out
     out.update(json.loads(summary.read_text(encoding="utf-8")))
     try:
-        gaps = [int(c.get("gap", 0)) for c in RunLogReader(log).cycles()]
-        out["gap_cycles"] = sum(1 for g in gaps if g)
-    except (OSError, ValueError):
+        cycles = list(RunLogReader(log).cycles())
+        out["gap_cycles"] = sum(1 for c in cycles if int(c.get("gap", 0)))
+        out["sampled_vs_truth"] = sampled_vs_truth(cycles, read_truth(log.with_name(log.stem + ".truth.mcap")))
+    except (OSError, ValueError, KeyError):
         out["gap_cycles"] = -1
     return out
+
+
+def sampled_vs_truth(cycles: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float:
+    """Proposed RMSE [rad] against the truth over the cycles after 1 s that have both samples (no gap): the
+    estimate where the loop measured, without the predictions across gaps."""
+    sq = [(c["proposed_theta_l"] - truth[c["cycle"]]["theta_l"]) ** 2 for c in cycles
+          if c["t"] >= 1.0 and not int(c.get("gap", 0)) and c["cycle"] < len(truth)]
+    return math.sqrt(sum(sq) / len(sq)) if sq else math.nan
 
 
 def rmse(s: dict[str, Any], table: str, name: str) -> float:
@@ -61,9 +72,12 @@ def rmse(s: dict[str, Any], table: str, name: str) -> float:
 
 
 def figures(s: dict[str, Any]) -> dict[str, float]:
-    """RMSE [rad] of proposed/conventional against encoder (enc) and truth (tru)."""
-    return {f"{n}_{k}": rmse(s, t, n) for n in OBSERVERS for k, t in (("enc", "vs_load_encoder"),
-                                                                         ("tru", "vs_true_link_angle"))}
+    """RMSE [rad] of proposed/conventional against encoder (enc) and truth (tru); proposed against the truth on
+    the cycles without a gap (sampled)."""
+    out = {f"{n}_{k}": rmse(s, t, n) for n in OBSERVERS for k, t in (("enc", "vs_load_encoder"),
+                                                                        ("tru", "vs_true_link_angle"))}
+    out["sampled"] = float(s.get("sampled_vs_truth", math.nan))
+    return out
 
 
 def median(values: list[float]) -> float:
@@ -94,7 +108,8 @@ def main() -> None:
               f"{ref['conventional_enc'] / ref['proposed_enc']:.1f}")
         print(f"{'run':>4} {'end':<16}{'missed':>8}{'held':>8}{'gaps':>6}   "
               f"{'proposed enc':>14}{'x lock':>8}{'truth':>11}{'x lock':>8}   "
-              f"{'convent. enc':>13}{'x lock':>8}{'truth':>11}{'x lock':>8}{'conv/prop':>10}")
+              f"{'convent. enc':>13}{'x lock':>8}{'truth':>11}{'x lock':>8}{'conv/prop':>10}"
+              f"{'prop. truth sampled':>21}{'x lock':>8}")
         rows = []
         for i in range(args.runs):
             s = run_once(args.config, "wall-clock", args.duration, out / f"wall{i}.mcap")
@@ -109,7 +124,8 @@ def main() -> None:
                   f"{f['proposed_tru']:>11.3e}{f['proposed_tru'] / ref['proposed_tru']:>8.2f}   "
                   f"{f['conventional_enc']:>13.3e}{f['conventional_enc'] / ref['conventional_enc']:>8.2f}"
                   f"{f['conventional_tru']:>11.3e}{f['conventional_tru'] / ref['conventional_tru']:>8.2f}"
-                  f"{f['conventional_enc'] / f['proposed_enc']:>10.1f}")
+                  f"{f['conventional_enc'] / f['proposed_enc']:>10.1f}"
+                  f"{f['sampled']:>21.3e}{f['sampled'] / ref['sampled']:>8.2f}")
         ok = [r for r in rows if r[0]]
         print(f"complete: {len(ok)}/{len(rows)}; load average now {os.getloadavg()[0]:.2f}")
         if ok:
@@ -122,7 +138,8 @@ def main() -> None:
                   f"({med['proposed_tru'] / ref['proposed_tru']:.2f}x); conventional {med['conventional_enc']:.3e} / "
                   f"{med['conventional_tru']:.3e} rad; conventional/proposed vs encoder "
                   f"{med['conventional_enc'] / med['proposed_enc']:.1f} (target >= 10), vs truth "
-                  f"{med['conventional_tru'] / med['proposed_tru']:.1f}")
+                  f"{med['conventional_tru'] / med['proposed_tru']:.1f}; proposed vs truth on the cycles with both "
+                  f"samples {med['sampled']:.3e} rad ({med['sampled'] / ref['sampled']:.2f}x lockstep)")
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ loop:
   spin_margin: 200 us
   tpdo_deadline: 500 us
   cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
+  rt_priority: 0                 # SCHED_FIFO of the loop (0: normal); needs wait: sleep_spin (RT throttling stalls spin)
 
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad

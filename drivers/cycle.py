@@ -100,6 +100,10 @@ class _Axis:
 
 _SYNC = make_sync()
 _TPDO, _HEARTBEAT, _EMCY, _ECHO = 1, 2, 3, 4
+# s: an echo stamped this much before the master's clock read at its send is not of this SYNC (bus stamps are
+# CLOCK_REALTIME like time.time(), rounded to 0.24 µs in python-can's float; the previous SYNC's echo is a period
+# older)
+ECHO_SLACK = 50e-6
 _ENABLED_MASK, _ENABLED_VALUE = 0x6F, 0x27
 
 
@@ -111,6 +115,7 @@ class CycleCollector:
         self.port = port
         self.sync_echo = sync_echo  # wait for the echo of the SYNC too (the bus delivers the master's own frames)
         self._wire = math.nan  # bus timestamp of this cycle's SYNC echo
+        self._sent_rt = 0.0  # the bus clock (time.time) just before this cycle's SYNC was handed over
         self.monitor = monitor
         self.deadline_ns = tpdo_deadline_ns
         cfg = PdoConfig() if pdo is None else pdo
@@ -133,7 +138,9 @@ class CycleCollector:
             return
         kind, ax, node = route
         if kind == _ECHO:  # the master is the only SYNC producer: this is its own SYNC, back from the bus
-            if open_window and math.isnan(self._wire):  # the first one in the window
+            # this cycle's: the first one in the window stamped after the master handed the SYNC over (an echo of an
+            # earlier SYNC can still be queued: python-can's recv(0) ends the drain at the first filtered frame)
+            if open_window and math.isnan(self._wire) and stamp >= self._sent_rt - ECHO_SLACK:
                 self._wire = stamp
             return
         if kind == _HEARTBEAT:
@@ -177,7 +184,7 @@ class CycleCollector:
         motor.got = load.got = False
         self._wire = math.nan
         echo = not self.sync_echo  # True: not waited for
-        rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's, for sync_wire_ns
+        self._sent_rt = rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's
         t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
         deadline = t_sync + self.deadline_ns
         clock = port.clock

@@ -59,6 +59,20 @@ def prefer_the_loop_thread() -> None:
     reduce_timer_slack()
 
 
+def realtime_loop(loop: LoopConfig) -> bool:
+    """SCHED_FIFO at ``loop.rt_priority`` for this process (0: nothing), reset for the processes it starts later
+    (``SCHED_RESET_ON_FORK``: log writers, emulator). On a machine shared with other work a normal-priority loop is
+    preempted for milliseconds; a FIFO one that sleeps to its deadline (never ``spin``: RT throttling) is not.
+    Raises :class:`ConfigError` if the kernel refuses."""
+    if not loop.rt_priority:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop.rt_priority))
+    except OSError as exc:
+        raise ConfigError(f"loop.rt_priority: SCHED_FIFO {loop.rt_priority} refused: {exc.strerror or exc}") from None
+    return True
+
+
 def pin_loop(loop: LoopConfig) -> frozenset[int] | None:
     """Pin this process to its CPU (``loop.cpu``); return the CPUs its helper processes are to use (None: any).
 

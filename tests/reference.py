@@ -176,7 +176,7 @@ def pid_sine_run(p: PlantParams, rate: float = 1000.0, duration: float = 6.0, am
 
 def jittered_instants(rate: float, duration: float, seed: int) -> np.ndarray:
     """Sample instants t_k = kΔt + j_k of a SYNC that leaves late: j_k = 20 µs·|N(0, 1)|, and in 2 % of the periods
-    up to 400 µs more (a scheduling outlier); t_0 = 0. Increasing: h_k = t_k − t_{k−1} lies in (0.6Δt, 1.4Δt)."""
+    up to 400 µs more (a scheduling outlier); t_0 = 0. Increasing: h_k = t_k − t_{k−1} lies in (0.5Δt, 1.5Δt)."""
     rng = np.random.default_rng(seed)
     n = round(duration * rate)
     late = 20e-6 * np.abs(rng.standard_normal(n + 1))

@@ -34,7 +34,7 @@ from hil.run.emulate import EmulatorProcess, free_udp_port
 from hil.run.loop import StopReason
 from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
 from hil.run.signals import SignalGuard, StopRequested
-from hil.timing import freeze_the_heap, pin_loop, prefer_the_loop_thread
+from hil.timing import freeze_the_heap, pin_loop, prefer_the_loop_thread, realtime_loop
 from observer.errors import ConfigError, ObserverDesignError
 
 
@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
     helper_cpus = pin_loop(cfg.loop)
+    realtime_loop(cfg.loop)
     freeze_the_heap()
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),

@@ -146,7 +146,11 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         spin_margin=s.quantity("spin_margin", "time", "200 us", nonneg=True),
         tpdo_deadline=s.quantity("tpdo_deadline", "time", positive=True),
         **_cpu(s),
+        rt_priority=s.integer("rt_priority", default=0, lo=0, hi=99),
     )
+    if loop.rt_priority and loop.wait is WaitStrategy.SPIN:
+        s.fail(s.key("rt_priority"), "with wait: spin the kernel's RT throttling stalls the loop ~50 ms every second "
+                                     "(REFERENCE.md §4): use wait: sleep_spin or sleep")
     if loop.tpdo_deadline >= 1.0 / loop.rate:
         s.fail(s.key("tpdo_deadline"), f"must lie inside the loop period ({1e6 / loop.rate:.0f} us)")
     s.done()

@@ -78,6 +78,7 @@ class LoopConfig:
     tpdo_deadline: float  # s after SYNC by which both TPDOs must be in
     pin: CpuPin = CpuPin.AUTO  # see CpuPin
     cpu: int = 0  # the loop's CPU when pin is CpuPin.CPU
+    rt_priority: int = 0  # SCHED_FIFO priority of the loop's process (0: normal); not with wait: spin
 
 
 @dataclass(frozen=True, slots=True)
