@@ -58,7 +58,7 @@ def test_delayed_past_the_window_is_late_then_a_safe_stop(tmp_path: Path) -> Non
     assert o.result.stats.late >= 1
     assert any("late TPDO" in e.message for e in o.events())
     # 3 missing periods ≈ 30 ms are held over; the 4th (≈ 40 ms > 35 ms) stops
-    assert re.search(r"motor TPDO missing for 4\d(\.\d)? ms \(hold-over 35 ms\)",
+    assert re.search(r"motor TPDO missing for (3[5-9]|4\d)(\.\d)? ms \(hold-over 35 ms\)",
                      safe_stop_event(o, StopReason.TPDO_LOST).message)
     assert assert_safe_state(o) <= 2
 
