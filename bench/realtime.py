@@ -31,8 +31,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # the repository, not bench/, first on the path (as bench/observer_step.py)
 
+from hil.log.errors import LogError  # noqa: E402
 from hil.log.read import RunLogReader  # noqa: E402
-from hil.log.truth import read_truth  # noqa: E402
+from hil.log.truth import TOPIC as TRUTH_TOPIC  # noqa: E402
 
 OBSERVERS = ("proposed", "conventional")
 TARGET_ENCODER = 2.5e-7  # rad, proposed vs load encoder (issue 17)
@@ -53,8 +54,9 @@ def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, A
     try:
         cycles = list(RunLogReader(log).cycles())
         out["gap_cycles"] = sum(1 for c in cycles if int(c.get("gap", 0)))
-        out["sampled_vs_truth"] = sampled_vs_truth(cycles, read_truth(log.with_name(log.stem + ".truth.mcap")))
-    except (OSError, ValueError, KeyError):
+        truth = [rec for _t, rec in RunLogReader(log.with_name(log.stem + ".truth.mcap")).messages(TRUTH_TOPIC)]
+        out["sampled_vs_truth"] = sampled_vs_truth(cycles, truth)
+    except (OSError, ValueError, KeyError, LogError):
         out["gap_cycles"] = -1
     return out
 
