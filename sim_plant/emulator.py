@@ -24,6 +24,7 @@ thread of its own for in-process tests.
 from __future__ import annotations
 
 import heapq
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -224,15 +225,16 @@ class Emulator:
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         motor, load = self.motor, self.load
         # The reply path: both TPDOs out first, everything else after them — none at all for a stale SYNC.
-        replies = motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns)
-        if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 and time.time() - stamp > self._stale_s:
-            self.stale_syncs += 1
-            replies = [r for r in replies if not _is_tpdo(r.frame)]
-        for out in replies:
+        stale_after = stamp + self._stale_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else math.inf
+        stale = False
+        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns):
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
+            elif _is_tpdo(out.frame) and time.time() > stale_after:  # checked at each send: stalls come anywhere
+                stale = True
             else:
                 self._send(out.frame)
+        self.stale_syncs += stale
         for out in motor.activate() + load.activate():
             self._send(out.frame)
         self.tau = (motor.torque, load.torque)
