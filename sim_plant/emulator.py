@@ -66,8 +66,13 @@ STALE_REPLY = 0.75
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
+_TPDO_FUNCTIONS = frozenset(int(f) for f in (FunctionCode.TPDO1, FunctionCode.TPDO2, FunctionCode.TPDO3,
+                                              FunctionCode.TPDO4))
+
+
 def _is_tpdo(frame: Frame) -> bool:
-    return FunctionCode.TPDO1 <= frame.arbitration_id < FunctionCode.TPDO1 + 0x80
+    """A TPDO (1-4) of any node: COB-ID 0x180/0x280/0x380/0x480 + node."""
+    return frame.arbitration_id & 0x780 in _TPDO_FUNCTIONS
 
 
 class Emulator:
@@ -236,7 +241,10 @@ class Emulator:
                 self._send(out.frame)
         self.stale_syncs += stale
         for out in motor.activate() + load.activate():
-            self._send(out.frame)
+            if out.delay_ns > 0:
+                self._send_later(out.frame, now_ns + out.delay_ns)
+            else:
+                self._send(out.frame)
         self.tau = (motor.torque, load.torque)
         if self.truth is not None:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
