@@ -206,7 +206,9 @@ def wrap_int32(value: int) -> int:
 class AxisScale:
     """Conversion between a drive's integer units and SI for one axis.
 
-    θ = sign·2π·counts/resolution + offset;  τ_drive = sign·τ;  ‰ = 1000·τ_drive/τ_rated.
+    θ = sign·2π·counts/resolution + offset;  τ_drive = sign·τ;  ‰ = 1000·τ_drive/τ_rated, and back
+    τ = ‰·(sign·τ_rated/1000): one factor per ‰, the DBC's rule (``drivers.dbc``), so that a CAN tool decoding the
+    frames gets the very torque the master logged.
     """
 
     resolution: int  # counts per revolution
@@ -240,8 +242,19 @@ class AxisScale:
         t = max(-limit, min(limit, tau))
         return round(1000.0 * self.sign * t / self.rated_torque)
 
+    @property
+    def rad_per_count(self) -> float:
+        """sign·2π/resolution: :meth:`counts_to_rad` without the offset is counts times this (exactly so when
+        the resolution is a power of two)."""
+        return self.sign * TWO_PI / self.resolution
+
+    @property
+    def newton_metre_per_permille(self) -> float:
+        """sign·τ_rated/1000 [N·m/‰]."""
+        return self.sign * self.rated_torque / 1000.0
+
     def permille_to_torque(self, permille: int) -> float:
-        return self.sign * permille * self.rated_torque / 1000.0
+        return permille * self.newton_metre_per_permille
 
     def speed_to_counts(self, omega: float) -> int:
         """Speed [rad/s] → nearest counts/s in the drive's direction (0x606C), offset-free."""

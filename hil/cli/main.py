@@ -1,4 +1,4 @@
-"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``, ``hil doctor``.
+"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``, ``hil doctor``, ``hil export``.
 
 Exit codes: 0 ok, 1 run-time fault or infeasible design, 2 bad input. Errors are one line, no traceback.
 """
@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     from hil.cli import design as cmd_design
     from hil.cli import doctor as cmd_doctor
+    from hil.cli import export as cmd_export
     from hil.cli import replay as cmd_replay
     from hil.cli import run as cmd_run
 
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmd_run.add_parser(sub)
     cmd_replay.add_parser(sub)
     cmd_doctor.add_parser(sub)
+    cmd_export.add_parser(sub)
     return parser
 
 
