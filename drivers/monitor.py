@@ -27,6 +27,8 @@ class FrameRecord:
     dlc: int
     data: bytes
     is_rx: bool
+    is_extended: bool = False  # 29-bit identifier (the master sends only 11-bit ones; a bus may carry others)
+    is_error: bool = False  # an error frame reported by the interface
 
 
 FrameSink = Callable[[FrameRecord], None]
@@ -68,7 +70,8 @@ class Port:
             return None
         t = self._clock()
         if self._sink is not None:
-            self._sink(FrameRecord(t, msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data), True))
+            self._sink(FrameRecord(t, msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data), True,
+                                   msg.is_extended_id, msg.is_error_frame))
         return msg, t
 
 

@@ -13,11 +13,44 @@ import gc
 import os
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from hil.config import CpuPin, LoopConfig, WaitStrategy
 from observer.errors import ConfigError
 
 PR_SET_TIMERSLACK = 29
+
+
+@dataclass(frozen=True, slots=True)
+class RunClock:
+    """The one clock of a run: epoch time [ns] = monotonic time [ns] + ``offset_ns``.
+
+    .. math:: t_\\mathrm{epoch} = w_0 + (m - m_0) = m + \\underbrace{(w_0 - m_0)}_{\\texttt{offset\\_ns}}
+
+    with one wall-clock reading :math:`w_0` at the start of the run and the monotonic reading :math:`m_0` right
+    after it. Every MCAP ``log_time`` (run log, truth log, live view) and every candump timestamp of the run is
+    :meth:`epoch_ns` of a monotonic time, so the files line up on one axis and never step (NTP may step the wall
+    clock during a run; the monotonic clock never steps). Processes of one run share ``offset_ns`` (``sim-plant
+    --clock-offset-ns``): CLOCK_MONOTONIC is one clock for the whole machine.
+    """
+
+    offset_ns: int
+    monotonic: Callable[[], int] = time.monotonic_ns  # the run's time source (tests give their own)
+
+    @classmethod
+    def start(cls) -> RunClock:
+        """A clock for a new run: the wall clock read once, now."""
+        wall = time.time_ns()
+        return cls(wall - time.monotonic_ns())
+
+    def now(self) -> int:
+        """Monotonic time [ns] of the run's time source (what the loop and the logs' records carry)."""
+        return self.monotonic()
+
+    def epoch_ns(self, monotonic_ns: int) -> int:
+        """The epoch time [ns] of a monotonic time of this run."""
+        return monotonic_ns + self.offset_ns
 
 
 def reduce_timer_slack() -> bool:

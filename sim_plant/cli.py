@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="advance the plant by the real time elapsed between SYNCs")
     p.add_argument("--rate", type=float, help="SYNC rate [Hz] for lockstep (default: loop.rate of the config)")
     p.add_argument("--truth-log", type=Path, help="write the true plant state at every SYNC to this MCAP file")
+    p.add_argument("--clock-offset-ns", type=int, metavar="NS",
+                   help="the run's clock, epoch minus monotonic ns, for the truth log's log_time (default: now's)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop_tpdo:node=1,fraction=0.1 (repeatable)")
     return p
@@ -76,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(bus_cfg, port=port or None)
     try:
         try:
-            emu = Emulator(cfg, bus, mode=args.mode, truth_log=args.truth_log, faults=faults, rate=args.rate)
+            emu = Emulator(cfg, bus, mode=args.mode, truth_log=args.truth_log, faults=faults, rate=args.rate,
+                           clock_offset_ns=args.clock_offset_ns)
         except LogError as exc:
             raise ConfigError(str(exc)) from None
         with emu:

@@ -41,6 +41,7 @@ from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode
 from hil.config.faults import FaultSpec
 from hil.log.truth import TruthLog
+from hil.timing import RunClock
 from observer.errors import ConfigError
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
@@ -94,11 +95,14 @@ class Emulator:
         SYNC rate [Hz] for lockstep, overriding ``cfg.loop.rate``.
     profile : DriveProfile, optional
         The drives' dictionary and behaviour (:mod:`sim_plant.quirks`), overriding ``cfg.emulator.drive_profile``.
+    clock_offset_ns : int, optional
+        The run's clock (:class:`hil.timing.RunClock`): the truth log's ``log_time`` is the monotonic time of each
+        SYNC plus this. Default: a clock started now (``hil run`` passes its own, so that both logs share one).
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
-                 profile: DriveProfile | None = None) -> None:
+                 profile: DriveProfile | None = None, clock_offset_ns: int | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -148,7 +152,8 @@ class Emulator:
         self._seq = 0
         self._started = False
         self._closed = False
-        self.truth = TruthLog(truth_log) if truth_log is not None else None
+        offset = RunClock.start().offset_ns if clock_offset_ns is None else clock_offset_ns
+        self.truth = TruthLog(truth_log, offset) if truth_log is not None else None
 
     def __enter__(self) -> Self:
         return self

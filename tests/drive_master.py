@@ -38,8 +38,9 @@ class Rig:
         self.master = can.Bus(interface="virtual", channel=channel)
         self.emu_bus = can.Bus(interface="virtual", channel=channel)
         specs: tuple[FaultSpec, ...] = tuple(parse_fault(f) for f in faults)
+        # clock offset 0: the truth log's log_time is the synthetic time ``now`` of each SYNC (deterministic)
         self.emu = Emulator(cfg or paper_config(), self.emu_bus, mode=mode, truth_log=truth_log, faults=specs,
-                            profile=profile)
+                            profile=profile, clock_offset_ns=0)
         self.now = 0
         self.other: list[Frame] = []
 

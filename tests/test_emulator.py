@@ -53,12 +53,13 @@ def test_truth_log_records_the_delay_and_matches_an_independent_plant(tmp_path: 
     truth = read_truth(path)
     assert list(truth[0]) == [*FIELDS, "log_time"]
     assert len(truth) == 3 + 300
-    assert [r["log_time"] for r in truth] == [1_000_000 * (k + 1) for k in range(303)]
+    assert [r["t"] for r in truth] == [1_000_000 * (k + 1) * 1e-9 for k in range(303)]  # plant time, lockstep
+    assert {r["log_time"] for r in truth} == {rig.now}  # the run's clock at each SYNC (offset 0: the rig's ``now``)
     # The command sent after SYNC k (the record index 3 + k) is applied from SYNC k+1.
     for k, (cmd, load) in enumerate(sent):
         rec = truth[3 + k + 1] if 3 + k + 1 < len(truth) else None
         if rec is not None:
-            assert rec["tau_m"] == cmd * 2.0 / 1000 and rec["tau_l"] == load * 2.0 / 1000
+            assert rec["tau_m"] == cmd * (2.0 / 1000) and rec["tau_l"] == load * (2.0 / 1000)  # ‰ · N·m/‰
     assert truth[3]["tau_m"] == 0.0  # the first PD command is not applied at the SYNC it was computed on
     # Replaying the logged torques through a fresh plant reproduces the logged states exactly.
     plant = Plant(paper_config().plant)
@@ -72,8 +73,9 @@ def test_truth_log_format(tmp_path: Path) -> None:
     path = tmp_path / "fmt.mcap"
     with Rig(truth_log=path) as rig:
         rig.start()
-        rig.sync()
-        rig.sync()
+        for _ in range(2):
+            rig.advance(3_000_000)  # the run's clock moves 3 ms a SYNC; lockstep plant time 1 ms
+            rig.sync()
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -85,10 +87,17 @@ def test_truth_log_format(tmp_path: Path) -> None:
         assert (channel.topic, channel.message_encoding, schema.encoding) == ("/plant/truth", "json", "jsonschema")
         assert json.loads(schema.data)["required"] == list(FIELDS)
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
-        assert [m.log_time for _s, _c, m in reader.iter_messages(topics=["/plant/truth"])] == [1_000_000, 2_000_000]
+        assert [(m.log_time, m.publish_time) for _s, _c, m in reader.iter_messages(topics=["/plant/truth"])] == [
+            (3_000_000, 3_000_000), (6_000_000, 6_000_000)]  # the run's clock at the SYNC (offset 0 here)
+        props = json.loads(schema.data)["properties"]
+        assert props["theta_l"]["description"] == "true link angle at the SYNC [rad]"
         (_s, _c, block), = reader.iter_messages(topics=["/plant/truth_columns"])  # the last, partial block
         cols = decode_columns(block.data, FIELDS)
-        assert cols["t_ns"].tolist() == [1_000_000, 2_000_000] and cols["t"].tolist() == [1e-3, 2e-3]
+        assert cols["t_ns"].tolist() == [1_000_000, 2_000_000] and cols["t"].tolist() == [1e-3, 2e-3]  # plant time
+        assert block.log_time == 6_000_000
+        col_props = json.loads(summary.schemas[by_topic["/plant/truth_columns"].schema_id].data)["properties"]
+        assert col_props["omega_l"]["description"].startswith("true link speed at the SYNC [rad/s]")
+        assert col_props["t_ns"]["description"].startswith("plant time at the SYNC [ns]")
 
 
 def test_velocity_actual_in_counts_per_second() -> None:

@@ -39,22 +39,25 @@ def test_cycle_round_trip(data: st.DataObject) -> None:
     assert all((a == b) if isinstance(a, int) else _same(a, b) for a, b in zip(values, back, strict=True))
 
 
-@given(I64, F64, st.integers(0, 2**29 - 1), st.integers(0, 15), st.binary(max_size=64), st.booleans())
-def test_frame_round_trip(t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool) -> None:
-    rec = logwire.make_frame(t_ns, ts, can_id, dlc, data, rx)
+@given(I64, F64, st.integers(0, 2**29 - 1), st.integers(0, 15), st.binary(max_size=64), st.booleans(), st.booleans(),
+       st.booleans())
+def test_frame_round_trip(t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
+                          err: bool) -> None:
+    rec = logwire.make_frame(t_ns, ts, can_id, dlc, data, rx, ext, err)
     kind, n = logwire.HEAD.unpack_from(rec)
     assert kind == Kind.FRAME and n == len(rec) - logwire.HEAD.size
-    t2, ts2, id2, dlc2, data2, rx2 = logwire.read_frame(rec[logwire.HEAD.size:])
-    assert (t2, id2, dlc2, data2, rx2) == (t_ns, can_id, dlc, data, rx) and _same(ts, ts2)
+    t2, ts2, id2, dlc2, data2, rx2, ext2, err2 = logwire.read_frame(rec[logwire.HEAD.size:])
+    assert (t2, id2, dlc2, data2, rx2, ext2, err2) == (t_ns, can_id, dlc, data, rx, ext, err) and _same(ts, ts2)
 
 
-@given(I64, st.sampled_from(list(EventKind)), st.text(max_size=200))
-def test_event_round_trip(t_ns: int, kind: EventKind, text: str) -> None:
-    rec = logwire.make_event(t_ns, kind, text)
+@given(I64, st.sampled_from(list(EventKind)), st.text(max_size=200), st.text(max_size=80), st.integers(0, 2**32 - 1))
+def test_event_round_trip(t_ns: int, kind: EventKind, text: str, file: str, line: int) -> None:
+    rec = logwire.make_event(t_ns, kind, text, file, line)
     assert logwire.HEAD.unpack_from(rec)[0] == Kind.EVENT
-    t2, kind2, text2 = logwire.read_event(rec[logwire.HEAD.size:])
-    assert (t2, kind2) == (t_ns, kind)
+    t2, kind2, text2, file2, line2 = logwire.read_event(rec[logwire.HEAD.size:])
+    assert (t2, kind2, line2) == (t_ns, kind, line)
     assert text2 == text.encode("utf-8", "replace").decode("utf-8", "replace")  # lone surrogates become '?'
+    assert file2 == file.encode("utf-8", "replace").decode("utf-8", "replace")
 
 
 @given(I64, I64, st.lists(F64, min_size=7, max_size=7))

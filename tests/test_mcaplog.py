@@ -22,13 +22,17 @@ from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
 from hil.log.errors import LogError
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.runlog import RunLog, config_metadata
-from hil.log.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
+from hil.log.schemas import CYCLE_HEAD, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind, LogLevel
+from hil.timing import RunClock
 
 ROOT = Path(__file__).resolve().parents[1]
 OBSERVERS = ("proposed", "conventional", "rigid")
 N_CYCLES = 3000
 FRAMES_PER_CYCLE = 5
-BASE_NS = 1_000_000_000  # below any monotonic reading: the writer stamps its closing events with the monotonic clock
+BASE_NS = 7_000_000_000_000_000  # a monotonic time far past this machine's: the log takes the run's clock only
+OFFSET_NS = 1_234_567_890_123_456_789 - BASE_NS  # epoch − monotonic of that clock
+END_NS = BASE_NS + N_CYCLES * 1_000_000  # the run's clock at the close
+CLOCK = RunClock(OFFSET_NS, lambda: END_NS)
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,7 @@ class Rec:
 @dataclass(frozen=True)
 class Written:
     cycles: list[dict[str, float | int]]
-    frames: list[tuple[int, float, int, bytes, bool]]  # t_ns, bus_timestamp, id, data, rx
+    frames: list[tuple[int, float, int, bytes, bool, bool]]  # t_ns, bus_timestamp, id, data, rx, extended
     events: list[tuple[int, EventKind, str]]
     fields: tuple[str, ...]
 
@@ -77,18 +81,21 @@ def _produce(log: RunLog, n: int = N_CYCLES, seed: int = 5) -> Written:
         for e in ests:
             flat += [e.theta_l, e.omega_l, e.theta_m, e.omega_m] if isinstance(e, Est) else list(e)
         flat += [late * 1e-3, compute * 1e-3, vals[-1]]
-        cycles.append({"t_ns": t_ns, **dict(zip(log.fields, flat, strict=True))})
+        row = dict(zip(log.fields, flat, strict=True))
+        errs = {f"{o}_err": row[f"{o}_theta_l"] - row["theta_l"] for o in OBSERVERS}  # the writer adds these
+        cycles.append({"t_ns": t_ns, **row, **errs})
         for i in range(FRAMES_PER_CYCLE):
             f_ns = t_ns + 1000 * (i + 1)
             data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 9)), dtype=np.uint8))
-            cob = int(rng.integers(0, 0x800))
+            ext = i == 3
+            cob = int(rng.integers(0, 1 << 29 if ext else 0x800))
             ts = float(rng.uniform(0, 1e5))
             rx = bool(i % 2)
             if i == 4:
                 log.frame(f_ns, Rec(f_ns, ts, cob, len(data), data, rx), rx)
             else:
-                log.frame(f_ns, can.Message(arbitration_id=cob, data=data, is_extended_id=False, timestamp=ts), rx)
-            frames.append((f_ns, ts, cob, data, rx))
+                log.frame(f_ns, can.Message(arbitration_id=cob, data=data, is_extended_id=ext, timestamp=ts), rx)
+            frames.append((f_ns, ts, cob, data, rx, ext))
         if k % 500 == 0:
             e_ns = t_ns + 9000
             kind = EventKind.STATE if k else EventKind.START
@@ -103,7 +110,7 @@ def _produce(log: RunLog, n: int = N_CYCLES, seed: int = 5) -> Written:
 def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written]:
     path = tmp_path_factory.mktemp("log") / "run.mcap"
     meta = {"config": {"yaml": "plant: {J_m: 1}\n"}, "observer": {"gain": "[1, 2, 3, 4]", "certificate": "ok"}}
-    with RunLog(path, OBSERVERS, meta, extra_fields=("tau_load",), t0_ns=BASE_NS, chunk_size=32 * 1024,
+    with RunLog(path, OBSERVERS, meta, extra_fields=("tau_load",), clock=CLOCK, t0_ns=BASE_NS, chunk_size=32 * 1024,
                 flush_interval=10.0) as log:
         w = _produce(log)
         assert log.failed is None
@@ -131,11 +138,15 @@ def test_round_trip_every_message(written: tuple[Path, Written], mode: ReadMode)
     assert math.isnan(cycles[1234]["acc_l"])
     assert isinstance(cycles[7]["counts_m"], int) and isinstance(cycles[7]["cycle"], int)
     frames = list(r.frames())
-    assert [(f.t_ns, f.bus_timestamp, f.id, f.data, f.rx) for f in frames] == w.frames
+    assert [(f.t_ns, f.bus_timestamp, f.id, f.data, f.rx, f.is_extended) for f in frames] == w.frames
     assert all(f.dlc == len(f.data) and f.t == pytest.approx((f.t_ns - BASE_NS) * 1e-9) for f in frames)
+    assert not any(f.is_error for f in frames)
     events = list(r.events())
     assert [(e.t_ns, e.kind, e.message) for e in events[:-1]] == w.events
-    assert events[-1].kind is EventKind.SUMMARY
+    assert all((e.level, e.name, e.file) == (LogLevel.INFO, "hil", "tests/test_mcaplog.py") and e.line > 0
+               for e in events[:-1])  # foxglove.Log: the process, the source file and line that logged it
+    assert events[-1].kind is EventKind.SUMMARY and events[-1].name == "hil.log.writer"
+    assert events[-1].t_ns == END_NS  # stamped with the run's clock at the close, not the writer's
     assert events[-1].message == (f"cycles={N_CYCLES} frames={N_CYCLES * FRAMES_PER_CYCLE} "
                                   f"events={len(w.events) + 1} dropped_cycles=0 dropped_frames=0 dropped_events=0")
     meta = r.metadata()
@@ -181,7 +192,8 @@ def test_statistics_indexed_equal_a_streaming_count(written: tuple[Path, Written
     assert indexed == streamed
     assert indexed.message_counts == {TOPIC_CYCLE: N_CYCLES, TOPIC_FRAMES: N_CYCLES * FRAMES_PER_CYCLE,
                                       TOPIC_EVENTS: len(w.events) + 1, TOPIC_COLUMNS: -(-N_CYCLES // BLOCK)}
-    assert indexed.message_start_time == BASE_NS
+    assert indexed.message_start_time == BASE_NS + OFFSET_NS  # log_time = t_ns + the run clock's offset
+    assert indexed.message_end_time == END_NS + OFFSET_NS  # the summary event, at the close
     assert indexed.metadata_count == 6  # log, versions, host, config, observer, summary
     assert indexed.chunk_count > 10
 
@@ -205,18 +217,25 @@ def test_mcap_library_summary_and_schemas(written: tuple[Path, Written]) -> None
         for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
             assert schema is not None
             doc, sch = json.loads(msg.data), json.loads(schema.data)
-            assert set(doc) == set(sch["required"]) == set(sch["properties"])
+            assert set(sch["required"]) <= set(doc) == set(sch["properties"])
+            t_ns = decode_columns(msg.data, ())["t_ns"][-1] if channel.topic == TOPIC_COLUMNS else doc["t_ns"]
+            assert msg.log_time == msg.publish_time == t_ns + OFFSET_NS  # one clock, on the epoch
             for key, value in doc.items():
-                want = sch["properties"][key]["type"]
-                want = want if isinstance(want, list) else [want]
-                got = {bool: "boolean", int: "integer", float: "number", str: "string", type(None): "null"}[type(value)]
+                prop = sch["properties"][key]
+                if "oneOf" in prop:  # foxglove.Log's level: one of the enumerated constants
+                    assert value in [c["const"] for c in prop["oneOf"]], (key, value)
+                    continue
+                want = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
+                got = {bool: "boolean", int: "integer", float: "number", str: "string", type(None): "null",
+                       dict: "object", list: "array"}[type(value)]
                 assert got in want or (got == "integer" and "number" in want), (key, value, want)
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
     assert seen[TOPIC_CYCLE] == N_CYCLES
     cycle_schema = next(json.loads(s.data) for s in summary.schemas.values() if s.name == "hil.Cycle")
     for obs in OBSERVERS:
-        for part in ("theta_l", "omega_l", "theta_m", "omega_m"):
+        for part in ("theta_l", "omega_l", "theta_m", "omega_m", "err"):
             assert f"{obs}_{part}" in cycle_schema["properties"]
+    assert "estimate - load encoder" in cycle_schema["properties"]["proposed_err"]["description"]
 
 
 def _chunk_cut(path: Path, j: int) -> tuple[int, int, int]:
@@ -240,6 +259,7 @@ def test_truncated_copy_yields_complete_chunks(written: tuple[Path, Written], tm
     r = RunLogReader(bad)
     assert r.mode is ReadMode.STREAMING and r.truncated and not r.complete
     cycles = list(r.cycles())
+    first_ns -= OFFSET_NS  # the chunk index holds log times
     want = [c for c in w.cycles if int(c["t_ns"]) < first_ns]  # chunks 0..4 hold exactly the earlier messages
     assert 0 < len(cycles) == len(want) < N_CYCLES
     assert all(all(_same(g[k], c[k]) for k in c) for g, c in zip(cycles, want, strict=True))
@@ -298,7 +318,7 @@ def test_config_metadata_is_json_of_the_resolved_config() -> None:
 def test_any_float_round_trips(tmp_path: Path, values: list[float]) -> None:
     """Finite floats come back bit-identical (JSON via repr); NaN and ±inf, which JSON lacks, come back as NaN."""
     path = tmp_path / f"f{abs(hash(tuple(map(repr, values))))}.mcap"
-    with RunLog(path, (), {}, extra_fields=("x",), overwrite=True) as log:
+    with RunLog(path, (), {}, extra_fields=("x",), clock=CLOCK, overwrite=True) as log:
         for k, v in enumerate(values):
             log.cycle(BASE_NS + k, (k, v, 0, 0, v, -v, v, v, v, v), [], 0, 0, (v,))
     got = [c["x"] for c in RunLogReader(path).cycles()]

@@ -18,6 +18,7 @@ from hil.log.errors import LogError
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.runlog import RunLog
 from hil.log.schemas import EventKind
+from hil.timing import RunClock
 from tests.test_mcaplog import BASE_NS, OBSERVERS, ROOT
 
 
@@ -157,7 +158,7 @@ def test_bad_arguments_leave_nothing_behind(tmp_path: Path) -> None:
 def test_full_queue_drops_and_counts(tmp_path: Path) -> None:
     path = tmp_path / "drop.mcap"
     est = [(0.0, 0.0, 0.0, 0.0)] * len(OBSERVERS)
-    with RunLog(path, OBSERVERS, {}, queue_size=50) as log:
+    with RunLog(path, OBSERVERS, {}, clock=RunClock(0, lambda: BASE_NS + 5000), queue_size=50) as log:
         for k in range(5000):
             log.cycle(BASE_NS + k, (k, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
         log.event(BASE_NS + 5000, EventKind.FAULT, "still recorded: events have a reserve")

@@ -95,12 +95,12 @@ def test_missing_yaml_in_config(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 def test_other_log_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     src = _write_log(tmp_path / "v2.mcap", {})
-    p = tmp_path / "v3.mcap"
-    with open(src, "rb") as fh, open(p, "wb") as out:  # the same log, its "log" record saying format 3
+    p = tmp_path / "v4.mcap"
+    with open(src, "rb") as fh, open(p, "wb") as out:  # the same log, its "log" record saying format 4
         w = Writer(out)
         w.start()
         for rec in NonSeekingReader(fh).iter_metadata():
-            w.add_metadata(rec.name, {**rec.metadata, "format": "3"} if rec.name == "log" else dict(rec.metadata))
+            w.add_metadata(rec.name, {**rec.metadata, "format": "4"} if rec.name == "log" else dict(rec.metadata))
         fh.seek(0)
         ids: dict[int, int] = {}
         for schema, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
@@ -111,7 +111,7 @@ def test_other_log_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
             w.add_message(ids[channel.id], msg.log_time, msg.data, msg.publish_time)
         w.finish()
     code, err = _run(["replay", str(p)], capsys)
-    assert code == 2 and str(p) in err and "log format '3'" in err and "reads formats 1, 2" in err
+    assert code == 2 and str(p) in err and "log format '4'" in err and "reads formats 1, 2, 3" in err
 
 
 def test_synthetic_log_of_the_current_format_replays(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

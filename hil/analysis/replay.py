@@ -35,7 +35,7 @@ from hil.analysis.scoring import Scores
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
 from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks, open_truth
 from hil.log.errors import BadLogError, LogError
-from hil.log.read import RunLogReader
+from hil.log.read import RunLogReader, event_kind
 from hil.log.runlog import LOG_FORMAT
 from hil.log.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
 from hil.run.metrics import percentiles_us
@@ -45,7 +45,7 @@ from observer.errors import ConfigError, HilError
 Gain = tuple[float, float, float, float]
 _NEEDED_FIELDS = ("cycle", "t", "counts_m", "counts_l", "theta_l", "tau_cmd", "late_us", "compute_us")
 _INSTANT_FIELDS = ("h", "gap")  # logged since issue 17; a log without them ran on uniform instants, without gaps
-_FORMATS = tuple(str(f) for f in range(1, LOG_FORMAT + 1))  # 1: /hil/cycle only; 2: + /hil/columns
+_FORMATS = tuple(str(f) for f in range(1, LOG_FORMAT + 1))  # 1: /hil/cycle only; 2: + /hil/columns; 3: epoch clock
 _MAX_SERIES = 120_000
 _BATCH = 2000  # cycles replayed per batch  # samples kept per plotted series; longer logs are decimated for the plots only
 
@@ -308,10 +308,11 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
         events = [json.loads(e) for e in side[TOPIC_EVENTS]]
     except ValueError:
         raise _bad(Path(log), f"{TOPIC_EVENTS}: a message is not JSON") from None
-    ends = [e for e in events if e.get("code") in (EventKind.STOP, EventKind.SAFE_STOP)]
-    loop = LoopReport(k, missed, sum(e.get("code") == EventKind.OVERRUN for e in events),
-                      ends[-1]["message"] if ends else "no stop event (the log ends early)",
-                      bool(ends) and ends[-1]["code"] == EventKind.SAFE_STOP,
+    kinds = [event_kind(e) for e in events]
+    ends = [(kind, e) for kind, e in zip(kinds, events, strict=True) if kind in (EventKind.STOP, EventKind.SAFE_STOP)]
+    loop = LoopReport(k, missed, kinds.count(EventKind.OVERRUN),
+                      ends[-1][1]["message"] if ends else "no stop event (the log ends early)",
+                      bool(ends) and ends[-1][0] is EventKind.SAFE_STOP,
                       percentiles_us(late_a), percentiles_us(comp_a), late, compute)
     return ReplayResult(Path(log), truth_path, not rec.complete, k, last_t + dt, cfg.loop.rate,
                         counts_per_rad(cfg.encoder.resolution), names,

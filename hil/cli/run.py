@@ -29,12 +29,15 @@ from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, load_config, with_overrides
 from hil.config.faults import FaultSpec, parse_faults
 from hil.log.candump import export_candump
+from hil.log.errors import LogError
+from hil.log.live import DEFAULT_PORT, DEFAULT_RATE, LiveOptions
 from hil.log.runlog import config_metadata
+from hil.log.truthsync import align_truth
 from hil.run.emulate import EmulatorProcess, free_udp_port
 from hil.run.loop import StopReason
 from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
 from hil.run.signals import SignalGuard, StopRequested
-from hil.timing import freeze_the_heap, pin_loop, prefer_the_loop_thread, realtime_loop
+from hil.timing import RunClock, freeze_the_heap, pin_loop, prefer_the_loop_thread, realtime_loop
 from observer.errors import ConfigError, ObserverDesignError
 
 
@@ -50,6 +53,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--candump", type=Path, metavar="PATH",
                    help="also write the run's frames as a candump log (python-can .log format) after the run")
     p.add_argument("--summary-json", type=Path, metavar="PATH", help="also write the summary as JSON")
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None, metavar="PORT",
+                   help=f"serve the run to Foxglove over a WebSocket on 127.0.0.1:PORT (default {DEFAULT_PORT}), "
+                        "from the log writer process")
+    p.add_argument("--live-rate", type=float, default=DEFAULT_RATE, metavar="HZ",
+                   help=f"/hil/cycle messages a second sent live (default {DEFAULT_RATE:g}; every cycle: the loop rate)")
     p.add_argument("--fault", action="append", default=None, metavar="SPEC",
                    help="emulator fault to inject (repeatable; with --emulate)")
     add_bus_options(p)
@@ -118,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
     budget = check_budget(cfg.loop.rate, cfg.bus.bitrate, cfg.drives.pdo)  # before any bus I/O; > 100 %: ConfigError
     if args.no_log and args.candump:
         raise ConfigError("--candump: needs the run log (not with --no-log)")
+    live = _live(args, cfg)
     log_path = None if args.no_log else _log_path(args)
     truth_path = truth_path_for(log_path) if args.emulate and log_path is not None else None
     if truth_path is not None and truth_path.exists():
@@ -147,13 +156,19 @@ def run(args: argparse.Namespace) -> int:
                 "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
                 "truth_log": truth_path.name if truth_path else ""},
     }
+    clock = RunClock.start()  # one clock for the run log, the truth log and the candump export
     with SignalGuard() as guard:
         try:
             result = _run_with_emulator(args, cfg, extra_faults, log_path, truth_path, metadata, guard, lockstep,
-                                        helper_cpus)
+                                        helper_cpus, clock, live)
         except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
             print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
             return EXIT_CODES[signal_reason(exc.signum) or StopReason.SIGINT]
+    if log_path is not None and truth_path is not None and truth_path.exists() and not result.log_error:
+        try:
+            align_truth(log_path, truth_path)
+        except LogError as exc:  # the emulator's own file stays: on the run's clock, only not moved to the cycles
+            print(f"hil run: truth log: {exc}", file=sys.stderr)
     reason, message = result.reason, result.message
     if result.log_error:
         if reason is StopReason.COMPLETED:
@@ -172,10 +187,22 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_CODES[reason]
 
 
+def _live(args: argparse.Namespace, cfg: Config) -> LiveOptions | None:
+    if args.live is None:
+        return None
+    if args.no_log:
+        raise ConfigError("--live: served by the run log's writer process (not with --no-log)")
+    if not 1 <= args.live <= 65535:
+        raise ConfigError(f"--live: port must be in [1, 65535], got {args.live}")
+    if not args.live_rate > 0:
+        raise ConfigError(f"--live-rate: must be > 0 Hz, got {args.live_rate:g}")
+    return LiveOptions.at_rate(args.live, cfg.loop.rate, args.live_rate)
+
+
 def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tuple[FaultSpec, ...],
                        log_path: Path | None, truth_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
-                       guard: SignalGuard, lockstep: bool,
-                       helper_cpus: frozenset[int] | None) -> SessionResult:
+                       guard: SignalGuard, lockstep: bool, helper_cpus: frozenset[int] | None, clock: RunClock,
+                       live: LiveOptions | None) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
     with ExitStack() as stack:
         port = cfg.bus.port
@@ -185,7 +212,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
             emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
                                                            truth_path, extra_faults,
                                                            cancelled=lambda: guard.received, cpus=helper_cpus,
-                                                           channel=cfg.bus.channel))
+                                                           channel=cfg.bus.channel, clock=clock))
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
                        master_can_ids(cfg.drives), sync_echo=True)
         stack.callback(bus.shutdown)
@@ -197,7 +224,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                              tpdo_deadline=LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline,
                              overwrite=args.overwrite, peer_exit=None if emulator is None else emulator.exit_code,
                              progress=_progress(cfg.loop.duration), announce=_announce, helper_cpus=helper_cpus,
-                             sync_echo=True)
+                             sync_echo=True, clock=clock, live=live)
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result

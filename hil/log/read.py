@@ -32,7 +32,16 @@ from mcap.records import Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from hil.log.errors import LogError
-from hil.log.schemas import META_LOG, META_SUMMARY, TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_FRAMES, EventKind
+from hil.log.schemas import (
+    EVENT_LEVEL,
+    META_LOG,
+    META_SUMMARY,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    EventKind,
+    LogLevel,
+)
 
 _MAGIC = b"\x89MCAP0\r\n"
 # What the mcap library raises on a damaged or cut file (chunks are zstd: a damaged one raises ZstdError).
@@ -49,7 +58,7 @@ class ReadMode(enum.IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class FrameRow:
-    """One /can/frames message."""
+    """One /can/frames message (any format: 1 and 2 wrote the data as hex and ``rx``, 3 a byte list and ``is_rx``)."""
 
     t: float
     t_ns: int
@@ -58,16 +67,27 @@ class FrameRow:
     dlc: int
     data: bytes
     rx: bool
+    is_extended: bool = False
+    is_error: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class EventRow:
-    """One /hil/events message."""
+    """One /hil/events message (format 3: ``foxglove.Log`` with ``kind`` and ``t_ns``; before: ``hil.Event``)."""
 
     t: float
     t_ns: int
     kind: EventKind
     message: str
+    level: LogLevel = LogLevel.UNKNOWN
+    name: str = ""
+    file: str = ""
+    line: int = 0
+
+
+def event_kind(doc: dict[str, Any]) -> EventKind:
+    """The kind of a decoded /hil/events message of any format (all name it in ``kind``)."""
+    return EventKind[doc["kind"]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,13 +258,30 @@ class RunLogReader:
     def frames(self) -> Iterator[FrameRow]:
         """Every /can/frames record."""
         for _t, d in self.messages(TOPIC_FRAMES):
-            yield FrameRow(d["t"], d["t_ns"], d["bus_timestamp"], d["id"], d["dlc"], bytes.fromhex(d["data"]),
-                           d["rx"])
+            data = d["data"]
+            if isinstance(data, str):  # formats 1 and 2
+                yield FrameRow(d["t"], d["t_ns"], d["bus_timestamp"], d["id"], d["dlc"], bytes.fromhex(data), d["rx"])
+            else:
+                yield FrameRow(d["t"], d["t_ns"], d["bus_timestamp"], d["id"], d["dlc"], bytes(data), d["is_rx"],
+                               d["is_extended"], d["is_error"])
 
     def events(self) -> Iterator[EventRow]:
         """Every /hil/events record."""
+        t0 = None
         for _t, d in self.messages(TOPIC_EVENTS):
-            yield EventRow(d["t"], d["t_ns"], EventKind(d["code"]), d["message"])
+            kind = event_kind(d)
+            if "t" in d:  # formats 1 and 2
+                yield EventRow(d["t"], d["t_ns"], kind, d["message"], EVENT_LEVEL[kind])
+                continue
+            if t0 is None:
+                t0 = int(self.metadata().get(META_LOG, {}).get("t0_ns", d["t_ns"]))
+            yield EventRow((d["t_ns"] - t0) * 1e-9, d["t_ns"], kind, d["message"], LogLevel(d["level"]), d["name"],
+                           d["file"], d["line"])
+
+    def clock_offset_ns(self) -> int | None:
+        """``log_time − t_ns`` of every message (format 3: the run's clock on the epoch); None for older logs."""
+        value = self.metadata().get(META_LOG, {}).get("clock_offset_ns")
+        return None if value is None else int(value)
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """All metadata records by name (STREAMING: those before the cut of a truncated file)."""

@@ -16,7 +16,7 @@ set to the writer's message (the loop checks it each cycle) and :meth:`close` ra
 from __future__ import annotations
 
 import struct
-import time
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -24,8 +24,10 @@ from typing import Any, Protocol
 
 import can
 
+from drivers.dbc import FrameSpec
 from hil.log import wire as logwire
 from hil.log.errors import LogError
+from hil.log.live import LiveOptions
 from hil.log.pipe import RecordPipe
 from hil.log.schemas import (
     CYCLE_HEAD,
@@ -39,7 +41,8 @@ from hil.log.schemas import (
     host,
     versions,
 )
-from hil.log.writer import LOG_FORMAT
+from hil.log.writer import LOG_FORMAT, source_name
+from hil.timing import RunClock
 
 __all__ = ["LOG_FORMAT", "EventKind", "FrameLike", "NullLog", "RunLog", "config_metadata", "host", "versions"]
 
@@ -77,8 +80,17 @@ class RunLog:
         ``versions``, ``host`` and ``log`` are added here; ``summary`` at close.
     extra_fields : sequence of str
         More numeric /hil/cycle fields, after ``late_us``, ``compute_us``.
+    clock : RunClock, optional
+        The run's clock: records carry its monotonic time, the file's ``log_time`` is its epoch time; the DROPPED
+        and closing events are stamped with it. Default: :meth:`RunClock.start` now.
     t0_ns : int, optional
-        Epoch of the ``t`` fields of frames and events, t = (t_ns − t0_ns)·1e-9 s; default: now.
+        Origin of the ``t`` fields of frames, t = (t_ns − t0_ns)·1e-9 s; default: now on ``clock``.
+    can_channel : str
+        The bus's channel name, for the candump export (``hil.log.candump``).
+    frames : sequence of FrameSpec
+        The run's DBC frames (``drivers.dbc``): frames of these IDs are also written decoded.
+    live : LiveOptions, optional
+        Serve the run over a Foxglove WebSocket from the writer process (``hil.log.live``).
     chunk_size : int
         Uncompressed bytes after which the writer closes a chunk (64 KiB: ≈ 26 chunks a second at 1 kHz).
     flush_interval : float
@@ -93,9 +105,10 @@ class RunLog:
     """
 
     def __init__(self, path: Path, observers: Sequence[str], metadata: Mapping[str, Mapping[str, str]], *,
-                 extra_fields: Sequence[str] = (), t0_ns: int | None = None, chunk_size: int = 64 * 1024,
-                 flush_interval: float = 0.5, queue_size: int = 65536, overwrite: bool = False,
-                 cpus: frozenset[int] | None = None) -> None:
+                 extra_fields: Sequence[str] = (), clock: RunClock | None = None, t0_ns: int | None = None,
+                 can_channel: str = "", frames: Sequence[FrameSpec] = (), live: LiveOptions | None = None,
+                 chunk_size: int = 64 * 1024, flush_interval: float = 0.5, queue_size: int = 65536,
+                 overwrite: bool = False, cpus: frozenset[int] | None = None) -> None:
         self.path = Path(path)
         if chunk_size < 1024 or queue_size < 1 or not flush_interval > 0:
             raise LogError(f"{self.path}: need chunk_size >= 1024, queue_size >= 1, flush_interval > 0")
@@ -105,7 +118,9 @@ class RunLog:
             raise LogError(f"{self.path}: {exc}") from None
         meta = _check_metadata(self.path, metadata)
         self.observers = tuple(observers)
-        self.t0_ns = time.monotonic_ns() if t0_ns is None else int(t0_ns)
+        self.clock = RunClock.start() if clock is None else clock
+        self.t0_ns = self.clock.now() if t0_ns is None else int(t0_ns)
+        self._files: dict[str, str] = {}
         self._n_obs = len(self.observers)
         self._n_extra = len(tuple(extra_fields))
         self._layout = logwire.cycle_struct(self.fields)
@@ -114,7 +129,9 @@ class RunLog:
         self.chunk_close_ns: tuple[int, ...] = ()  # durations of the writer's chunk closes, after close()
         vers = versions()
         header = {"path": str(self.path.absolute()), "overwrite": bool(overwrite), "observers": list(self.observers),
-                  "fields": list(self.fields), "t0_ns": self.t0_ns, "chunk_size": int(chunk_size),
+                  "fields": list(self.fields), "t0_ns": self.t0_ns, "clock_offset_ns": self.clock.offset_ns,
+                  "can_channel": str(can_channel), "frames": [f.to_dict() for f in frames],
+                  "live": None if live is None else live.to_dict(), "chunk_size": int(chunk_size),
                   "flush_interval": float(flush_interval), "queue_size": int(queue_size),
                   "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
                   "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta}}
@@ -148,7 +165,7 @@ class RunLog:
         Parameters
         ----------
         t_ns : int
-            Log time [ns, monotonic] (e.g. the SYNC time of the cycle).
+            Time [ns] on the run's monotonic clock (the SYNC of the cycle); its ``log_time`` is the epoch time.
         head : sequence of float
             The values of ``CYCLE_HEAD``: cycle, t, counts_m, counts_l, theta_m, theta_l, acc_l, reference,
             tau_cmd, tau_actual (cycle and the counts are ints).
@@ -185,17 +202,26 @@ class RunLog:
         """Log one /can/frames record (handed over with the cycle's record).
 
         ``msg`` is a ``can.Message`` (its ``timestamp`` is logged as ``bus_timestamp``) or any object with
-        ``arbitration_id``, ``dlc``, ``data`` and ``bus_timestamp`` (e.g. ``drivers.monitor.FrameRecord``).
+        ``arbitration_id``, ``dlc``, ``data``, ``bus_timestamp`` and optionally ``is_extended``, ``is_error``
+        (e.g. ``drivers.monitor.FrameRecord``).
         """
-        ts = msg.bus_timestamp if hasattr(msg, "bus_timestamp") else msg.timestamp
+        if isinstance(msg, can.Message):
+            ts, ext, err = msg.timestamp, msg.is_extended_id, msg.is_error_frame
+        else:
+            ts, ext, err = msg.bus_timestamp, getattr(msg, "is_extended", False), getattr(msg, "is_error", False)
         self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
-                                     bool(rx)), _FRAMES)
+                                     bool(rx), bool(ext), bool(err)), _FRAMES)
         if len(self._pipe.buf) >= _HANDOVER:
             self._handover()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
-        """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size)."""
-        self._add(logwire.make_event(t_ns, EventKind(kind), str(message)), _EVENTS)
+        """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size).
+
+        Its ``file`` and ``line`` (``foxglove.Log``) are the caller's.
+        """
+        caller = sys._getframe(1)
+        self._add(logwire.make_event(t_ns, EventKind(kind), str(message), self._source(caller.f_code.co_filename),
+                                     caller.f_lineno), _EVENTS)
         self._handover()
 
     def metadata(self, name: str, record: Mapping[str, str]) -> None:
@@ -204,6 +230,12 @@ class RunLog:
         if not self._pipe.add(logwire.make_metadata(name, meta[name]), reserved=True):
             self._dropped[_EVENTS] += 1
         self._handover()
+
+    def _source(self, filename: str) -> str:
+        name = self._files.get(filename)
+        if name is None:
+            name = self._files[filename] = source_name(filename)
+        return name
 
     def check(self) -> None:
         """Raise the writer's :class:`LogError` if it has failed."""
@@ -219,7 +251,8 @@ class RunLog:
             return
         if self.dropped != self._reported_drops:
             self._report_drops()
-        counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES], "events": self._dropped[_EVENTS]}
+        counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES], "events": self._dropped[_EVENTS],
+                  "t_ns": self.clock.now()}
         try:
             self._pipe.close(logwire.make_close(counts))
         finally:
@@ -249,8 +282,9 @@ class RunLog:
 
     def _report_drops(self) -> None:
         self._reported_drops = self.dropped
-        self._pipe.add(logwire.make_event(time.monotonic_ns(), EventKind.DROPPED,
-                                          f"{self._reported_drops} log items dropped so far"), reserved=True)
+        self._pipe.add(logwire.make_event(self.clock.now(), EventKind.DROPPED,
+                                          f"{self._reported_drops} log items dropped so far", source_name(__file__),
+                                          sys._getframe().f_lineno), reserved=True)
 
 
 def _check_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> dict[str, dict[str, str]]:

@@ -1,10 +1,12 @@
 """The emulator's truth log: the true plant state at every SYNC, as MCAP (zstd chunks, JSON with a JSON Schema).
 
-Topic ``/plant/truth``; one message per SYNC with ``t``, ``theta_l``, ``omega_l``, ``theta_m``, ``omega_m`` (state
-at that SYNC) and ``tau_m``, ``tau_l`` (torques applied from that SYNC to the next), SI units. ``log_time`` is the
-plant time in integer ns, ``publish_time`` the monotonic clock at the SYNC. Encoding and writing run in a writer
-process (``hil.log.truthproc``) fed through a pipe: JSON and MCAP work on the emulator's GIL delayed its TPDOs
-(at 1.5 kHz wall-clock: the first 150 of 240 cycles held over, then a safe stop).
+Topic ``/plant/truth``; one message per SYNC with ``t`` (plant time), ``theta_l``, ``omega_l``, ``theta_m``,
+``omega_m`` (state at that SYNC) and ``tau_m``, ``tau_l`` (torques applied from that SYNC to the next), SI units.
+``log_time`` and ``publish_time`` are the run's clock (:class:`hil.timing.RunClock`, ns since the Unix epoch) when
+the emulator handled the SYNC; after a ``hil run``, :func:`hil.log.truthsync.align_truth` moves each record that
+belongs to a cycle to that cycle's ``log_time`` and adds ``/plant/observer_err``. Encoding and writing run in a
+writer process (``hil.log.truthproc``) fed through a pipe: JSON and MCAP work on the emulator's GIL delayed its
+TPDOs (at 1.5 kHz wall-clock: the first 150 of 240 cycles held over, then a safe stop).
 """
 
 from __future__ import annotations
@@ -19,10 +21,19 @@ TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as bas
 FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l")
 UNITS = {"t": "s", "theta_l": "rad", "omega_l": "rad/s", "theta_m": "rad", "omega_m": "rad/s", "tau_m": "N*m",
          "tau_l": "N*m"}
+DESCRIPTIONS = {
+    "t": "plant time at the SYNC, SYNC index / rate in lockstep [s]",
+    "t_ns": "plant time at the SYNC [ns]",
+    "theta_l": "true link angle at the SYNC [rad]", "omega_l": "true link speed at the SYNC [rad/s]",
+    "theta_m": "true motor angle at the SYNC [rad]", "omega_m": "true motor speed at the SYNC [rad/s]",
+    "tau_m": "motor torque applied from this SYNC to the next [N*m]",
+    "tau_l": "load torque applied from this SYNC to the next [N*m]",
+}
 SCHEMA = {
     "title": "plant_truth",
+    "description": "the emulated plant's true state at one SYNC (the SYNC index is the record's index)",
     "type": "object",
-    "properties": {k: {"type": "number", "description": UNITS[k]} for k in FIELDS},
+    "properties": {k: {"type": "number", "description": DESCRIPTIONS[k]} for k in FIELDS},
     "required": list(FIELDS),
 }
 
@@ -32,15 +43,17 @@ class TruthLog:
     :meth:`close` (idempotent) waits for the file to be finished. Records the pipe cannot take are counted
     (metadata ``truth.dropped_records``) — never waited for."""
 
-    def __init__(self, path: Path, chunk_size: int = 64 * 1024, flush_interval: float = 0.5) -> None:
+    def __init__(self, path: Path, clock_offset_ns: int, chunk_size: int = 64 * 1024,
+                 flush_interval: float = 0.5) -> None:
         self.path = Path(path)
         self.dropped = 0
-        header = {"path": str(self.path.absolute()), "chunk_size": int(chunk_size),
-                  "flush_interval": float(flush_interval)}
+        header = {"path": str(self.path.absolute()), "clock_offset_ns": int(clock_offset_ns),
+                  "chunk_size": int(chunk_size), "flush_interval": float(flush_interval)}
         self._pipe = RecordPipe("hil.log.truthproc", header, PIPE_MAX)
 
     def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
-        """Log one record: ``values`` = (t, θl, ωl, θm, ωm, τm, τl)."""
+        """Log one record: plant time ``t_ns``, the run's monotonic clock ``publish_ns``, ``values`` = (t, θl, ωl,
+        θm, ωm, τm, τl)."""
         if not self._pipe.add(logwire.make_truth(t_ns, publish_ns, values)):
             self.dropped += 1
         self._pipe.handover()

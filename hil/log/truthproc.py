@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, Writer
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, ColumnBuffer, columns_schema
 from hil.log.errors import LogError
-from hil.log.truth import FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
+from hil.log.truth import DESCRIPTIONS, FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
 from hil.log.wire import Kind
 from hil.log.writer import Chunks, run_writer
 
@@ -30,6 +30,7 @@ class TruthFile:
 
     def __init__(self, header: dict[str, Any]) -> None:
         self.path = Path(header["path"])
+        self.offset_ns = int(header["clock_offset_ns"])
         self.written = {"records": 0, "columns": 0}
         try:
             self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
@@ -39,7 +40,10 @@ class TruthFile:
         self._writer.start(profile="", library="elastic-joint-hil sim_plant")
         schema = self._writer.register_schema("plant_truth", "jsonschema", json.dumps(SCHEMA).encode())
         self._channel = self._writer.register_channel(TOPIC, "json", schema)
-        schema = self._writer.register_schema("plant_truth_columns", "jsonschema", columns_schema(FIELDS))
+        self._writer.add_metadata("clock", {"clock_offset_ns": str(self.offset_ns), "log_time": "the run's clock "
+                                            "(ns since the Unix epoch) when the emulator handled the SYNC"})
+        schema = self._writer.register_schema("plant_truth_columns", "jsonschema", columns_schema(
+            FIELDS, DESCRIPTIONS, "plant_truth_columns", TOPIC))
         self._columns_channel = self._writer.register_channel(TOPIC_COLUMNS, "json", schema)
         self._columns = ColumnBuffer(FIELDS)
         self._last_ns = 0
@@ -54,10 +58,11 @@ class TruthFile:
             return
         t_ns, publish_ns, values = logwire.read_truth(payload)
         data = json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
-        self._chunks.add(self._channel, t_ns, data, publish_ns, self.written["records"])
+        log_time = publish_ns + self.offset_ns
+        self._chunks.add(self._channel, log_time, data, log_time, self.written["records"])
         self.written["records"] += 1
         self._columns.append(t_ns, values)
-        self._last_ns = t_ns
+        self._last_ns = log_time
         if self._columns.rows >= BLOCK:  # after the block's last record, in the same chunk
             self._write_columns()
         self.tick()

@@ -4,9 +4,12 @@ A record is ``kind`` (u8) and the payload length (u32), then the payload, little
 
 - CYCLE: ``t_ns`` (i64), then one value per /hil/cycle field — i64 for ``INTEGER_FIELDS``, f64 for the rest —
   exactly the values that become the JSON message (packing an f64 is exact);
-- FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``rx`` (u8), ``n`` (u8), ``data[n]``;
-- EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.log.schemas.EventKind`), the message in UTF-8;
-- CLOSE: JSON of the producer's counts (items it dropped); the writer finishes the file with its summary;
+- FRAME: ``t_ns`` (i64), ``bus_timestamp`` (f64), ``id`` (u32), ``dlc`` (u8), ``flags`` (u8: 1 received,
+  2 extended identifier, 4 error frame), ``n`` (u8), ``data[n]``;
+- EVENT: ``t_ns`` (i64), ``kind`` (u8, :class:`~hil.log.schemas.EventKind`), ``line`` (u32), ``m`` (u16), the
+  source file (``m`` bytes of UTF-8) that logged it, the message in UTF-8;
+- CLOSE: JSON of the producer's counts (items it dropped) and its clock at the close (``t_ns``); the writer
+  finishes the file with its summary;
 - METADATA: JSON ``{"name": …, "record": {str: str}}``, a metadata record known only after the file was opened
   (the drives' identities, read at bring-up);
 - TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), seven f64 (t, θl, ωl, θm,
@@ -28,7 +31,8 @@ from hil.log.schemas import INTEGER_FIELDS, EventKind
 
 HEAD = struct.Struct("<BI")
 _FRAME = struct.Struct("<qdIBBB")
-_EVENT = struct.Struct("<qB")
+_EVENT = struct.Struct("<qBIH")
+_RX, _EXTENDED, _ERROR = 1, 2, 4
 _TRUTH = struct.Struct("<qq7d")
 
 
@@ -51,13 +55,16 @@ def make_cycle(layout: struct.Struct, t_ns: int, values: Sequence[Any]) -> bytes
     return HEAD.pack(Kind.CYCLE, layout.size) + layout.pack(t_ns, *values)
 
 
-def make_frame(t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool) -> bytes:
-    payload = _FRAME.pack(t_ns, bus_timestamp, can_id, dlc, rx, len(data)) + data
+def make_frame(t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
+               extended: bool = False, error: bool = False) -> bytes:
+    flags = (_RX if rx else 0) | (_EXTENDED if extended else 0) | (_ERROR if error else 0)
+    payload = _FRAME.pack(t_ns, bus_timestamp, can_id, dlc, flags, len(data)) + data
     return HEAD.pack(Kind.FRAME, len(payload)) + payload
 
 
-def make_event(t_ns: int, kind: EventKind, message: str) -> bytes:
-    payload = _EVENT.pack(t_ns, kind) + message.encode("utf-8", "replace")
+def make_event(t_ns: int, kind: EventKind, message: str, file: str = "", line: int = 0) -> bytes:
+    where = file.encode("utf-8", "replace")[:0xFFFF]
+    payload = _EVENT.pack(t_ns, kind, line, len(where)) + where + message.encode("utf-8", "replace")
     return HEAD.pack(Kind.EVENT, len(payload)) + payload
 
 
@@ -83,16 +90,19 @@ def read_cycle(layout: struct.Struct, payload: bytes) -> tuple[int, tuple[Any, .
     return t_ns, tuple(values)
 
 
-def read_frame(payload: bytes) -> tuple[int, float, int, int, bytes, bool]:
-    """(t_ns, bus_timestamp, id, dlc, data, rx) of a FRAME payload."""
-    t_ns, ts, can_id, dlc, rx, n = _FRAME.unpack_from(payload)
-    return t_ns, ts, can_id, dlc, payload[_FRAME.size:_FRAME.size + n], bool(rx)
+def read_frame(payload: bytes) -> tuple[int, float, int, int, bytes, bool, bool, bool]:
+    """(t_ns, bus_timestamp, id, dlc, data, rx, extended, error) of a FRAME payload."""
+    t_ns, ts, can_id, dlc, flags, n = _FRAME.unpack_from(payload)
+    return (t_ns, ts, can_id, dlc, payload[_FRAME.size:_FRAME.size + n], bool(flags & _RX),
+            bool(flags & _EXTENDED), bool(flags & _ERROR))
 
 
-def read_event(payload: bytes) -> tuple[int, EventKind, str]:
-    """(t_ns, kind, message) of an EVENT payload."""
-    t_ns, kind = _EVENT.unpack_from(payload)
-    return t_ns, EventKind(kind), payload[_EVENT.size:].decode("utf-8", "replace")
+def read_event(payload: bytes) -> tuple[int, EventKind, str, str, int]:
+    """(t_ns, kind, message, file, line) of an EVENT payload."""
+    t_ns, kind, line, m = _EVENT.unpack_from(payload)
+    at = _EVENT.size + m
+    return (t_ns, EventKind(kind), payload[at:].decode("utf-8", "replace"),
+            payload[_EVENT.size:at].decode("utf-8", "replace"), line)
 
 
 def make_truth(t_ns: int, publish_ns: int, values: Sequence[float]) -> bytes:

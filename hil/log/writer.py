@@ -1,7 +1,8 @@
 """The run log's writer process: records from the loop (``hil.log.wire``) in, an indexed zstd MCAP file out.
 
 ``python -m hil.log.writer`` reads, on stdin, a header (u32 length + JSON: path, overwrite, observers, fields,
-metadata, t0_ns, chunk_size, flush_interval) and then records until CLOSE or end of file. It answers on stdout
+metadata, t0_ns, clock_offset_ns, can_channel, frames, live, chunk_size, flush_interval) and then records until
+CLOSE or end of file. It answers on stdout
 with one line: ``ok`` once the file is open with its metadata on disk, or ``error <message>`` (then exits 1);
 at the end ``done <JSON>`` (counts and chunk-close times).
 
@@ -15,6 +16,13 @@ and the file flushed to the OS right then, so a crash of this process loses at m
 process dies, its end of the pipe closes: the file is finished (index, footer) with an event that says so, but
 without the ``summary`` record that only a close writes (a reader knows the run did not end normally).
 SIGINT and SIGTERM are ignored (a Ctrl-C reaches the whole process group; the loop closes the log itself).
+
+Time: records carry the loop's monotonic clock (``t_ns``, kept as a field); every ``log_time`` is
+``t_ns + clock_offset_ns`` (:class:`hil.timing.RunClock`), ns since the Unix epoch. Besides the records it writes
+``<observer>_err`` into each /hil/cycle message, the frames it can decode (``drivers.dbc``) into
+``/can/decoded/<frame name>``, and, with ``live``, serves /hil/cycle (every ``every``-th cycle), /hil/events and
+the decoded frames (likewise decimated) over a Foxglove WebSocket (``hil.log.live``): this process, never the
+loop's, does that work.
 """
 
 from __future__ import annotations
@@ -35,23 +43,40 @@ from typing import IO, Any, Protocol
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
+from drivers.dbc import FrameDecoder, FrameSpec
 from hil.log import wire as logwire
-from hil.log.columns import BLOCK, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, ColumnBuffer, columns_schema
 from hil.log.errors import LogError
+from hil.log.live import LiveView
 from hil.log.schemas import (
     EVENT_SCHEMA,
+    EVENT_SCHEMA_NAME,
     FRAME_SCHEMA,
     META_LOG,
     META_SUMMARY,
     TOPIC_CYCLE,
+    TOPIC_DECODED,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
     EventKind,
     cycle_schema,
+    decoded_schema,
+    event_doc,
 )
 from hil.log.wire import Kind
 
-LOG_FORMAT = 2  # the "format" of the "log" metadata record; bump it when the layout of a log changes (2: /hil/columns)
+# The "format" of the "log" metadata record; bump it when the layout of a log changes. 2: /hil/columns;
+# 3: log_time on the epoch (clock_offset_ns), /hil/events as foxglove.Log, /can/frames data as a byte list with
+# is_rx/is_extended/is_error, /can/decoded/<frame>, <observer>_err on /hil/cycle.
+LOG_FORMAT = 3
+WRITER_NAME = "hil.log.writer"  # the foxglove.Log ``name`` of the events this process writes itself
+LOOP_NAME = "hil"  # … and of those the run's process hands over
+_ROOT = str(Path(__file__).resolve().parents[2]) + os.sep
+
+
+def source_name(filename: str) -> str:
+    """A source file as ``foxglove.Log`` names it here: relative to the project (``hil/run/loop.py``)."""
+    return filename.removeprefix(_ROOT)
 _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
 _LEN = struct.Struct("<I")
 
@@ -96,12 +121,26 @@ class LogFile:
     def __init__(self, header: dict[str, Any]) -> None:
         self.path = Path(header["path"])
         self.fields: tuple[str, ...] = tuple(header["fields"])
+        self.observers: tuple[str, ...] = tuple(header["observers"])
         self.t0_ns = int(header["t0_ns"])
-        self.written = {"cycles": 0, "frames": 0, "events": 0, "columns": 0}
+        self.offset_ns = int(header["clock_offset_ns"])
+        self.written = {"cycles": 0, "frames": 0, "events": 0, "columns": 0, "decoded": 0}
         self._layout = logwire.cycle_struct(self.fields)
         self._columns = ColumnBuffer(self.fields)
+        i_enc = self.fields.index("theta_l")
+        self._errs = tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc) for o in self.observers)
+        self._frames = tuple(FrameSpec.from_dict(d) for d in header["frames"])
+        self._decoder = FrameDecoder(self._frames)
         self._last_cycle_ns = 0
-        self._fh, self._writer, self._channels = self._open(header)
+        self._last_ns = 0  # latest t_ns of any record: nothing this process writes itself is stamped before it
+        live = header.get("live")  # first: a port in use fails before the file exists
+        self._live = None if live is None else LiveView(live, self.fields, self.observers, self._frames)
+        try:
+            self._fh, self._writer, self._channels = self._open(header)
+        except LogError:
+            if self._live is not None:
+                self._live.close()
+            raise
         self._chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"])
 
     @property
@@ -121,15 +160,20 @@ class LogFile:
             writer = Writer(fh, chunk_size=1 << 40, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
             writer.start(profile="", library=header["library"])
             ids = {}
-            for topic, title, schema in ((TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields)),
-                                         (TOPIC_FRAMES, "hil.CanFrame", FRAME_SCHEMA),
-                                         (TOPIC_EVENTS, "hil.Event", EVENT_SCHEMA),
-                                         (TOPIC_COLUMNS, "hil.CycleColumns", columns_schema(self.fields))):
+            channels = [(TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields, self.observers)),
+                        (TOPIC_FRAMES, "hil.CanFrame", FRAME_SCHEMA),
+                        (TOPIC_EVENTS, EVENT_SCHEMA_NAME, EVENT_SCHEMA),
+                        (TOPIC_COLUMNS, COLUMNS_SCHEMA, columns_schema(self.fields))]
+            channels += [(TOPIC_DECODED + f.name, f"hil.decoded.{f.name}", decoded_schema(f))
+                         for f in self._frames if f.signals]
+            for topic, title, schema in channels:
                 sid = writer.register_schema(title, SchemaEncoding.JSONSchema, schema)
                 ids[topic] = writer.register_channel(topic, MessageEncoding.JSON, sid)
             writer.add_metadata(META_LOG, {
-                "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(header["observers"]),
-                "column_block": str(BLOCK), "t0_ns": str(self.t0_ns), "chunk_size": str(int(header["chunk_size"])),
+                "format": str(LOG_FORMAT), "fields": ",".join(self.fields), "observers": ",".join(self.observers),
+                "column_block": str(BLOCK), "t0_ns": str(self.t0_ns), "clock_offset_ns": str(self.offset_ns),
+                "clock": "log_time = t_ns + clock_offset_ns [ns since the Unix epoch]; t_ns: the monotonic clock",
+                "can_channel": str(header["can_channel"]), "chunk_size": str(int(header["chunk_size"])),
                 "flush_interval": repr(float(header["flush_interval"])), "queue_size": str(header["queue_size"])})
             for name, record in header["metadata"].items():
                 writer.add_metadata(name, dict(record))
@@ -145,25 +189,44 @@ class LogFile:
             t_ns, values = logwire.read_cycle(self._layout, payload)
             doc: dict[str, Any] = {"t_ns": t_ns}
             doc.update(zip(self.fields, values, strict=True))
-            self._message(TOPIC_CYCLE, "cycles", t_ns, doc)
+            for name, i_est, i_enc in self._errs:
+                doc[name] = values[i_est] - values[i_enc]
+            data = self._message(TOPIC_CYCLE, "cycles", t_ns, doc)
+            if self._live is not None:
+                self._live.cycle(t_ns + self.offset_ns, values[0], data)
             self._columns.append(t_ns, values)
             self._last_cycle_ns = t_ns
             if self._columns.rows >= BLOCK:  # after the block's last /hil/cycle message, in the same chunk
                 self._write_columns()
         elif kind is Kind.FRAME:
-            t_ns, ts, can_id, dlc, data, rx = logwire.read_frame(payload)
+            t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
             self._message(TOPIC_FRAMES, "frames", t_ns, {
                 "t": (t_ns - self.t0_ns) * 1e-9, "t_ns": t_ns, "bus_timestamp": ts, "id": can_id, "dlc": dlc,
-                "data": data.hex(), "rx": rx})
+                "data": list(data), "is_rx": rx, "is_extended": ext, "is_error": err})
+            decoded = None if ext or err else self._decoder.decode(can_id, data)
+            if decoded is not None and decoded[0].signals:
+                spec, signals = decoded
+                out = self._message(TOPIC_DECODED + spec.name, "decoded", t_ns, signals)
+                if self._live is not None:
+                    self._live.decoded(spec.name, t_ns + self.offset_ns, out)
         elif kind is Kind.EVENT:
-            self.event(*logwire.read_event(payload))
+            t_ns, ev, message, file, line = logwire.read_event(payload)
+            self.event(t_ns, ev, message, LOOP_NAME, file, line)
         elif kind is Kind.METADATA:
             self._writer.add_metadata(*logwire.read_metadata(payload))
         self.tick()
 
-    def event(self, t_ns: int, kind: EventKind, message: str) -> None:
-        self._message(TOPIC_EVENTS, "events", t_ns, {"t": (t_ns - self.t0_ns) * 1e-9, "t_ns": t_ns,
-                                                     "kind": kind.name, "code": int(kind), "message": message})
+    def event(self, t_ns: int, kind: EventKind, message: str, name: str, file: str, line: int) -> None:
+        epoch = t_ns + self.offset_ns
+        data = self._message(TOPIC_EVENTS, "events", t_ns, event_doc(epoch, t_ns, kind, message, name, file, line))
+        if self._live is not None:
+            self._live.event(epoch, data)
+
+    def _own_event(self, t_ns: int, kind: EventKind, message: str) -> None:
+        """An event of this process, stamped no earlier than the last record (the run's clock never steps back)."""
+        caller = sys._getframe(1)
+        self.event(max(t_ns, self._last_ns), kind, message, WRITER_NAME, source_name(caller.f_code.co_filename),
+                   caller.f_lineno)
 
     def tick(self) -> None:
         self._chunks.tick()
@@ -176,27 +239,33 @@ class LogFile:
         if self._columns.rows:
             self._write_columns()
         if producer is None:
-            self.event(time.monotonic_ns(), EventKind.FAULT,
-                       "log writer: the run's process ended without closing its log (it died)")
+            # The run's process is gone, and with it the run's time source: the monotonic clock it read.
+            self._own_event(time.monotonic_ns(), EventKind.FAULT,
+                            "log writer: the run's process ended without closing its log (it died)")
         else:
             counts = {"cycles": self.written["cycles"], "frames": self.written["frames"],
                       "events": self.written["events"] + 1, "dropped_cycles": producer["cycles"],
                       "dropped_frames": producer["frames"], "dropped_events": producer["events"]}
-            self.event(time.monotonic_ns(), EventKind.SUMMARY, " ".join(f"{k}={v}" for k, v in counts.items()))
+            self._own_event(int(producer["t_ns"]), EventKind.SUMMARY, " ".join(f"{k}={v}" for k, v in counts.items()))
             self._writer.add_metadata(META_SUMMARY, {k: str(v) for k, v in counts.items()})
         self._writer.finish()
         self._fh.close()
+        if self._live is not None:
+            self._live.close()
 
-    def _message(self, topic: str, counter: str, t_ns: int, doc: dict[str, Any]) -> None:
+    def _message(self, topic: str, counter: str, t_ns: int, doc: dict[str, Any]) -> bytes:
         data = _dumps(doc)
-        self._chunks.add(self._channels[topic], t_ns, data, t_ns, self.written[counter])
+        log_time = t_ns + self.offset_ns
+        self._chunks.add(self._channels[topic], log_time, data, log_time, self.written[counter])
         self.written[counter] += 1
+        self._last_ns = max(self._last_ns, t_ns)
+        return data
 
     def _write_columns(self) -> None:
         """The /hil/columns message of the cycles gathered so far (log time: the last cycle's)."""
         data = self._columns.encode()
-        t_ns = self._last_cycle_ns
-        self._chunks.add(self._channels[TOPIC_COLUMNS], t_ns, data, t_ns, self.written["columns"])
+        log_time = self._last_cycle_ns + self.offset_ns
+        self._chunks.add(self._channels[TOPIC_COLUMNS], log_time, data, log_time, self.written["columns"])
         self.written["columns"] += 1
 
 

@@ -23,7 +23,7 @@ from drivers.errors import DriveError
 from hil.config import EmulatorMode
 from hil.config.faults import FaultSpec
 from hil.run.signals import StopRequested
-from hil.timing import place
+from hil.timing import RunClock, place
 
 _PR_SET_PDEATHSIG = 1
 
@@ -57,12 +57,14 @@ class EmulatorProcess:
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
                  faults: tuple[FaultSpec, ...] = (), ready_timeout: float = 20.0,
                  cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None,
-                 channel: str | None = None) -> None:
+                 channel: str | None = None, clock: RunClock | None = None) -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--interface", "udp_multicast",
                "--port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
         if channel is not None:
             cmd += ["--channel", channel]
+        if clock is not None:
+            cmd += ["--clock-offset-ns", str(clock.offset_ns)]  # one clock for the run log and the truth log
         if truth_log is not None:
             cmd += ["--truth-log", str(truth_log)]
         for f in faults:  # those of the config file the child reads itself

@@ -278,5 +278,5 @@ class _HoldOver:
         if self.last is None:
             log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({age} of {limit})")
             return None
-        log.event(t_ns, EventKind.FAULT, f"cycle {k}: {self.name} TPDO missing, held over ({age} of {limit})")
+        log.event(t_ns, EventKind.HELD_OVER, f"cycle {k}: {self.name} TPDO missing, held over ({age} of {limit})")
         return self.last

@@ -6,7 +6,6 @@ Order matters: on any fault the drives are brought to zero torque and disabled b
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,18 +14,22 @@ import can
 
 from drivers.bringup import BringUpReport
 from drivers.bus import SYNC_ID
+from drivers.dbc import config_frames
 from drivers.errors import DriveError, DriveFault, DriveTimeoutError
 from drivers.identity import DriveIdentity
 from drivers.master import Master
 from drivers.monitor import FrameRecord
 from hil.config import Config
+from hil.log.candump import channel_name
 from hil.log.errors import LogError
+from hil.log.live import LiveOptions
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.run.controller import Pid, make_load_torque
 from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
 from hil.run.pipeline import build_observers
 from hil.run.signals import SignalGuard, StopRequested
 from hil.run.trajectory import make_trajectory
+from hil.timing import RunClock
 
 LOCKSTEP_DEADLINE = 1.0  # s: TPDO window against a lockstep emulator (it never loses frames, only delays them)
 
@@ -53,19 +56,24 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 peer_exit: Callable[[], int | None] | None = None,
                 progress: Callable[[float, int, int], None] | None = None,
                 announce: Callable[[str], None] | None = None,
-                helper_cpus: frozenset[int] | None = None, sync_echo: bool = False) -> SessionResult:
+                helper_cpus: frozenset[int] | None = None, sync_echo: bool = False, clock: RunClock | None = None,
+                live: LiveOptions | None = None) -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
     (:meth:`Master.shutdown`) before the reason is logged; the log is then closed. Signals are polled through
     ``guard`` (they raise only during bring-up). ``peer_exit`` returns the emulator's exit code once it has died.
     ``sync_echo``: the bus was opened to deliver the master's own SYNC back (:func:`drivers.bus.open_bus`), whose
-    timestamp is the SYNC's wire time, the sample instant of the estimation.
+    timestamp is the SYNC's wire time, the sample instant of the estimation. ``clock`` is the run's (default: started
+    now); ``live`` serves the run from the log's writer process.
     """
     dt = 1.0 / cfg.loop.rate
+    clock = RunClock.start() if clock is None else clock
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
-                             else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS,
+                             else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS, clock=clock,
+                                         can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
+                                         frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
                                          overwrite=overwrite, cpus=helper_cpus))
 
     def sink(r: FrameRecord) -> None:
@@ -74,14 +82,14 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         if not (r.is_rx and r.arbitration_id == SYNC_ID):
             log.frame(r.t_ns, r, r.is_rx)
 
-    master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, frame_sink=sink,
-                    lockstep=lockstep, sync_echo=sync_echo)
+    master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
+                    frame_sink=sink, lockstep=lockstep, sync_echo=sync_echo)
     loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
                    make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
                    lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
     reason, message = StopReason.COMPLETED, ""
     logged = False
-    log.event(time.monotonic_ns(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
+    log.event(clock.now(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
               f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
     try:
         if guard.received is not None:  # a signal during set-up: never start the drives
@@ -93,7 +101,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         guard.raising = False
         log_bringup(log, master.report, cfg)
         logged = True
-        log.event(time.monotonic_ns(), EventKind.STATE, "drives in operation enabled; loop starts")
+        log.event(clock.now(), EventKind.STATE, "drives in operation enabled; loop starts")
         reason = loop.run(cfg.loop.duration)
     except StopRequested as exc:
         reason, message = signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
@@ -114,10 +122,10 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     if code is not None and reason is not StopReason.COMPLETED:
         message += f" (the emulator process exited with code {code})"
     if reason is StopReason.COMPLETED:
-        log.event(time.monotonic_ns(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
+        log.event(clock.now(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
     else:
         message = message or f"stopped by {reason.name}"
-        log.event(time.monotonic_ns(), EventKind.SAFE_STOP,
+        log.event(clock.now(), EventKind.SAFE_STOP,
                   f"{reason.name}: {message}; shutdown statuswords {_hex(master.shutdown_statuswords)}")
     log_error = ""
     try:
