@@ -11,6 +11,7 @@ import argparse
 import datetime
 import json
 import os
+import socket
 import sys
 from collections.abc import Mapping
 from contextlib import ExitStack
@@ -31,6 +32,7 @@ from hil.config.faults import FaultSpec, parse_faults
 from hil.log.candump import export_candump
 from hil.log.errors import LogError
 from hil.log.live import DEFAULT_PORT, DEFAULT_RATE, LiveOptions
+from hil.log.live import HOST as LIVE_HOST
 from hil.log.runlog import config_metadata
 from hil.log.truthsync import align_truth
 from hil.run.emulate import EmulatorProcess, free_udp_port
@@ -196,6 +198,11 @@ def _live(args: argparse.Namespace, cfg: Config) -> LiveOptions | None:
         raise ConfigError(f"--live: port must be in [1, 65535], got {args.live}")
     if not args.live_rate > 0:
         raise ConfigError(f"--live-rate: must be > 0 Hz, got {args.live_rate:g}")
+    with socket.socket() as probe:  # before anything starts: a port in use is bad input (the writer checks again)
+        try:
+            probe.bind((LIVE_HOST, args.live))
+        except OSError as exc:
+            raise ConfigError(f"--live: cannot serve on {LIVE_HOST}:{args.live}: {exc.strerror or exc}") from None
     return LiveOptions.at_rate(args.live, cfg.loop.rate, args.live_rate)
 
 

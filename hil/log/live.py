@@ -56,7 +56,7 @@ class LiveView:
 
         self.port = int(options["port"])
         self.every = max(1, int(options["every"]))
-        ctx = foxglove.Context()  # a context of its own: no global state of the SDK
+        self._ctx = ctx = foxglove.Context()  # its own, no global state of the SDK; kept: dropped, it closes the channels
         try:
             self._server: Any = foxglove.start_server(name="hil run", host=HOST, port=self.port, context=ctx)
         except RuntimeError as exc:
