@@ -1,20 +1,26 @@
 """Loop timing against the emulated rig in wall-clock mode, as ratios against a plain ``time.sleep`` loop
 measured in the same run.
 
-    .venv/bin/python bench/loop.py [--duration 60] [--sweep-duration 20] [--rates 1000,1250,1500,1900]
+    .venv/bin/python bench/loop.py [--duration 60] [--sweep-duration 20] [--rates 1000,1250,1500,1900] [--only live]
 
 Prints, for each waiting strategy (sleep, sleep_spin, spin) at 1 kHz: missed cycles (target ≤ 0.1 %), p99 wake
-lateness and its ratio to the plain loop's (target ≤ 1/5); logging on vs off (p99 ratio, target ≤ 1.2); and the
-highest rate of the sweep that keeps ≤ 0.1 % misses, against the CAN limit (≈ 1.94 kHz at 1 Mbit/s).
+lateness and its ratio to the plain loop's (target ≤ 1/5); logging on vs off (p99 ratio, target ≤ 1.2); the live
+view (``--live``, a WebSocket client subscribed to every topic) on vs off (p99 ratio, target ≤ 1.2); and the highest
+rate of the sweep that keeps ≤ 0.1 % misses, against the CAN limit (≈ 1.94 kHz at 1 Mbit/s). ``--only live``
+measures the live view alone (spin, the configured strategy), the two runs interleaved ``--repeat`` times.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import socket
+import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -41,7 +47,45 @@ def plain_sleep_loop(rate: float, duration: float) -> np.ndarray:
     return late
 
 
-def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool) -> dict:
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def viewer(port: int, counts: dict[str, int], stop: threading.Event) -> None:
+    """A Foxglove WebSocket client subscribed to every topic, counting the messages, until the server goes."""
+    import websockets
+
+    async def main() -> None:
+        while not stop.is_set():
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                await asyncio.sleep(0.05)
+        else:
+            return
+        async with ws:
+            sub = 0
+            try:
+                async for m in ws:
+                    if isinstance(m, bytes):
+                        counts["messages"] = counts.get("messages", 0) + 1
+                        counts["max_sub"] = max(counts.get("max_sub", 0), struct.unpack_from("<I", m, 1)[0])
+                        continue
+                    d = json.loads(m)
+                    if d["op"] == "advertise":
+                        subs = [{"id": sub + i, "channelId": c["id"]} for i, c in enumerate(d["channels"])]
+                        sub += len(subs)
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            except websockets.ConnectionClosed:
+                pass
+
+    asyncio.run(main())
+
+
+def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool, live: bool = False) -> dict:
     doc = yaml.safe_load((ROOT / "configs/paper.yaml").read_text())
     doc["loop"]["wait"] = wait
     # The TPDO window: the period less 200 us for the computation (at least half the period); the emulated
@@ -55,12 +99,43 @@ def hil_run(tmp: Path, wait: str, rate: float, duration: float, log: bool) -> di
     cmd = [sys.executable, "-m", "hil.cli", "run", "--config", str(cfg), "--emulate", "--wall-clock",
            "--duration", str(duration), "--rate", str(rate), "--summary-json", str(summary), "--overwrite"]
     cmd += ["--log", str(tmp / f"{wait}_{rate:.0f}.mcap")] if log else ["--no-log"]
+    counts: dict[str, int] = {}
+    stop = threading.Event()
+    client = None
+    if live:
+        port = free_port()
+        cmd += ["--live", str(port)]
+        client = threading.Thread(target=viewer, args=(port, counts, stop), daemon=True)
+        client.start()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    stop.set()
+    if client is not None:
+        client.join(10)
     if not summary.exists():
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
     out: dict = json.loads(summary.read_text())
     out["exit"] = proc.returncode
+    out["live_messages"] = counts.get("messages", 0)
     return out
+
+
+def live_ratio(tmp: Path, wait: str, duration: float, repeat: int, plain_p99: float) -> None:
+    """--live (a viewer subscribed to everything) against the same run without it, interleaved ``repeat`` times."""
+    ratios = []
+    for i in range(repeat):
+        off = hil_run(tmp, wait, 1000.0, duration, log=True)
+        print(row(f"hil 1 kHz {wait} log", off, plain_p99), flush=True)
+        on = hil_run(tmp, wait, 1000.0, duration, log=True, live=True)
+        print(row(f"hil 1 kHz {wait} log+live", on, plain_p99) + f"  live messages {on.get('live_messages', 0)}",
+              flush=True)
+        if "error" not in on and "error" not in off:
+            a, b = on["late_us"], off["late_us"]
+            ratios.append(a["p99"] / b["p99"])
+            print(f"  run {i + 1}: --live on/off p99 lateness ratio {ratios[-1]:.2f} (p99.9 {a['p999'] / b['p999']:.2f}, "
+                  f"max {a['max'] / b['max']:.2f})")
+    if ratios:
+        print(f"--live on/off p99 lateness ratio ({wait}, {len(ratios)} pairs): median {float(np.median(ratios)):.2f}, "
+              f"min {min(ratios):.2f}, max {max(ratios):.2f} (target <= 1.2)")
 
 
 def row(name: str, s: dict, plain_p99: float) -> str:
@@ -80,6 +155,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sweep-duration", type=float, default=20.0)
     ap.add_argument("--rates", default="1000,1250,1500,1900")
+    ap.add_argument("--only", choices=("live",), help="measure only the live view's cost")
+    ap.add_argument("--repeat", type=int, default=1, help="live on/off pairs (interleaved)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -87,6 +164,9 @@ def main() -> int:
         plain_p99 = float(np.percentile(plain, 99)) * 1e-3
         print(f"plain time.sleep loop 1 kHz, {args.duration:.0f} s: late p50 {np.percentile(plain, 50) * 1e-3:.1f}  "
               f"p99 {plain_p99:.1f}  max {plain.max() * 1e-3:.1f} us  missed {(plain > 1_000_000).sum()}")
+        if args.only == "live":
+            live_ratio(tmp, "spin", args.duration, args.repeat, plain_p99)
+            return 0
         results = {}
         for wait in ("sleep", "sleep_spin", "spin"):
             results[wait] = hil_run(tmp, wait, 1000.0, args.duration, log=True)
@@ -102,6 +182,7 @@ def main() -> int:
             on_l, off_l = results[best]["late_us"], off["late_us"]
             print(f"logging on/off lateness ratio ({best}): p99 {on_l['p99'] / off_l['p99']:.2f} (target <= 1.2), "
                   f"p99.9 {on_l['p999'] / off_l['p999']:.2f}, max {on_l['max'] / off_l['max']:.2f}")
+        live_ratio(tmp, best, args.duration, args.repeat, plain_p99)
         sustained = 0.0
         for rate in (float(r) for r in args.rates.split(",")):
             s = hil_run(tmp, best, rate, args.sweep_duration, log=True)

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import pytest
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
+from hil.analysis.plots import LOCKSTEP_NOTE, error_figure, timing_figure
 from hil.analysis.replay import replay
 from hil.analysis.scoring import score_log
 from hil.cli.main import main
@@ -258,3 +261,36 @@ def test_truth_columns_match_the_record_aligner(run_log: Path, tmp_path: Path) -
         got = np.concatenate([tc.theta_l(cycles[lo:hi]) for lo, hi in ((0, 3), (3, 8), (8, 9), (9, 60), (60, 134))])
         assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[-1])
         assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
+
+
+def test_error_figure_sets_proposed_against_conventional_and_the_others_apart(recorded) -> None:  # type: ignore[no-untyped-def]
+    fig = error_figure(recorded)
+    axes = fig.axes
+    assert len(axes) == 4  # rows: load encoder, true link angle; columns: the paper's pair, the others
+    labels = [[ln.get_label() for ln in ax.get_lines()] for ax in axes]
+    assert labels[0] == labels[2] == ["proposed", "conventional"]
+    assert labels[1] == labels[3] == ["rigid", "luenberger"]
+    assert "proposed vs conventional" in axes[0].get_title() and "true link angle" in axes[2].get_title()
+    plt.close(fig)
+
+
+def test_timing_figure_draws_the_period_and_leaves_out_lockstep_lateness(recorded) -> None:  # type: ignore[no-untyped-def]
+    assert recorded.lockstep
+    fig = timing_figure(recorded)
+    (ax,) = fig.axes  # lockstep: compute time only
+    assert ax.get_ylabel() == "compute time [µs]" and LOCKSTEP_NOTE in ax.get_title()
+    assert [tuple(ln.get_ydata()) for ln in ax.get_lines()][1] == (1000.0, 1000.0)  # the period as a line
+    plt.close(fig)
+    fig = timing_figure(dataclasses.replace(recorded, lockstep=False))
+    late, comp = fig.axes
+    assert late.get_ylabel() == "wake lateness [µs]" and LOCKSTEP_NOTE not in late.get_title()
+    assert all(tuple(ax.get_lines()[1].get_ydata()) == (1000.0, 1000.0) for ax in (late, comp))
+    plt.close(fig)
+
+
+def test_cli_prints_every_file_it_wrote(run_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rep"
+    assert main(["replay", str(run_log), "--out", str(out)]) == 0
+    printed = [line.removeprefix("wrote ") for line in capsys.readouterr().out.splitlines() if line.startswith("wrote ")]
+    assert sorted(printed) == sorted(str(p) for p in out.iterdir())
+    assert "lockstep: the loop does not wait, zero by construction" in (out / "report.md").read_text()

@@ -3,8 +3,11 @@
 - ``trajectory.png``: the link angle θl(t) from the load encoder (and the truth) with every estimate.
 - ``zoom.png``: two enlarged windows (around 1.2 s and 6.2 s, or at 12 % and 62 % of a shorter log), drawn
   relative to the true link angle (else the encoder) so that µrad differences show.
-- ``error.png``: the estimation error θ̂l − θl over time against the encoder (and against the truth), in arcsec.
-- ``lateness.png``: wake lateness and compute time of every cycle of the run, in µs.
+- ``error.png``: the estimation error θ̂l − θl over time against the encoder (and against the truth), in arcsec:
+  proposed against conventional as in the paper's figures, the other observers (rigid, luenberger) in a panel of
+  their own beside it, on a scale of their own.
+- ``lateness.png``: wake lateness and compute time of every cycle of the run, in µs, each with the period drawn
+  as a line; a lockstep run has no lateness panel (the loop does not wait: zero by construction), and says so.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from drivers.units import ARCSEC_PER_RAD
 from hil.analysis.replay import ReplayResult
 
 _COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple"}
+PAPER_PAIR = ("proposed", "conventional")  # the comparison of the paper's Figures 5–7
+LOCKSTEP_NOTE = "lockstep: the loop does not wait for deadlines, so its wake lateness is zero by construction (not drawn)"
 _HALF_WIDTH = 0.05  # s, half the width of an enlarged window
 
 
@@ -71,34 +76,64 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
     axes[0].legend(loc="best", fontsize=8)
     paths.append(_save(fig, out / "zoom.png"))
 
-    truth = truth_ok
-    fig, axes = plt.subplots(2 if truth else 1, 1, figsize=(10, 7 if truth else 4), squeeze=False, sharex=True)
-    refs = [("load encoder (the paper's metric)", a["encoder"])] + ([("true link angle", a["truth"])] if truth else [])
-    for ax, (title, ref) in zip(axes[:, 0], refs, strict=True):
-        for n in names:
-            ax.plot(a["t"], (a[n] - ref) * ARCSEC_PER_RAD, color=_COLOURS.get(n), lw=0.8, label=n)
-        ax.axvspan(res.window[0], res.window[1], color="yellow", alpha=0.08, label="scored window")
-        ax.set(ylabel="θ̂l − θl [arcsec]", title=f"estimation error against the {title}")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time [s]")
-    paths.append(_save(fig, out / "error.png"))
+    paths.append(_save(error_figure(res), out / "error.png"))
+    paths.append(_save(timing_figure(res), out / "lateness.png"))
+    return paths
 
+
+def error_figure(res: ReplayResult) -> plt.Figure:
+    """θ̂l − θl [arcsec]: one row per reference (load encoder; true link angle), proposed and conventional in the
+    left column (the paper's comparison), the other observers in the right one."""
+    a = res.series.arrays()
+    names = res.observers
+    main = [n for n in PAPER_PAIR if n in names] or list(names)
+    others = [n for n in names if n not in main]
+    truth = bool(np.isfinite(a["truth"]).any())
+    refs = [("load encoder (the paper's metric)", a["encoder"])] + ([("true link angle", a["truth"])] if truth else [])
+    groups = [main] + ([others] if others else [])
+    fig, axes = plt.subplots(len(refs), len(groups), figsize=(7 * len(groups), 3.6 * len(refs) + 0.6), squeeze=False,
+                             sharex=True)
+    for row, (title, ref) in enumerate(refs):
+        for col, group in enumerate(groups):
+            ax = axes[row, col]
+            for n in group:
+                ax.plot(a["t"], (a[n] - ref) * ARCSEC_PER_RAD, color=_COLOURS.get(n), lw=0.8, label=n)
+            ax.axvspan(res.window[0], res.window[1], color="yellow", alpha=0.08, label="scored window")
+            what = " vs ".join(group) if col == 0 else "other observers: " + ", ".join(group)
+            ax.set(ylabel="θ̂l − θl [arcsec]", title=f"{what} — error against the {title}")
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    return fig
+
+
+def timing_figure(res: ReplayResult) -> plt.Figure:
+    """Wake lateness (not for lockstep runs) and compute time per cycle [µs], the period drawn on each."""
     late = np.asarray(res.loop.late_us_series)
     comp = np.asarray(res.loop.compute_us_series)
-    k = np.arange(late.size) / res.rate
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    axes[0].plot(k, late, lw=0.6, color="tab:orange")
-    axes[0].axhline(1e6 / res.rate, color="red", ls="--", lw=0.8, label="one period (missed beyond)")
-    axes[0].set(ylabel="wake lateness [µs]", title=f"loop timing — {res.loop.cycles} cycles, "
-                f"{res.loop.missed} missed")
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[1].plot(k, comp, lw=0.6, color="tab:blue")
-    axes[1].set(xlabel="time [s]", ylabel="compute time [µs]")
-    for ax in axes:
+    k = np.arange(comp.size) / res.rate
+    period = 1e6 / res.rate
+    panels = ["compute"] if res.lockstep else ["late", "compute"]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 3 * len(panels) + 0.6), sharex=True, squeeze=False)
+    title = f"loop timing — {res.loop.cycles} cycles, {res.loop.missed} missed"
+    for ax, panel in zip(axes[:, 0], panels, strict=True):
+        if panel == "late":
+            ax.plot(k, late, lw=0.6, color="tab:orange")
+            ax.axhline(period, color="red", ls="--", lw=0.8, label=f"one period, {period:.0f} µs (missed beyond)")
+            ax.set(ylabel="wake lateness [µs]")
+        else:
+            ax.plot(k, comp, lw=0.6, color="tab:blue")
+            ax.axhline(period, color="red", ls="--", lw=0.8, label=f"the period, {period:.0f} µs")
+            ax.set(ylabel="compute time [µs]")
+        ax.legend(loc="upper right", fontsize=8)
         ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, out / "lateness.png"))
-    return paths
+    if res.lockstep:
+        axes[0, 0].set_title(f"{title}\n{LOCKSTEP_NOTE}", fontsize=10)
+    else:
+        axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("time [s]")
+    return fig
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:

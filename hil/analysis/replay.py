@@ -133,6 +133,7 @@ class ReplayResult:
     loop: LoopReport
     series: Series
     wall_s: float
+    lockstep: bool = False  # the run was lockstep: its wake lateness is zero by construction
 
 
 def _bad(path: Path, why: str) -> BadLogError:
@@ -320,7 +321,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                         config is None and not gains and observers is None,
                         (t_from, min(t_to, last_t)), total,
                         {name: Identity(k, mismatch[name], max_diff[name]) for _i, name in logged}, loop, series,
-                        time.perf_counter() - t_start)
+                        time.perf_counter() - t_start, rec.config.emulator.mode is EmulatorMode.LOCKSTEP)
 
 
 def _compare(est: np.ndarray, block: Mapping[str, np.ndarray], name: str, mismatch: dict[str, int],

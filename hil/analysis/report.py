@@ -45,7 +45,7 @@ def build_report(res: ReplayResult, plots: list[Path]) -> dict[str, Any]:
     return {
         "log": str(res.log), "truth_log": None if res.truth_log is None else str(res.truth_log),
         "truncated": res.truncated, "replayed_cycles": res.cycles, "duration_s": res.duration, "rate_hz": res.rate,
-        "configuration": {"recorded": res.recorded_config, "observers": list(res.observers),
+        "configuration": {"recorded": res.recorded_config, "lockstep": res.lockstep, "observers": list(res.observers),
                           "gains": {n: list(g) for n, g in res.gains.items()}},
         "window": {"from_s": res.window[0], "to_s": res.window[1],
                    "note": "observers run from the first cycle; only errors inside the window are scored"},
@@ -124,6 +124,9 @@ def markdown(rep: dict[str, Any]) -> str:
               "| | p50 [µs] | p99 [µs] | max [µs] |", "|---|---|---|---|"]
     for k, title in (("late_us", "wake lateness"), ("compute_us", "compute time")):
         q = lp[k]
+        if k == "late_us" and cfg.get("lockstep"):
+            lines.append(f"| {title} | — | — | — (lockstep: the loop does not wait, zero by construction) |")
+            continue
         lines.append(f"| {title} | {_f(q['p50'], '.1f')} | {_f(q['p99'], '.1f')} | {_f(q['max'], '.1f')} |")
     lines += ["", "## Plots", ""] + [f"![{name}]({name})" for name in rep["plots"]] + [""]
     return "\n".join(lines)

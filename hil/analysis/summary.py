@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,14 +86,26 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
     return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None, **bringup)
 
 
+RIGID_NOTE = ("rigid/this: the rigid baseline's RMSE (theta_l taken as theta_m) over this observer's; above 1 the "
+              "observer beats assuming a rigid shaft")
+
+
+def _us(q: dict[str, float], period_us: float) -> str:
+    """p50/p99/max in µs; a value above the period is flagged (that cycle took longer than the loop allows)."""
+    out = "  ".join(f"{k} {q[k]:.1f} us" for k in ("p50", "p99", "max"))
+    over = [k for k in ("p50", "p99", "max") if q[k] > period_us]
+    return out + (f"  ** {', '.join(over)} above the period ({period_us:.0f} us) **" if over else "")
+
+
 def print_summary(s: RunSummary) -> None:
     for line in s.drive_lines:
         print(f"drive {line}")
     lat, comp = s.late_us, s.compute_us
+    period_us = 1e6 / s.rate_hz
     print(f"run: {s.stop.lower()}  cycles {s.cycles}  missed {s.missed}  held-over TPDOs {s.held_over}  "
           f"rate {s.rate_hz:.0f} Hz  bus load {100 * s.bus_load:.1f} %")
     print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
-    print(f"compute time   p50 {comp['p50']:.1f} us  p99 {comp['p99']:.1f} us  max {comp['max']:.1f} us")
+    print(f"compute time   {_us(comp, period_us)}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
         table = s.errors.get(key)
@@ -100,10 +113,18 @@ def print_summary(s: RunSummary) -> None:
             continue
         print(f"link-position RMSE after 1 s, {title}:")
         rigid = table.get("rigid", {}).get("rmse_rad")
+        ratios = False
         for name, e in table.items():
-            ratio = f"  rigid/this {rigid / e['rmse_rad']:.2f}" if rigid and e["rmse_rad"] > 0 and name != "rigid" else ""
+            if e.get("samples", 1) == 0:
+                print(f"  {name:<13} no samples (the run ended within the 1 s settling time)")
+                continue
+            ratio = ""
+            if rigid and math.isfinite(rigid) and e["rmse_rad"] > 0 and name != "rigid":
+                ratio, ratios = f"  rigid/this {rigid / e['rmse_rad']:.2f}", True
             print(f"  {name:<13} {e['rmse_rad']:.3e} rad  {e['rmse_arcsec']:.3e} arcsec  {e['rmse_counts']:.3e} counts"
                   f"  (max {e['max_rad']:.2e} rad){ratio}")
+        if ratios:
+            print(f"  {RIGID_NOTE}")
         if "proposed" in table and "conventional" in table and table["proposed"]["rmse_rad"] > 0:
             print(f"  conventional/proposed {table['conventional']['rmse_rad'] / table['proposed']['rmse_rad']:.1f}"
                   "  (paper: 124.84 / 7.8889 = 15.8, units not given)")

@@ -99,5 +99,6 @@ def run(args: argparse.Namespace) -> int:
     ratio = rep["target"]["ratio"]
     if ratio is not None:
         print(f"conventional/proposed on the paper's metric {ratio:.1f}  (paper 124.84 / 7.8889 = 15.8, units not given)")
-    print(f"report: {out / 'report.md'}  {out / 'report.json'}")
+    for path in (out / "report.md", out / "report.json", *plots):
+        print(f"wrote {path}")
     return 0

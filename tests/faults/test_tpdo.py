@@ -10,6 +10,7 @@ from pathlib import Path
 import can
 
 from hil.config import Config, EmulatorMode
+from hil.log.schemas import EventKind, LogLevel
 from hil.run.loop import StopReason
 from tests.faults.harness import assert_safe_state, campaign_config, replay_ok, run_in_process, safe_stop_event
 
@@ -19,8 +20,9 @@ def test_dropped_once_is_held_over_counted_and_the_run_completes(tmp_path: Path)
     assert o.result is not None and o.result.reason is StopReason.COMPLETED and o.exit_code == 0
     # (a machine stalled for longer than the window adds held-over cycles of its own: only ours is asserted)
     assert o.result.stats.held_over >= 1 and o.result.stats.cycles == 1200
-    held = [e.message for e in o.events() if "held over" in e.message]
-    assert "cycle 499: motor TPDO missing, held over (1 ms of 5 ms)" in held
+    held = [e for e in o.events() if "held over" in e.message]
+    assert "cycle 499: motor TPDO missing, held over (1 ms of 5 ms)" in [e.message for e in held]
+    assert all((e.kind, e.level, e.file) == (EventKind.HELD_OVER, LogLevel.WARNING, "hil/run/loop.py") for e in held)
     assert len(o.cycles()) == 1200  # the held-over cycle is logged too
     assert replay_ok(o, tmp_path / "replay") == 0
 
@@ -30,7 +32,7 @@ def test_dropped_longer_than_the_holdover_is_a_safe_stop(tmp_path: Path) -> None
     assert o.result is not None and o.result.reason is StopReason.TPDO_LOST and o.exit_code == 1
     assert o.result.stats.held_over >= 6  # 5 held over (5 ms), the 6th stops
     ev = safe_stop_event(o, StopReason.TPDO_LOST)
-    assert "load TPDO missing for 6 ms (hold-over 5 ms)" in ev.message
+    assert "load TPDO missing for 6 ms (hold-over 5 ms)" in ev.message and ev.level is LogLevel.ERROR
     assert assert_safe_state(o) <= 2
     cycles = o.cycles()
     assert abs(cycles[-1]["t"] - 0.503) < 1e-9  # logged up to the last cycle run (0.499 first missing, 4 more held)
