@@ -232,7 +232,7 @@ def replay_ok(o: Outcome, out: Path) -> int:
 
 
 def truth_with_publish_times(path: Path) -> tuple[list[int], list[dict[str, float]]]:
-    """The truth records and their publish times (the emulator's monotonic clock when each was written)."""
+    """The truth records and their publish times (the run's clock when the emulator wrote each)."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
