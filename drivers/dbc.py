@@ -153,7 +153,7 @@ def drive_frames(axes: Sequence[tuple[str, int, AxisScale]]) -> tuple[FrameSpec,
 
 def config_frames(drives: DrivesConfig, resolution: int) -> tuple[FrameSpec, ...]:
     """:func:`drive_frames` of a configuration's two drives (the configured rated torques)."""
-    return drive_frames([(name, d.node_id, AxisScale(resolution, d.rated_torque, d.torque_limit, d.direction, d.offset))
+    return drive_frames([(name, d.node_id, AxisScale.of_drive(resolution, d))
                          for name, d in (("motor", drives.motor), ("load", drives.load))])
 
 

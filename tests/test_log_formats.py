@@ -20,7 +20,7 @@ def test_format_2_log_replays_bit_identically() -> None:
     assert res.cycles == CYCLES and not res.truncated and res.lockstep
     assert all(i.compared == CYCLES and i.mismatched == 0 for i in res.identity.values())
     assert res.scores.truth_cycles == CYCLES and set(res.scores.vs_truth) == set(res.observers)
-    assert res.loop["end"] == f"completed {CYCLES} cycles" and not res.loop["safe_stop"]
+    assert res.loop.end == f"completed {CYCLES} cycles" and not res.loop.safe_stop
 
 
 def test_format_2_events_and_frames_read() -> None:
