@@ -7,7 +7,7 @@ Prints, for each waiting strategy (sleep, sleep_spin, spin) at 1 kHz: missed cyc
 lateness and its ratio to the plain loop's (target ≤ 1/5); logging on vs off (p99 ratio, target ≤ 1.2); the live
 view (``--live``, a WebSocket client subscribed to every topic) on vs off (p99 ratio, target ≤ 1.2); and the highest
 rate of the sweep that keeps ≤ 0.1 % misses, against the CAN limit (≈ 1.94 kHz at 1 Mbit/s). ``--only live``
-measures the live view alone (spin, the configured strategy), the two runs interleaved ``--repeat`` times.
+measures the live view alone (``--wait``, default spin as configured), the two runs interleaved ``--repeat`` times.
 """
 
 from __future__ import annotations
@@ -157,6 +157,7 @@ def main() -> int:
     ap.add_argument("--rates", default="1000,1250,1500,1900")
     ap.add_argument("--only", choices=("live",), help="measure only the live view's cost")
     ap.add_argument("--repeat", type=int, default=1, help="live on/off pairs (interleaved)")
+    ap.add_argument("--wait", default="spin", choices=("sleep", "sleep_spin", "spin"), help="strategy for --only live")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -165,7 +166,7 @@ def main() -> int:
         print(f"plain time.sleep loop 1 kHz, {args.duration:.0f} s: late p50 {np.percentile(plain, 50) * 1e-3:.1f}  "
               f"p99 {plain_p99:.1f}  max {plain.max() * 1e-3:.1f} us  missed {(plain > 1_000_000).sum()}")
         if args.only == "live":
-            live_ratio(tmp, "spin", args.duration, args.repeat, plain_p99)
+            live_ratio(tmp, args.wait, args.duration, args.repeat, plain_p99)
             return 0
         results = {}
         for wait in ("sleep", "sleep_spin", "spin"):

@@ -35,3 +35,10 @@ def test_compute_above_the_period_is_flagged_and_rigid_this_explained(capsys: py
     assert "compute time   p50 90.0 us  p99 250.0 us  max 1500.0 us  ** max above the period (1000 us) **" in out
     assert "rigid/this 2.50" in out and "rigid/this 0.08" in out
     assert out.count(RIGID_NOTE) == 1
+
+
+def test_a_run_without_cycles_reads_no_samples(capsys: pytest.CaptureFixture[str]) -> None:
+    nan = {"p50": math.nan, "p99": math.nan, "p999": math.nan, "max": math.nan}
+    print_summary(RunSummary("TPDO_LOST", "x", 0, 3, 7, 1000.0, 0.515, nan, nan, None, {"vs_load_encoder": {}}))
+    out = capsys.readouterr().out
+    assert "nan" not in out and "wake lateness  no samples (no cycle ran)" in out

@@ -104,8 +104,11 @@ def print_summary(s: RunSummary) -> None:
     period_us = 1e6 / s.rate_hz
     print(f"run: {s.stop.lower()}  cycles {s.cycles}  missed {s.missed}  held-over TPDOs {s.held_over}  "
           f"rate {s.rate_hz:.0f} Hz  bus load {100 * s.bus_load:.1f} %")
-    print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
-    print(f"compute time   {_us(comp, period_us)}")
+    if s.cycles == 0:
+        print("wake lateness  no samples (no cycle ran)\ncompute time   no samples (no cycle ran)")
+    else:
+        print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
+        print(f"compute time   {_us(comp, period_us)}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
         table = s.errors.get(key)

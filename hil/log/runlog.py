@@ -9,6 +9,10 @@ recorded while cycles are being dropped, and a DROPPED event says how many went.
 and the MCAP work on the other core, off this process's GIL (see ``hil.log.writer`` for why and for what a crash
 leaves behind).
 
+Time: every record carries the run's monotonic clock (:class:`hil.timing.RunClock`); the writer turns it into the
+file's ``log_time``, ns since the Unix epoch, with the clock's offset (one wall-clock reading at the start of the
+run), so the run log, the truth log and the candump export share one time axis that never steps.
+
 A write error in the writer process (disk full …) ends it; the next hand-over fails, :attr:`RunLog.failed` is
 set to the writer's message (the loop checks it each cycle) and :meth:`close` raises it; the run never crashes.
 """

@@ -2,9 +2,8 @@
 
 ``python -m hil.log.writer`` reads, on stdin, a header (u32 length + JSON: path, overwrite, observers, fields,
 metadata, t0_ns, clock_offset_ns, can_channel, frames, live, chunk_size, flush_interval) and then records until
-CLOSE or end of file. It answers on stdout
-with one line: ``ok`` once the file is open with its metadata on disk, or ``error <message>`` (then exits 1);
-at the end ``done <JSON>`` (counts and chunk-close times).
+CLOSE or end of file. It answers on stdout with one line: ``ok`` once the file is open with its metadata on disk,
+or ``error <message>`` (then exits 1); at the end ``done <JSON>`` (counts and chunk-close times).
 
 Why a process: the JSON and MCAP work (≈ 50 µs of Python per 1 kHz cycle with five frames) in a thread of the
 loop's process holds the loop's GIL; measured in bench/loop.py, that alone turned a clean 1 kHz wall-clock run
