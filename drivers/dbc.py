@@ -5,14 +5,15 @@ One description, :func:`drive_frames`, serves three readers: ``hil export dbc`` 
 ``/can/frames`` with it into ``/can/decoded/<frame name>`` (:class:`FrameDecoder`); and the tests check that
 cantools, reading the DBC, decodes a run's candump export to the positions and torques of ``/hil/cycle``.
 
-The frames: NMT (0x000), SYNC (0x080), and per drive RPDO1 (0x200 + n), TPDO1 (0x180 + n), heartbeat (0x700 + n)
-and EMCY (0x080 + n); SDO traffic is not described. The PDO signals are the mapped objects
-(``drivers.od.RPDO1_MAPPING``, ``TPDO1_MAPPING``) in mapping order, little-endian as CANopen sends them; each is
-scaled to SI by the DBC rule
+The frames: NMT (0x000), SYNC (0x080), and per drive the cycle's RPDO and TPDO (``drives.pdo``: by default RPDO1
+at 0x200 + n and TPDO1 at 0x180 + n), heartbeat (0x700 + n) and EMCY (0x080 + n); SDO traffic is not described.
+The PDO signals are the configured mapped objects (``drivers.od.MAPPABLE``) in mapping order, little-endian as
+CANopen sends them; each is scaled to SI by the DBC rule
 
 .. math:: v = r \\cdot \\mathrm{factor} + \\mathrm{offset},
 
-position actual (0x6064): factor = sign·2π/resolution [rad/count], offset = the axis offset [rad];
+position actual (0x6064): factor = sign·2π/resolution [rad/count], offset = the axis offset [rad] (velocity actual
+0x606C likewise, without the offset, in rad/s);
 target torque (0x6071) and torque actual (0x6077): factor = sign·τ_rated/1000 [N·m/‰] — exactly the conversions of
 :class:`drivers.units.AxisScale`, so a decoded value equals the one the master logged (bit for bit where
 resolution is a power of two, as in every shipped configuration: dividing by 2^k is exact). The rated torque is
@@ -26,8 +27,8 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from drivers.codec import EmcyCode, FunctionCode, NmtCommand, NmtState, cob_id
-from drivers.od import RPDO1_MAPPING, TPDO1_MAPPING, DataType, Obj, build_dictionary
-from drivers.settings import DrivesConfig
+from drivers.od import DataType, Direction, Mapped, Obj, default_cob_id
+from drivers.settings import DrivesConfig, PdoConfig
 from drivers.units import AxisScale
 
 MASTER = "master"  # the DBC node that sends SYNC and the RPDOs
@@ -95,35 +96,40 @@ class FrameSpec:
                    d["cyclic"])
 
 
-def _identifier(name: str) -> str:
-    return "_".join(name.lower().replace("-", " ").split())
-
-
-def _pdo_signals(mapping: Sequence[int], scale: AxisScale) -> tuple[Signal, ...]:
-    """The mapped objects of one PDO as signals, from their object dictionary entries."""
-    od = build_dictionary(1000, 1000, scale.resolution)
+def _pdo_signals(objects: Sequence[Mapped], scale: AxisScale) -> tuple[Signal, ...]:
+    """The mapped objects of one PDO as signals, in mapping order, in SI units where they have one."""
     out, bit = [], 0
-    for entry in mapping:
-        index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-        obj = od[(index, sub)]
-        sig = Signal(_identifier(obj.name), bit, bits, obj.dtype in _SIGNED, comment=f"0x{index:04X}:{sub:02X} "
-                     f"{obj.name}")
-        if index == Obj.POSITION_ACTUAL:
-            sig = Signal(sig.name, bit, bits, sig.signed, scale.rad_per_count, scale.offset, "rad",
-                         f"{sig.comment} [counts] in rad: sign*2*pi/{scale.resolution} per count + offset")
-        elif index in _TORQUE_OBJECTS:
-            sig = Signal(sig.name, bit, bits, sig.signed, scale.newton_metre_per_permille, 0.0, "N*m",
-                         f"{sig.comment} [per mille of {scale.rated_torque:g} N*m rated] in N*m")
+    for obj in objects:
+        bits = 8 * obj.dtype.size
+        signed = obj.dtype in _SIGNED
+        what = f"0x{obj.index:04X}:{obj.subindex:02X} {obj.name}"
+        if obj.index in (Obj.POSITION_ACTUAL, Obj.VELOCITY_ACTUAL):
+            offset = scale.offset if obj.index == Obj.POSITION_ACTUAL else 0.0
+            unit = "rad" if obj.index == Obj.POSITION_ACTUAL else "rad/s"
+            sig = Signal(obj.name, bit, bits, signed, scale.rad_per_count, offset, unit,
+                         f"{what} [counts{'' if unit == 'rad' else '/s'}] in {unit}: sign*2*pi/{scale.resolution} "
+                         f"per count{' + offset' if offset else ''}")
+        elif obj.index in _TORQUE_OBJECTS:
+            sig = Signal(obj.name, bit, bits, signed, scale.newton_metre_per_permille, 0.0, "N*m",
+                         f"{what} [per mille of {scale.rated_torque:g} N*m rated] in N*m")
+        elif obj.index == Obj.MAX_TORQUE:  # a magnitude: no direction
+            sig = Signal(obj.name, bit, bits, signed, scale.rated_torque / 1000.0, 0.0, "N*m",
+                         f"{what} [per mille of {scale.rated_torque:g} N*m rated] in N*m")
+        else:
+            sig = Signal(obj.name, bit, bits, signed, comment=what)
         out.append(sig)
         bit += bits
     return tuple(out)
 
 
-def drive_frames(axes: Sequence[tuple[str, int, AxisScale]]) -> tuple[FrameSpec, ...]:
-    """The frames of SYNC and of each axis ``(name, node ID, scale)``, in identifier order."""
+def drive_frames(axes: Sequence[tuple[str, int, AxisScale]], pdo: PdoConfig | None = None) -> tuple[FrameSpec, ...]:
+    """The frames of NMT, SYNC and of each axis ``(name, node ID, scale)``, in identifier order; the cyclic PDOs
+    are ``pdo``'s (``drives.pdo``, default the CST mapping on PDO 1: which RPDO and TPDO, carrying which objects),
+    at their predefined COB-IDs."""
+    pdo = PdoConfig() if pdo is None else pdo
     drives = tuple(name for name, _n, _s in axes)
     frames = [FrameSpec("SYNC", int(FunctionCode.SYNC), 0, MASTER, drives, (), "SYNC: the drives sample and send "
-                        "TPDO1", True),
+                        f"TPDO{pdo.tpdo.number}", True),
               FrameSpec("NMT", int(FunctionCode.NMT), 2, MASTER, drives,
                         (Signal("command", 0, 8, False, comment="NMT command",
                                 choices=tuple((int(c), c.name.lower()) for c in NmtCommand)),
@@ -132,13 +138,16 @@ def drive_frames(axes: Sequence[tuple[str, int, AxisScale]]) -> tuple[FrameSpec,
     nmt = tuple((int(s), s.name.lower()) for s in NmtState)
     emcy = tuple((int(c), c.name.lower()) for c in EmcyCode)
     to_master = (MASTER,)
+    rx, tx = pdo.rpdo, pdo.tpdo
     for name, node, scale in axes:
+        rpdo, tpdo = _pdo_signals(rx.objects, scale), _pdo_signals(tx.objects, scale)
         frames += [
-            FrameSpec(f"RPDO1_{name}", cob_id(FunctionCode.RPDO1, node), 4, MASTER, (name,),
-                      _pdo_signals(RPDO1_MAPPING, scale), f"{name} drive (node {node}) RPDO1, applied at the next SYNC",
-                      True),
-            FrameSpec(f"TPDO1_{name}", cob_id(FunctionCode.TPDO1, node), 8, name, to_master,
-                      _pdo_signals(TPDO1_MAPPING, scale), f"{name} drive (node {node}) TPDO1, sampled at SYNC", True),
+            FrameSpec(f"RPDO{rx.number}_{name}", default_cob_id(Direction.RX, rx.number, node),
+                      sum(s.length for s in rpdo) // 8, MASTER, (name,), rpdo,
+                      f"{name} drive (node {node}) RPDO{rx.number}, applied at the next SYNC", True),
+            FrameSpec(f"TPDO{tx.number}_{name}", default_cob_id(Direction.TX, tx.number, node),
+                      sum(s.length for s in tpdo) // 8, name, to_master, tpdo,
+                      f"{name} drive (node {node}) TPDO{tx.number}, sampled at SYNC", True),
             FrameSpec(f"HEARTBEAT_{name}", cob_id(FunctionCode.HEARTBEAT, node), 1, name, to_master,
                       (Signal("nmt_state", 0, 7, False, comment="NMT state", choices=nmt),),
                       f"{name} drive (node {node}) heartbeat", False),
@@ -154,7 +163,7 @@ def drive_frames(axes: Sequence[tuple[str, int, AxisScale]]) -> tuple[FrameSpec,
 def config_frames(drives: DrivesConfig, resolution: int) -> tuple[FrameSpec, ...]:
     """:func:`drive_frames` of a configuration's two drives (the configured rated torques)."""
     return drive_frames([(name, d.node_id, AxisScale.of_drive(resolution, d))
-                         for name, d in (("motor", drives.motor), ("load", drives.load))])
+                         for name, d in (("motor", drives.motor), ("load", drives.load))], drives.pdo)
 
 
 def _number(x: float) -> str:

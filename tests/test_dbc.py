@@ -14,6 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.dbc import FrameDecoder, FrameSpec, drive_frames, render_dbc
+from drivers.od import MAPPABLE
+from drivers.settings import PdoConfig, PdoMapping
 from drivers.units import AxisScale
 from hil.cli.export import dbc_text
 
@@ -33,8 +35,8 @@ def test_the_frames_and_their_identifiers() -> None:
     assert {m.name: (m.frame_id, m.length) for m in DB.messages} == {f.name: (f.can_id, f.dlc) for f in FRAMES}
     tpdo = DB.get_message_by_name("TPDO1_load")
     assert [(s.name, s.start, s.length, s.is_signed, s.unit) for s in tpdo.signals] == [
-        ("statusword", 0, 16, False, None), ("position_actual_value", 16, 32, True, "rad"),
-        ("torque_actual_value", 48, 16, True, "N*m")]
+        ("statusword", 0, 16, False, None), ("position_actual", 16, 32, True, "rad"),
+        ("torque_actual", 48, 16, True, "N*m")]
     assert tpdo.senders == ["load"] and DB.get_message_by_name("RPDO1_load").receivers == {"load"}
     assert all(FrameSpec.from_dict(f.to_dict()) == f for f in FRAMES)  # what the writer process is handed
 
@@ -59,10 +61,27 @@ def test_tpdo1_decodes_to_the_masters_si_values(counts: int, permille: int, stat
     for name, scale in (("motor", MOTOR), ("load", LOAD)):
         msg = DB.get_message_by_name(f"TPDO1_{name}")
         d = msg.decode(payload)
-        assert d["position_actual_value"] == scale.counts_to_rad(counts)
-        assert d["torque_actual_value"] == scale.permille_to_torque(permille)
+        assert d["position_actual"] == scale.counts_to_rad(counts)
+        assert d["torque_actual"] == scale.permille_to_torque(permille)
         assert d["statusword"] == statusword
-        assert msg.decode(payload, scaling=False)["position_actual_value"] == counts
+        assert msg.decode(payload, scaling=False)["position_actual"] == counts
+
+
+def test_another_pdo_mapping_gives_its_frames() -> None:
+    """drives.pdo on RPDO2 and TPDO3 (another order, velocity actual): their COB-IDs, layout and SI signals."""
+    pdo = PdoConfig(PdoMapping(2, (MAPPABLE["target_torque"], MAPPABLE["controlword"])),
+                    PdoMapping(3, (MAPPABLE["velocity_actual"], MAPPABLE["position_actual"])))
+    frames = drive_frames([("motor", 3, MOTOR), ("load", 17, LOAD)], pdo)
+    db = cantools.database.load_string(render_dbc(frames, "other"), database_format="dbc")
+    rpdo, tpdo = db.get_message_by_name("RPDO2_load"), db.get_message_by_name("TPDO3_load")
+    assert (rpdo.frame_id, rpdo.length, tpdo.frame_id, tpdo.length) == (0x311, 4, 0x391, 8)
+    assert [(s.name, s.start) for s in tpdo.signals] == [("velocity_actual", 0), ("position_actual", 32)]
+    payload = struct.pack("<ii", -1000, 12345)
+    d = tpdo.decode(payload)
+    assert d == {"velocity_actual": -1000 * LOAD.rad_per_count, "position_actual": LOAD.counts_to_rad(12345)}
+    assert rpdo.decode(struct.pack("<hH", -250, 0x0F)) == {"target_torque": LOAD.permille_to_torque(-250),
+                                                           "controlword": 0x0F}
+    assert "TPDO1_load" not in {m.name for m in db.messages}
 
 
 def test_wrong_dlc_and_unknown_ids_are_not_decoded() -> None:

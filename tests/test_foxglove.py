@@ -39,7 +39,7 @@ def test_events_are_foxglove_log() -> None:
 def test_levels_follow_the_event() -> None:
     assert set(EVENT_LEVEL) == set(EventKind)
     want = {LogLevel.INFO: {"START", "STOP", "STATE", "INFO", "SUMMARY"},
-            LogLevel.WARNING: {"OVERRUN", "HELD_OVER", "DROPPED"}, LogLevel.ERROR: {"FAULT", "SAFE_STOP"}}
+            LogLevel.WARNING: {"OVERRUN", "HELD_OVER", "DROPPED", "WARNING"}, LogLevel.ERROR: {"FAULT", "SAFE_STOP"}}
     assert {lv: {k.name for k, v in EVENT_LEVEL.items() if v is lv} for lv in want} == want
 
 

@@ -233,15 +233,15 @@ def test_cantools_decodes_the_candump_export_to_the_cycle_values(run: Run) -> No
     cycles = list(RunLogReader(log).cycles())
     for c in cycles:
         got = per_cycle[c["cycle"]]
-        assert got["TPDO1_motor"]["position_actual_value"] == c["theta_m"]
-        assert got["TPDO1_load"]["position_actual_value"] == c["theta_l"]
-        assert got["TPDO1_motor"]["torque_actual_value"] == c["tau_actual"]
+        assert got["TPDO1_motor"]["position_actual"] == c["theta_m"]
+        assert got["TPDO1_load"]["position_actual"] == c["theta_l"]
+        assert got["TPDO1_motor"]["torque_actual"] == c["tau_actual"]
         assert got["RPDO1_motor"]["target_torque"] == c["tau_cmd"]
     raw = db.get_message_by_name("TPDO1_motor")
     first = next(f for f in RunLogReader(log).frames() if f.id == raw.frame_id and f.rx)
-    assert raw.decode(first.data, scaling=False)["position_actual_value"] == parse_tpdo1(first.data).position
+    assert raw.decode(first.data, scaling=False)["position_actual"] == parse_tpdo1(first.data).position
     decoded = [d for _lt, _pt, d in _messages(log, "/can/decoded/TPDO1_load")]
-    assert [d["position_actual_value"] for d in decoded[:CYCLES]] == [c["theta_l"] for c in cycles]
+    assert [d["position_actual"] for d in decoded[:CYCLES]] == [c["theta_l"] for c in cycles]
     head = "".join(log.with_suffix(".log").read_text().splitlines(keepends=True)[:300])
     proc = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)], input=head,
                           text=True, capture_output=True, timeout=60)

@@ -99,7 +99,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
             announce("bring-up")
         master.bring_up()
         guard.raising = False
-        log_bringup(log, master.report, cfg)
+        log_bringup(log, master.report, cfg, clock.now())
         logged = True
         log.event(clock.now(), EventKind.STATE, "drives in operation enabled; loop starts")
         reason = loop.run(cfg.loop.duration)
@@ -117,7 +117,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         guard.raising = False
         master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
     if not logged:  # bring-up failed or was interrupted: what it found still goes into the log
-        log_bringup(log, master.report, cfg)
+        log_bringup(log, master.report, cfg, clock.now())
     code = peer_exit() if peer_exit is not None else None
     if code is not None and reason is not StopReason.COMPLETED:
         message += f" (the emulator process exited with code {code})"
@@ -137,10 +137,9 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                          tuple(w for _t, w in report.warnings))
 
 
-def log_bringup(log: RunLog | NullLog, report: BringUpReport, cfg: Config) -> None:
+def log_bringup(log: RunLog | NullLog, report: BringUpReport, cfg: Config, now: int) -> None:
     """Identities (events and one metadata record per drive), the PDO plan carried out, and the warnings."""
     roles = {cfg.drives.motor.node_id: "motor", cfg.drives.load.node_id: "load"}
-    now = time.monotonic_ns()
     for node, ident in report.identities.items():
         log.event(now, EventKind.INFO, f"identity {ident.describe()}")
         log.metadata(f"drive_{roles.get(node, node)}", {"role": str(roles.get(node, "")), **ident.as_record()})
