@@ -164,6 +164,18 @@ def parse_unit(unit: str) -> tuple[Exponents, float]:
 
 
 ARCSEC_PER_RAD = 1.0 / UNITS["arcsec"][1]
+# The SI spelling of each named dimension (factor 1: a value computed in SI is written back with it exactly).
+SI_UNITS: dict[str, str] = {
+    "dimensionless": "1", "inertia": "kg*m^2", "torque": "N*m", "stiffness": "N*m/rad", "cubic_stiffness": "N*m/rad^3",
+    "damping": "N*m*s/rad", "integral_gain": "N*m/(rad*s)", "angle": "rad", "speed": "rad/s",
+    "acceleration": "rad/s^2", "inverse_speed": "s/rad", "time": "s", "frequency": "1/s", "frequency^2": "1/s^2",
+    "bitrate": "bit/s", "counts": "counts", "resolution": "counts/rad", "cycles": "cycles",
+}
+
+
+def format_si(value: float, dimension: str) -> str:
+    """An SI value as a config string, ``"1500000.0 N*m/rad"``; :func:`parse_quantity` gives ``value`` back exactly."""
+    return f"{float(value)!r} {SI_UNITS[dimension]}"
 
 
 def counts_per_rad(resolution: int) -> float:

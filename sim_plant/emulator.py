@@ -40,7 +40,7 @@ from drivers.od import DriveProfile
 from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode
 from hil.config.faults import FaultSpec
-from hil.log.truth import TruthLog
+from hil.log.truth import TruthLog, TruthSink
 from hil.timing import RunClock
 from observer.errors import ConfigError
 from sim_plant.drive import DriveNode
@@ -98,11 +98,14 @@ class Emulator:
     clock_offset_ns : int, optional
         The run's clock (:class:`hil.timing.RunClock`): the truth log's ``log_time`` is the monotonic time of each
         SYNC plus this. Default: a clock started now (``hil run`` passes its own, so that both logs share one).
+    truth_sink : TruthSink, optional
+        Takes the truth records instead of a file (``hil study`` runs the emulator in process and scores from memory).
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
-                 profile: DriveProfile | None = None, clock_offset_ns: int | None = None) -> None:
+                 profile: DriveProfile | None = None, clock_offset_ns: int | None = None,
+                 truth_sink: TruthSink | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -153,7 +156,9 @@ class Emulator:
         self._started = False
         self._closed = False
         offset = RunClock.start().offset_ns if clock_offset_ns is None else clock_offset_ns
-        self.truth = TruthLog(truth_log, offset) if truth_log is not None else None
+        if truth_log is not None and truth_sink is not None:
+            raise ConfigError("emulator: a truth log file or a truth sink, not both")
+        self.truth: TruthSink | None = TruthLog(truth_log, offset) if truth_log is not None else truth_sink
 
     def __enter__(self) -> Self:
         return self

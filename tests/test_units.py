@@ -116,3 +116,14 @@ def test_interpolation_period(period: float, pair: tuple[int, int]) -> None:
 
     assert interpolation_period(period) == pair
     assert seconds_to_us(1e-3) == 1000
+
+
+def test_every_dimension_has_an_si_spelling_of_factor_one() -> None:
+    """format_si writes a value computed in SI back into a config string (hil study's drawn values)."""
+    from drivers.units import DIMENSIONS, SI_UNITS, format_si, parse_quantity, parse_unit
+
+    assert set(SI_UNITS) == set(DIMENSIONS)
+    for name, unit in SI_UNITS.items():
+        assert parse_unit(unit) == (DIMENSIONS[name], 1.0), name
+        for v in (0.1 + 0.2, 1.5e6, -3.0e-9):
+            assert parse_quantity(format_si(v, name)) == (v, name)

@@ -12,6 +12,7 @@ TPDOs (at 1.5 kHz wall-clock: the first 150 of 240 cycles held over, then a safe
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Protocol
 
 from hil.log import wire as logwire
 from hil.log.pipe import PIPE_MAX, RecordPipe
@@ -36,6 +37,14 @@ SCHEMA = {
     "properties": {k: {"type": "number", "description": DESCRIPTIONS[k]} for k in FIELDS},
     "required": list(FIELDS),
 }
+
+
+class TruthSink(Protocol):
+    """Where the emulator puts one truth record per SYNC: a :class:`TruthLog`, or memory when it runs in process."""
+
+    def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class TruthLog:

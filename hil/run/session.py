@@ -57,7 +57,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 progress: Callable[[float, int, int], None] | None = None,
                 announce: Callable[[str], None] | None = None,
                 helper_cpus: frozenset[int] | None = None, sync_echo: bool = False, clock: RunClock | None = None,
-                live: LiveOptions | None = None) -> SessionResult:
+                live: LiveOptions | None = None, log: RunLog | NullLog | None = None) -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
@@ -66,15 +66,17 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     ``sync_echo``: the bus was opened to deliver the master's own SYNC back (:func:`drivers.bus.open_bus`), whose
     timestamp is the SYNC's wire time, the sample instant of the estimation. ``clock`` is the run's (default: started
     now); ``live`` serves the run from the log's writer process.
+    ``log`` replaces the run log at ``log_path`` (``hil study`` keeps the cycle records in memory).
     """
     dt = 1.0 / cfg.loop.rate
     clock = RunClock.start() if clock is None else clock
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
-    log: RunLog | NullLog = (NullLog() if log_path is None  # LogError at open: nothing left behind
-                             else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS, clock=clock,
-                                         can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
-                                         frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
-                                         overwrite=overwrite, cpus=helper_cpus))
+    if log is None:
+        log = (NullLog() if log_path is None  # LogError at open: nothing left behind
+               else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS, clock=clock,
+                           can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
+                           frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
+                           overwrite=overwrite, cpus=helper_cpus))
 
     def sink(r: FrameRecord) -> None:
         # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
