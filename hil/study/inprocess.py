@@ -1,0 +1,229 @@
+"""One case of a study: a real lockstep run with the emulated rig in this process — the one module of ``hil`` that
+imports the emulator (``hil run`` starts it as a process; the import-linter contract names this exception).
+
+The run is :func:`hil.run.session.run_session`, the body of ``hil run`` — the same master, bring-up, loop,
+controller, observers and shutdown — against :class:`sim_plant.emulator.Emulator` (its plant, drives and
+encoders) over python-can frames. No thread, no process, no socket: the master's bus is a
+:class:`LockstepLink`, which hands every frame the master sends to the emulator at once, in this thread, and
+gives the master what the emulator sent back. In lockstep the plant advances exactly one period per SYNC and
+the order of frames is the order they were sent, so the run is the run ``hil run --emulate --lockstep`` makes
+over ``udp_multicast``; the cycle and truth records stay in memory and are scored by the same
+:func:`hil.analysis.scoring.score` as that run's summary, hence the same RMSEs to the last bit.
+
+Between master and emulator the frames go over an in-process pair of python-can buses (:func:`link_pair`) or
+python-can's own ``virtual`` interface (:attr:`Transport.VIRTUAL`): the same frames either way, but ``virtual``
+deep-copies each frame into a locked queue, which costs about as much as the rest of the case (bench/study.py).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import enum
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from hil.analysis.scoring import score
+from hil.config import Config
+from hil.log.runlog import NullLog
+from hil.log.schemas import CYCLE_HEAD
+from hil.log.truth import FIELDS as TRUTH_FIELDS
+from hil.run.loop import StopReason
+from hil.run.session import run_session
+from hil.run.signals import SignalGuard
+from hil.study.spec import SETTLE
+from sim_plant.emulator import Emulator
+
+LOCKSTEP_DEADLINE = 1.0  # s: the TPDO window of hil run in lockstep (hil.run.session.LOCKSTEP_DEADLINE)
+# The drives' heartbeats are produced in the thread that consumes them, so a consumer timeout can only trip on a
+# stall of the whole process (a loaded Dask worker): the in-process run gives them this long. Lockstep results do
+# not depend on it.
+HEARTBEAT_TIMEOUT = 10.0  # s
+_IDLE = 0.05  # s: the longest sleep while the master waits and the emulator has nothing due
+_T, _THETA_L = CYCLE_HEAD.index("t"), CYCLE_HEAD.index("theta_l")
+
+
+class Transport(enum.IntEnum):
+    """What carries the frames between the master and the in-process emulator."""
+
+    LINK = 0  # :func:`link_pair`: each frame handed over as it is, no copy, no lock
+    VIRTUAL = 1  # python-can's ``virtual`` interface on a channel of its own
+
+
+class LinkEnd(can.BusABC):
+    """One end of an in-process pair of buses (:func:`link_pair`): a frame sent here is received at the other end,
+    in order, none lost. Single-threaded by design (no lock): both ends belong to one thread.
+
+    The message object itself goes over (stamped, marked received): the senders here — the master's port and the
+    emulator — build a new one for every frame and never touch it again. No filters: :meth:`recv` is direct.
+    """
+
+    def __init__(self, name: str) -> None:
+        self._rx: collections.deque[can.Message] = collections.deque()
+        self.peer: LinkEnd | None = None
+        super().__init__(channel=name)
+        self.channel_info = f"in-process link {name}"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        peer = self.peer
+        if peer is None:
+            raise can.CanOperationError(f"{self.channel_info}: no other end")
+        msg.timestamp = time.time()
+        msg.is_rx = True
+        msg.channel = peer.channel_info
+        peer._rx.append(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame received, or None at once (the other end runs in this thread: waiting cannot help)."""
+        return self._rx.popleft() if self._rx else None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(0.0), False
+
+    def shutdown(self) -> None:
+        self.peer = None
+        super().shutdown()
+
+
+def link_pair() -> tuple[LinkEnd, LinkEnd]:
+    """(master end, emulator end) of a fresh in-process link."""
+    a, b = LinkEnd("master"), LinkEnd("emulator")
+    a.peer, b.peer = b, a
+    return a, b
+
+
+def virtual_pair() -> tuple[can.BusABC, can.BusABC]:
+    """(master end, emulator end) on a fresh python-can ``virtual`` channel."""
+    channel = f"study-{uuid.uuid4().hex}"
+    return can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+
+
+class LockstepLink(can.BusABC):
+    """The master's bus, with the emulator served from it: each frame sent is handled by the emulator before
+    :meth:`send` returns; :meth:`recv` also sends what the emulator has due (heartbeats, delayed frames) and, when
+    nothing is there, sleeps until the emulator's next deadline or the caller's timeout. No filters (the master
+    sets none): :meth:`recv` is direct."""
+
+    def __init__(self, master_end: can.BusABC, emulator_end: can.BusABC, emulator: Emulator) -> None:
+        self._end = master_end
+        self._emulator_end = emulator_end
+        self._emulator = emulator
+        super().__init__(channel="lockstep")
+        self.channel_info = f"lockstep link to the in-process emulator over {master_end.channel_info}"
+        emulator.start(time.monotonic_ns())  # power on: the boot-up messages are waiting for the master
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._end.send(msg, timeout)
+        emulator_end, handle = self._emulator_end, self._emulator.handle
+        while (got := emulator_end.recv(0.0)) is not None:
+            handle(got, time.monotonic_ns())
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        end_bus = self._end
+        msg = end_bus.recv(0.0)
+        if msg is not None:
+            return msg
+        end = None if timeout is None else time.monotonic_ns() + round(timeout * 1e9)
+        emu = self._emulator
+        while True:
+            now = time.monotonic_ns()
+            emu.flush(now)
+            msg = end_bus.recv(0.0)
+            if msg is not None or (end is not None and now >= end):
+                return msg
+            wake = now + round(_IDLE * 1e9)
+            for deadline in (emu.next_deadline_ns(), end):
+                if deadline is not None:
+                    wake = min(wake, deadline)
+            time.sleep(max(0.0, (wake - now) * 1e-9))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._end.shutdown()
+        self._emulator_end.shutdown()
+
+
+class CycleRecords(NullLog):
+    """The run log of an in-process case: keeps what scoring reads of each /hil/cycle record, drops the rest."""
+
+    def __init__(self, observers: Sequence[str]) -> None:
+        self.keys = tuple(f"{n}_theta_l" for n in observers)
+        self.rows: list[tuple[int, float, float, tuple[float, ...]]] = []
+
+    def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
+              extra: Sequence[float] = ()) -> None:
+        self.rows.append((int(head[0]), float(head[_T]), float(head[_THETA_L]), tuple(e.theta_l for e in estimates)))
+
+    def records(self) -> Iterator[dict[str, float]]:
+        """The records as the run-log reader yields them (the fields scoring uses)."""
+        for k, t, theta_l, est in self.rows:
+            rec: dict[str, float] = {"cycle": k, "t": t, "theta_l": theta_l}
+            rec.update(zip(self.keys, est, strict=True))
+            yield rec
+
+
+class TruthRecords:
+    """The truth log of an in-process case (a :class:`hil.log.truth.TruthSink`): the records, in memory."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, ...]] = []
+
+    def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
+        self.rows.append(values)
+
+    def close(self) -> None:
+        pass
+
+    def records(self) -> Iterator[dict[str, float]]:
+        for values in self.rows:
+            yield dict(zip(TRUTH_FIELDS, values, strict=True))
+
+
+@dataclass(frozen=True, slots=True)
+class LockstepResult:
+    """How a case's run ended, its cycles, and each observer's link-position RMSE [rad] after :data:`SETTLE`."""
+
+    reason: StopReason
+    message: str
+    cycles: int
+    rmse_enc: dict[str, float]
+    rmse_true: dict[str, float]
+    wall_s: float
+
+    @property
+    def completed(self) -> bool:
+        return self.reason is StopReason.COMPLETED
+
+
+def run_lockstep(observed: Config, emulated: Config, transport: Transport = Transport.LINK) -> LockstepResult:
+    """One lockstep run: the observers and controller configured by ``observed``, the rig by ``emulated``.
+
+    The two differ only in ``plant`` (a model mismatch); the emulator takes its rate from ``observed``.
+    """
+    cfg = dataclasses.replace(observed, drives=dataclasses.replace(
+        observed.drives, heartbeat_timeout=max(observed.drives.heartbeat_timeout, HEARTBEAT_TIMEOUT)))
+    master_end, emulator_end = link_pair() if transport is Transport.LINK else virtual_pair()
+    truth = TruthRecords()
+    cycles = CycleRecords(cfg.observer.run)
+    t0 = time.perf_counter()
+    emu = Emulator(emulated, emulator_end, truth_sink=truth, rate=cfg.loop.rate)
+    link = LockstepLink(master_end, emulator_end, emu)
+    try:
+        result = run_session(cfg, link, None, {}, SignalGuard(), lockstep=True, tpdo_deadline=LOCKSTEP_DEADLINE,
+                             log=cycles)
+    finally:
+        emu.close()
+        link.shutdown()
+    wall = time.perf_counter() - t0
+    s = score(cycles.records(), cfg.observer.run, SETTLE, truth.records())
+    return LockstepResult(result.reason, result.message, result.stats.cycles,
+                          {n: s.vs_encoder[n].rmse for n in cfg.observer.run},
+                          {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall)
