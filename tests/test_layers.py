@@ -17,16 +17,20 @@ def test_import_linter_contracts_are_kept() -> None:
 
 
 def test_a_forbidden_import_breaks_a_contract(tmp_path: Path) -> None:
-    """The contracts can fail: a copy of the tree in which drivers imports hil is refused."""
+    """The contracts can fail: a copy of the tree in which drivers imports hil is refused, and so is one in which a
+    second hil module (besides hil.study.inprocess, the one exception) imports the emulator."""
     import shutil
 
     for pkg in ("hil", "drivers", "observer", "sim_plant"):
         shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
-    bus = tmp_path / "drivers" / "bus.py"
-    bus.write_text(bus.read_text(encoding="utf-8") + "\nimport hil.config  # noqa: E402,F401\n", encoding="utf-8")
+    for module, line in (("drivers/bus.py", "import hil.config"), ("hil/study/report.py", "import sim_plant.emulator")):
+        path = tmp_path / module
+        path.write_text(path.read_text(encoding="utf-8") + f"\n{line}  # noqa: E402,F401\n", encoding="utf-8")
     lint = Path(sys.executable).with_name("lint-imports")
     p = subprocess.run([str(lint), "--no-cache"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
                        env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
     assert p.returncode != 0
     assert "drivers never import hil or sim_plant BROKEN" in p.stdout, p.stdout[-2000:]
+    assert "hil starts the emulator, never imports it BROKEN" in p.stdout, p.stdout[-2000:]
+    assert "hil.study.report -> sim_plant.emulator" in p.stdout, p.stdout[-2000:]
