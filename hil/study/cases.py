@@ -17,6 +17,7 @@ import dataclasses
 import enum
 import itertools
 import math
+import warnings
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.budget import check_budget
+from drivers.budget import BusLoadWarning, check_budget
 from drivers.units import format_si, parse_quantity
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
 from hil.study.spec import GAIN_AXIS, SETTLE, Draw, DrawKind, StudySpec
@@ -124,7 +125,9 @@ class Builder:
             if self.spec.observers is not None:
                 observed = dataclasses.replace(
                     observed, observer=dataclasses.replace(observed.observer, run=self.spec.observers))
-            check_budget(observed.loop.rate, observed.bus.bitrate)  # hil run refuses a rate the bus cannot carry
+            with warnings.catch_warnings():  # a heavy bus load is no concern of an in-process case ...
+                warnings.simplefilter("ignore", BusLoadWarning)
+                check_budget(observed.loop.rate, observed.bus.bitrate)  # ... but hil run refuses an impossible one
         except ConfigError as exc:
             msg = str(exc)
             raise ConfigError(msg if msg.startswith(self.spec.source) else f"{src}: {msg}") from None

@@ -39,11 +39,12 @@ from hil.run.signals import SignalGuard
 from hil.study.spec import SETTLE
 from sim_plant.emulator import Emulator
 
-LOCKSTEP_DEADLINE = 1.0  # s: the TPDO window of hil run in lockstep (hil.run.session.LOCKSTEP_DEADLINE)
-# The drives' heartbeats are produced in the thread that consumes them, so a consumer timeout can only trip on a
-# stall of the whole process (a loaded Dask worker): the in-process run gives them this long. Lockstep results do
-# not depend on it.
-HEARTBEAT_TIMEOUT = 10.0  # s
+# The emulator answers in the thread that waits for it: a TPDO is there the moment its SYNC has been sent, and a
+# heartbeat whenever one is due. So a TPDO window or a heartbeat timeout can only run out on a stall of the whole
+# process (a loaded Dask worker: stalls past hil run's 1 s window were seen at a load of 10 on 2 cores, and each
+# held-over sample changes the result). The in-process run allows this long for both; a clean lockstep run does
+# not depend on either, and a case whose run still held a sample over is reported, not scored.
+STALL_TOLERANCE = 10.0  # s
 _IDLE = 0.05  # s: the longest sleep while the master waits and the emulator has nothing due
 _T, _THETA_L = CYCLE_HEAD.index("t"), CYCLE_HEAD.index("theta_l")
 
@@ -197,6 +198,8 @@ class LockstepResult:
     rmse_enc: dict[str, float]
     rmse_true: dict[str, float]
     wall_s: float
+    held_over: int = 0  # samples the loop held over for a missing TPDO
+    late: int = 0  # TPDOs that came after their window
 
     @property
     def completed(self) -> bool:
@@ -209,7 +212,7 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     The two differ only in ``plant`` (a model mismatch); the emulator takes its rate from ``observed``.
     """
     cfg = dataclasses.replace(observed, drives=dataclasses.replace(
-        observed.drives, heartbeat_timeout=max(observed.drives.heartbeat_timeout, HEARTBEAT_TIMEOUT)))
+        observed.drives, heartbeat_timeout=max(observed.drives.heartbeat_timeout, STALL_TOLERANCE)))
     master_end, emulator_end = link_pair() if transport is Transport.LINK else virtual_pair()
     truth = TruthRecords()
     cycles = CycleRecords(cfg.observer.run)
@@ -217,7 +220,7 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     emu = Emulator(emulated, emulator_end, truth_sink=truth, rate=cfg.loop.rate)
     link = LockstepLink(master_end, emulator_end, emu)
     try:
-        result = run_session(cfg, link, None, {}, SignalGuard(), lockstep=True, tpdo_deadline=LOCKSTEP_DEADLINE,
+        result = run_session(cfg, link, None, {}, SignalGuard(), lockstep=True, tpdo_deadline=STALL_TOLERANCE,
                              log=cycles)
     finally:
         emu.close()
@@ -226,4 +229,5 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     s = score(cycles.records(), cfg.observer.run, SETTLE, truth.records())
     return LockstepResult(result.reason, result.message, result.stats.cycles,
                           {n: s.vs_encoder[n].rmse for n in cfg.observer.run},
-                          {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall)
+                          {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall, result.stats.held_over,
+                          result.stats.late)

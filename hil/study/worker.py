@@ -11,7 +11,7 @@ import functools
 import time
 
 from hil.study.cases import Case
-from hil.study.inprocess import Transport, run_lockstep
+from hil.study.inprocess import STALL_TOLERANCE, Transport, run_lockstep
 from observer.params import PlantParams
 
 Row = dict[str, float | str | bool | None]
@@ -62,7 +62,10 @@ def run_case(case: Case, transport: Transport = Transport.LINK) -> Row:
         o = case.observed
         cert = certified(case.emulated.plant, o.loop.rate, o.observer.gain, o.observer.epsilon)
         res = run_lockstep(case.observed, case.emulated, transport)
-        if res.completed:
+        if res.completed and (res.held_over or res.late) and not case.emulated.emulator.faults:
+            error = (f"STALLED: {res.held_over} samples held over, {res.late} TPDOs late: the worker stalled for "
+                     f"more than {STALL_TOLERANCE:g} s, so the run is not the lockstep run (not scored)")
+        elif res.completed:
             for n in observers:
                 row[f"{n}_rmse_enc"] = res.rmse_enc[n]
                 row[f"{n}_rmse_true"] = res.rmse_true[n]
