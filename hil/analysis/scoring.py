@@ -11,18 +11,20 @@ implementation of the paper's metric, on column blocks of :mod:`hil.log.columns_
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks
+from hil.log.columns_read import CYCLES, Columns, TruthByCycle, batches, column_blocks
 from hil.log.read import RunLogReader
 from hil.run.metrics import ErrorStats
 from hil.run.pipeline import Gap
 
-__all__ = ["Scores", "score_log"]
+__all__ = ["SETTLE", "Scores", "score_blocks", "score_log"]
+
+SETTLE = 1.0  # s: the run summary's errors count from here (the observers' slowest error mode is ≈ 1 s)
 
 
 @dataclass
@@ -69,12 +71,23 @@ def score_log(reader: RunLogReader, observers: Sequence[str], settle: float,
               truth: RunLogReader | None = None, batch: int = 2000) -> Scores:
     """The errors of the estimates logged online (fields ``<observer>_theta_l``) after ``settle`` seconds, read
     through the column reader, the truth aligned by SYNC index (:class:`hil.log.columns_read.TruthByCycle`)."""
-    s = Scores.empty(observers, truth is not None)
     aligner = TruthByCycle(truth) if truth is not None else None
+    keys = tuple(f"{n}_theta_l" for n in observers)
+    gaps = ("gap",) if "gap" in reader.fields() else ()
+    return score_blocks(column_blocks(reader, CYCLES, ("cycle", "t", "theta_l", *keys, *gaps)), observers, settle,
+                        None if aligner is None else aligner.theta_l, batch)
+
+
+def score_blocks(blocks: Iterable[Columns], observers: Sequence[str], settle: float,
+                 true_theta_l: Callable[[np.ndarray], np.ndarray] | None = None, batch: int = 2000) -> Scores:
+    """:func:`score_log` of cycle records given as column blocks (``cycle``, ``t``, ``theta_l``,
+    ``<observer>_theta_l`` and, if there, ``gap``); ``true_theta_l`` maps cycles to the true θl (NaN where
+    unknown). The same blocks (as a run log holds them, :data:`hil.log.columns.BLOCK` records each) give the same
+    errors to the last bit: ``hil study`` scores its in-process runs so."""
+    s = Scores.empty(observers, true_theta_l is not None)
     keys = [f"{n}_theta_l" for n in s.observers]
     window = (settle, math.inf)
-    gaps = ("gap",) if "gap" in reader.fields() else ()
-    for b in batches(column_blocks(reader, CYCLES, ("cycle", "t", "theta_l", *keys, *gaps)), batch):
-        true_l = aligner.theta_l(b["cycle"]) if aligner is not None else None
-        s.add_block(b["t"], b["theta_l"], [b[k] for k in keys], true_l, window, b["gap"] if gaps else None)
+    for b in batches(iter(blocks), batch):
+        true_l = true_theta_l(b["cycle"]) if true_theta_l is not None else None
+        s.add_block(b["t"], b["theta_l"], [b[k] for k in keys], true_l, window, b.get("gap"))
     return s

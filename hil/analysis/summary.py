@@ -11,7 +11,7 @@ from typing import Any
 from drivers.budget import Budget
 from drivers.identity import DriveIdentity
 from drivers.units import counts_per_rad
-from hil.analysis.scoring import score_log
+from hil.analysis.scoring import SETTLE, score_log
 from hil.config import Config
 from hil.log.columns_read import open_truth
 from hil.log.errors import LogError
@@ -80,7 +80,7 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
     truth_ok = truth_path is not None and truth_path.exists()
     try:
         truth = open_truth(truth_path) if truth_ok and truth_path else None
-        scores = score_log(RunLogReader(log_path), cfg.observer.run, 1.0, truth)
+        scores = score_log(RunLogReader(log_path), cfg.observer.run, SETTLE, truth)
     except LogError as exc:
         return RunSummary(*head, {}, log_error=str(exc), **bringup)
     return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None, **bringup)

@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 
 from drivers.budget import BusLoadWarning, check_budget
-from drivers.units import format_si, parse_quantity
+from drivers.units import TWO_PI, format_si, parse_quantity
+from hil.analysis.scoring import SETTLE
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
-from hil.study.spec import GAIN_AXIS, SETTLE, Draw, DrawKind, StudySpec
+from hil.study.spec import GAIN_AXIS, Draw, DrawKind, StudySpec
 from observer.errors import ConfigError
 
 Value = float | str  # a varied key's value in the results: SI number, or the choice / gain name as written
@@ -75,16 +76,18 @@ def set_path(doc: dict[str, Any], key: str, value: Any) -> None:
 
 
 def si_value(value: Any) -> Value:
-    """The results' value of a setting: a quantity in SI, a number as is, anything else as written."""
+    """The results' value of a setting: a quantity in SI (a resolution in counts per revolution, the whole number
+    the loader makes of it), a number as is, anything else as written."""
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, int | float):
         return float(value)
     if isinstance(value, str):
         try:
-            return parse_quantity(value)[0]
+            si, dim = parse_quantity(value)
         except ValueError:
             return value
+        return round(si * TWO_PI, 6) if dim == "resolution" else si
     return str(value)
 
 

@@ -7,8 +7,9 @@ encoders) over python-can frames. No thread, no process, no socket: the master's
 :class:`LockstepLink`, which hands every frame the master sends to the emulator at once, in this thread, and
 gives the master what the emulator sent back. In lockstep the plant advances exactly one period per SYNC and
 the order of frames is the order they were sent, so the run is the run ``hil run --emulate --lockstep`` makes
-over ``udp_multicast``; the cycle and truth records stay in memory and are scored by the same
-:func:`hil.analysis.scoring.score` as that run's summary, hence the same RMSEs to the last bit.
+over ``udp_multicast``; the cycle and truth records stay in memory, cut into the blocks its run log holds, and
+are scored by the same :func:`hil.analysis.scoring.score_blocks` as that run's summary: the same RMSEs to the
+last bit.
 
 Between master and emulator the frames go over an in-process pair of python-can buses (:func:`link_pair`) or
 python-can's own ``virtual`` interface (:attr:`Transport.VIRTUAL`): the same frames either way, but ``virtual``
@@ -20,23 +21,26 @@ from __future__ import annotations
 import collections
 import dataclasses
 import enum
+import math
 import time
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
+import numpy as np
 
-from hil.analysis.scoring import score
+from hil.analysis.scoring import SETTLE, score_blocks
 from hil.config import Config
+from hil.log.columns import BLOCK
+from hil.log.columns_read import Columns
 from hil.log.runlog import NullLog
 from hil.log.schemas import CYCLE_HEAD
 from hil.log.truth import FIELDS as TRUTH_FIELDS
 from hil.run.loop import StopReason
 from hil.run.session import run_session
 from hil.run.signals import SignalGuard
-from hil.study.spec import SETTLE
 from sim_plant.emulator import Emulator
 
 # The emulator answers in the thread that waits for it: a TPDO is there the moment its SYNC has been sent, and a
@@ -47,6 +51,7 @@ from sim_plant.emulator import Emulator
 STALL_TOLERANCE = 10.0  # s
 _IDLE = 0.05  # s: the longest sleep while the master waits and the emulator has nothing due
 _T, _THETA_L = CYCLE_HEAD.index("t"), CYCLE_HEAD.index("theta_l")
+_TRUTH_THETA_L = TRUTH_FIELDS.index("theta_l")
 
 
 class Transport(enum.IntEnum):
@@ -153,39 +158,54 @@ class LockstepLink(can.BusABC):
 
 
 class CycleRecords(NullLog):
-    """The run log of an in-process case: keeps what scoring reads of each /hil/cycle record, drops the rest."""
+    """The run log of an in-process case: keeps what scoring reads of each /hil/cycle record (cycle, t, θl and each
+    observer's θ̂l), drops the rest; :meth:`blocks` gives them as the run log's column blocks would."""
 
     def __init__(self, observers: Sequence[str]) -> None:
         self.keys = tuple(f"{n}_theta_l" for n in observers)
-        self.rows: list[tuple[int, float, float, tuple[float, ...]]] = []
+        self._cycle: list[int] = []
+        self._rows: list[tuple[float, ...]] = []  # t, θl, θ̂l of each observer
 
     def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
               extra: Sequence[float] = ()) -> None:
-        self.rows.append((int(head[0]), float(head[_T]), float(head[_THETA_L]), tuple(e.theta_l for e in estimates)))
+        self._cycle.append(int(head[0]))
+        self._rows.append((head[_T], head[_THETA_L], *(e.theta_l for e in estimates)))
 
-    def records(self) -> Iterator[dict[str, float]]:
-        """The records as the run-log reader yields them (the fields scoring uses)."""
-        for k, t, theta_l, est in self.rows:
-            rec: dict[str, float] = {"cycle": k, "t": t, "theta_l": theta_l}
-            rec.update(zip(self.keys, est, strict=True))
-            yield rec
+    def blocks(self) -> Iterator[Columns]:
+        """``BLOCK`` records a block, the way the run-log writer cuts its /hil/columns messages."""
+        cycles = np.asarray(self._cycle, dtype=np.int64)
+        values = np.asarray(self._rows, dtype=np.float64).reshape(len(self._rows), 2 + len(self.keys))
+        for i in range(0, len(self._rows), BLOCK):
+            block: Columns = {"cycle": cycles[i:i + BLOCK], "t": values[i:i + BLOCK, 0],
+                              "theta_l": values[i:i + BLOCK, 1]}
+            for j, key in enumerate(self.keys):
+                block[key] = values[i:i + BLOCK, 2 + j]
+            yield block
 
 
 class TruthRecords:
-    """The truth log of an in-process case (a :class:`hil.log.truth.TruthSink`): the records, in memory."""
+    """The truth log of an in-process case (a :class:`hil.log.truth.TruthSink`): the true θl of every SYNC."""
 
     def __init__(self) -> None:
-        self.rows: list[tuple[float, ...]] = []
+        self._theta_l: list[float] = []
 
     def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
-        self.rows.append(values)
+        self._theta_l.append(values[_TRUTH_THETA_L])
 
     def close(self) -> None:
         pass
 
-    def records(self) -> Iterator[dict[str, float]]:
-        for values in self.rows:
-            yield dict(zip(TRUTH_FIELDS, values, strict=True))
+    def theta_l(self) -> Callable[[np.ndarray], np.ndarray]:
+        """θl at SYNC ``cycles`` (NaN past the last record), as :class:`hil.log.columns_read.TruthByCycle` gives."""
+        theta = np.asarray(self._theta_l, dtype=np.float64)
+
+        def at(cycles: np.ndarray) -> np.ndarray:
+            out = np.full(cycles.shape[0], math.nan)
+            ok = (cycles >= 0) & (cycles < theta.shape[0])
+            out[ok] = theta[cycles[ok]]
+            return out
+
+        return at
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,7 +246,7 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
         emu.close()
         link.shutdown()
     wall = time.perf_counter() - t0
-    s = score(cycles.records(), cfg.observer.run, SETTLE, truth.records())
+    s = score_blocks(cycles.blocks(), cfg.observer.run, SETTLE, truth.theta_l())
     return LockstepResult(result.reason, result.message, result.stats.cycles,
                           {n: s.vs_encoder[n].rmse for n in cfg.observer.run},
                           {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall, result.stats.held_over,

@@ -29,11 +29,12 @@ from typing import Any
 
 import yaml
 
+from hil.analysis.scoring import SETTLE
 from hil.config import OBSERVER_NAMES
 from hil.config.section import Section
 from observer.errors import ConfigError
+from observer.kinds import ObserverKind
 
-SETTLE = 1.0  # s: errors count after this (hil.analysis.summary scores a run the same way)
 GAIN_AXIS = "gain"  # the grid axis of the named gains
 # Keys the spec sets otherwise (or that an in-process lockstep study fixes), with what to write instead.
 RESERVED = {
@@ -74,7 +75,7 @@ class Draw:
 class StudySpec:
     source: str
     duration: float | None  # s; None: the configuration's loop.duration
-    observers: tuple[str, ...] | None
+    observers: tuple[ObserverKind, ...] | None
     gains: tuple[tuple[str, tuple[Any, ...]], ...]  # name → the 4 entries as written
     grid: tuple[Axis, ...]
     draws: tuple[Draw, ...]
@@ -143,7 +144,7 @@ def check_key(s: Section, where: str, key: object) -> str:
     return key
 
 
-def _observers(top: Section) -> tuple[str, ...]:
+def _observers(top: Section) -> tuple[ObserverKind, ...]:
     value = top.raw("observers")
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         top.fail("observers", f"expected a list of observer names, got {value!r}")
@@ -152,7 +153,7 @@ def _observers(top: Section) -> tuple[str, ...]:
             top.fail("observers", f"unknown observer {v!r} (one of: {', '.join(OBSERVER_NAMES)})")
     if len(set(value)) != len(value):
         top.fail("observers", "lists an observer twice")
-    return tuple(value)
+    return tuple(ObserverKind(v) for v in value)
 
 
 def _gains(s: Section) -> tuple[tuple[str, tuple[Any, ...]], ...]:
