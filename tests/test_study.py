@@ -215,3 +215,10 @@ def test_progress_bar_draws_on_a_terminal_only() -> None:
     last = tty.getvalue().rstrip("\n").split("\r")[-1]
     assert last.startswith("hil study [####......] 4/10 cases, 1 failed") and "s left" in last
     assert pipe.getvalue() == ""
+
+
+def test_an_unreachable_scheduler_is_one_error() -> None:
+    from hil.study.runner import Cluster, StudyError
+
+    with pytest.raises(StudyError, match=r"^cannot reach the scheduler at tcp://127\.0\.0\.1:9: "):
+        Cluster("tcp://127.0.0.1:9", timeout=1.0)

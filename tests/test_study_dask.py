@@ -102,7 +102,7 @@ def test_parquet_and_report(local: tuple[Path, list[Row]]) -> None:
     assert [r["case"] for r in table] == [r["case"] for r in rows]
     assert table == rows  # numbers as float64, certified as bool, empty numbers as nulls
     report = (out / "report.md").read_text(encoding="utf-8")
-    for heading in ("## Grid", "### RMSE against `loop.rate`", "## Monte Carlo", "### Distribution",
+    for heading in ("## Headline", "## Grid", "### RMSE against `loop.rate`", "## Monte Carlo", "### Distribution",
                     "### Sensitivity", "Spearman", "## Failed cases", "FOLLOWING_ERROR"):
         assert heading in report, heading
     for png in ("grid_loop_rate.png", "grid_encoder_resolution.png", "grid_safety_following_error.png",

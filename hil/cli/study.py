@@ -23,8 +23,8 @@ from hil.config import load_config
 from hil.run.loop import StopReason
 from hil.run.session import signal_reason
 from hil.study.cases import build_cases, get_path, si_value
-from hil.study.report import Layout, write_report
-from hil.study.results import RESULTS, ResultsFile, columns, identity, prepare, read_results, write_parquet
+from hil.study.report import Layout, headline, write_report
+from hil.study.results import RESULTS, ResultsFile, begin, columns, identity, prepare, read_results, write_parquet
 from hil.study.runner import Cluster, Progress, run_cases
 from hil.study.spec import load_spec
 from observer.errors import ConfigError
@@ -64,17 +64,20 @@ def run(args: argparse.Namespace) -> int:
     cases = build_cases(doc, str(args.config), spec)
     observers = cases[0].observed.observer.run
     cols = columns(spec.keys, observers)
-    done = prepare(args.out, identity(config_text, spec_text, [c.name for c in cases], cols), args.resume)
+    ident = identity(config_text, spec_text, [c.name for c in cases], cols)
+    done = prepare(args.out, ident, args.resume)
     todo = [c for c in cases if c.name not in done]
     print(f"hil study: {len(cases)} cases ({sum(c.name.startswith('grid-') for c in cases)} grid, "
           f"{spec.samples} Monte Carlo) of {spec.duration or cases[0].observed.loop.duration:g} s; "
           f"{len(done)} done before, {len(todo)} to run", file=sys.stderr)
     if todo:
-        with Cluster(args.scheduler, args.workers) as cluster, ResultsFile(args.out, cols) as results:
+        with Cluster(args.scheduler, args.workers) as cluster:
+            begin(args.out, ident)  # the directory only now: a cluster that cannot start leaves nothing behind
             print(f"hil study: Dask scheduler {cluster.address}, {len(cluster.workers())} workers", file=sys.stderr)
             progress = Progress(len(cases), len(done))
             progress.draw()
-            tally = run_cases(cluster, todo, results, progress)
+            with ResultsFile(args.out, cols) as results:
+                tally = run_cases(cluster, todo, results, progress)
             progress.finish()
         if tally.stopped is not None:
             reason = signal_reason(tally.stopped) or StopReason.SIGINT
@@ -94,8 +97,9 @@ def run(args: argparse.Namespace) -> int:
         f"`hil study --config {args.config} --spec {args.spec}`: {spec.duration or cases[0].observed.loop.duration:g} s "
         f"per case, lockstep, in process.", ""])
     failed = sum(1 for r in rows if r["error"])
-    print(f"results: {args.out / RESULTS}" + (f"  {parquet}" if parquet else "") + f"  report: {report}")
-    print(f"{len(rows)} cases, {failed} failed")
+    print("\n".join(headline(rows, layout)[2:]))
+    print(f"{len(rows)} cases, {failed} failed; results: {args.out / RESULTS}" + (f", {parquet}" if parquet else "")
+          + f"; report: {report}")
     return 0
 
 

@@ -51,6 +51,11 @@ def _num(v: object) -> float:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
 
 
+def _pos(values: Sequence[float]) -> list[float]:
+    """For a log axis: a non-positive value (e.g. an RMSE of exactly 0) is not drawn."""
+    return [v if v > 0 else math.nan for v in values]
+
+
 def _fmt(v: object) -> str:
     if v is None:
         return ""
@@ -100,10 +105,10 @@ def _grid_plot(rows: Sequence[Row], key: str, layout: Layout, path: Path) -> Non
             col = f"{n}_rmse_{metric}"
             xs = [pos[r[key]] for r in rows if r[col] is not None]
             ys = [_num(r[col]) for r in rows if r[col] is not None]
-            ax.scatter(xs, ys, s=14, alpha=0.35, color=COLOURS.get(n))
+            ax.scatter(xs, _pos(ys), s=14, alpha=0.35, color=COLOURS.get(n))
             med = [float(np.median([_num(r[col]) for r in rows if r[key] == v and r[col] is not None] or [math.nan]))
                    for v in values]
-            ax.plot([pos[v] for v in values], med, marker="o", color=COLOURS.get(n), label=n)
+            ax.plot([pos[v] for v in values], _pos(med), marker="o", color=COLOURS.get(n), label=n)
         ax.set_yscale("log")
         if numeric and min(pos.values()) > 0 and max(pos.values()) / min(pos.values()) > 20:
             ax.set_xscale("log")
@@ -141,7 +146,7 @@ def _mc_plots(rows: Sequence[Row], layout: Layout, out: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     rng = np.random.default_rng(0)  # horizontal jitter of the dots only
     for ax, (metric, title) in zip(axes, METRICS, strict=True):
-        data = [[_num(r[f"{n}_rmse_{metric}"]) for r in rows] for n in layout.observers]
+        data = [[v for r in rows if (v := _num(r[f"{n}_rmse_{metric}"])) > 0] for n in layout.observers]
         ax.boxplot(data, whis=(5, 95), showfliers=False)
         for i, (n, d) in enumerate(zip(layout.observers, data, strict=True)):
             ax.scatter(i + 1 + rng.uniform(-0.15, 0.15, len(d)), d, s=8, alpha=0.4, color=COLOURS.get(n))
@@ -149,7 +154,7 @@ def _mc_plots(rows: Sequence[Row], layout: Layout, out: Path) -> None:
         ax.set_yscale("log")
         ax.set_title(f"RMSE {title}")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("link-position RMSE [rad] (box: 5-95 %)")
+    axes[0].set_ylabel("link-position RMSE [rad] (box: quartiles, whiskers: 5-95 %)")
     fig.tight_layout()
     fig.savefig(out / "mc_distribution.png", dpi=90)
     plt.close(fig)
@@ -159,7 +164,7 @@ def _mc_plots(rows: Sequence[Row], layout: Layout, out: Path) -> None:
         for ax, (metric, title) in zip(axes, METRICS, strict=True):
             for n in layout.observers:
                 y = [_num(r[f"{n}_rmse_{metric}"]) for r in rows]
-                ax.scatter(x, y, s=10, alpha=0.5, color=COLOURS.get(n), label=f"{n} (rho {spearman(x, y):+.2f})")
+                ax.scatter(x, _pos(y), s=10, alpha=0.5, color=COLOURS.get(n), label=f"{n} (rho {spearman(x, y):+.2f})")
             ax.set_yscale("log")
             ax.set_xlabel(f"{key} [SI]")
             ax.set_title(f"RMSE {title}")
@@ -186,23 +191,52 @@ def _mc_section(rows: Sequence[Row], layout: Layout, out: Path) -> list[str]:
     lines += _table(["observer", "against", "min", "5 %", "median", "95 %", "max"], body)
     lines += ["### Sensitivity", "",
               "Spearman rank correlation of each observer's RMSE with each drawn key (+1: the RMSE grows with the "
-              "value, 0: no monotonic relation), and with the key's distance from its configured value, |x − x₀| "
+              "value, 0: no monotonic relation), and with the key's distance from its configured value x₀ "
               "(a mismatch either way: +1, the further off the model, the larger the error):", ""]
-    head = ["key", "of"] + [f"{n} {m}" for m, _ in METRICS for n in layout.observers]
-    body = []
-    nominal = dict(layout.nominal)
-    for key in layout.draw_keys:
-        x = [_num(r[key]) for r in rows]
-        versions = [("x", x)]
-        if key in nominal:
-            versions.append(("abs(x - x0)", [abs(v - nominal[key]) for v in x]))
-        for label, xs in versions:
-            body.append([f"`{key}`", label] + [f"{spearman(xs, [_num(r[f'{n}_rmse_{m}']) for r in rows]):+.2f}"
-                                               for m, _ in METRICS for n in layout.observers])
-    lines += _table(head, body)
+    cols = [f"{n}_rmse_{m}" for m, _ in METRICS for n in layout.observers]
+    per_col = [_sensitivities(rows, layout, c) for c in cols]
+    body = [[per_col[0][i][1]] + [f"{pc[i][0]:+.2f}" for pc in per_col] for i in range(len(per_col[0]))]
+    lines += _table(["of", *(c.replace("_rmse_", " ") for c in cols)], body)
     for key in layout.draw_keys:
         lines += [f"![RMSE against {key}](mc_{file_key(key)}.png)", ""]
     return lines
+
+
+def _sensitivities(rows: Sequence[Row], layout: Layout, col: str) -> list[tuple[float, str]]:
+    """(ρ, what) of one RMSE column against every drawn key, and against its distance from the configured x₀."""
+    nominal = dict(layout.nominal)
+    y = [_num(r[col]) for r in rows]
+    out = []
+    for key in layout.draw_keys:
+        x = [_num(r[key]) for r in rows]
+        out.append((spearman(x, y), f"`{key}`"))
+        if key in nominal:
+            out.append((spearman([abs(v - nominal[key]) for v in x], y), f"`{key}`: distance from x₀"))
+    return out
+
+
+def headline(rows: Sequence[Row], layout: Layout) -> list[str]:
+    """The study in one table: each observer's RMSE against the true link angle over the grid (median, range) and
+    the Monte Carlo samples (median, 5–95 %), and the drawn key its error follows most (Spearman's ρ)."""
+    grid, mc = _ok(rows, "grid-"), _ok(rows, "mc-")
+    body = []
+    for n in layout.observers:
+        col = f"{n}_rmse_true"
+        line: list[object] = [n]
+        if grid:
+            g = np.array([_num(r[col]) for r in grid])
+            line.append(f"{np.median(g):.2e} ({g.min():.2e} – {g.max():.2e})")
+        if mc:
+            m = np.array([_num(r[col]) for r in mc])
+            lo, med, hi = np.quantile(m, (0.05, 0.5, 0.95))
+            line.append(f"{med:.2e} ({lo:.2e} – {hi:.2e})")
+            ranked = [c for c in _sensitivities(mc, layout, col) if math.isfinite(c[0])]
+            rho, what = max(ranked, key=lambda c: abs(c[0])) if ranked else (math.nan, "")
+            line.append(f"{what} ({rho:+.2f})" if what else "")
+        body.append(line)
+    head = ["observer"] + (["grid: median (min – max)"] if grid else [])
+    head += ["Monte Carlo: median (5 % – 95 %)", "follows most (Spearman ρ)"] if mc else []
+    return ["## Headline", "", "Link-position RMSE against the true link angle [rad]:", "", *_table(head, body)]
 
 
 def write_report(rows: Sequence[Row], layout: Layout, out: Path, preamble: Sequence[str] = ()) -> Path:
@@ -213,6 +247,8 @@ def write_report(rows: Sequence[Row], layout: Layout, out: Path, preamble: Seque
              f"{len(rows)} cases: {len(grid)} grid and {len(mc)} Monte Carlo completed, {len(failed)} failed. "
              "Link-position RMSE after the first second, in rad, against the true link angle (`true`) and the load "
              "encoder (`enc`, the paper's metric).", ""]
+    if grid or mc:
+        lines += headline(rows, layout)
     if grid:
         lines += _grid_section(grid, layout, out)
     if mc:

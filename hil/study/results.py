@@ -113,9 +113,8 @@ def read_results(path: Path) -> tuple[tuple[str, ...], list[Row]]:
 
 
 def prepare(out: Path, ident: dict[str, Any], resume: bool) -> set[str]:
-    """Make ``out`` ready: a new study needs an empty or new directory; ``resume`` needs the same study there.
-
-    Returns the cases already done (resume). A torn last line is cut off the file before appending.
+    """Check ``out`` (nothing is written yet): a new study needs a new or empty directory; ``resume`` needs the same
+    study there. Returns the cases already done (resume); a torn last line is cut off the file.
     """
     study, results = out / STUDY, out / RESULTS
     if not resume:
@@ -123,8 +122,6 @@ def prepare(out: Path, ident: dict[str, Any], resume: bool) -> set[str]:
             raise ConfigError(f"--out: {out} holds a study already (--resume completes it, or choose another DIR)")
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out: {out} is not a directory")
-        out.mkdir(parents=True, exist_ok=True)
-        study.write_text(json.dumps(ident, indent=1) + "\n", encoding="utf-8")
         return set()
     try:
         before = json.loads(study.read_text(encoding="utf-8"))
@@ -144,6 +141,13 @@ def prepare(out: Path, ident: dict[str, Any], resume: bool) -> set[str]:
     if header and header != tuple(ident["columns"]):
         raise ConfigError(f"--resume: {results} has other columns than the study")
     return {str(r["case"]) for r in rows}
+
+
+def begin(out: Path, ident: dict[str, Any]) -> None:
+    """Create ``out`` and its ``study.json`` (a new study, once its cluster is up)."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / STUDY).exists():
+        (out / STUDY).write_text(json.dumps(ident, indent=1) + "\n", encoding="utf-8")
 
 
 def write_parquet(out: Path) -> Path | None:
