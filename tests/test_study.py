@@ -213,7 +213,7 @@ def test_progress_bar_draws_on_a_terminal_only() -> None:
         p.update(failed=True)
         p.finish()
     last = tty.getvalue().rstrip("\n").split("\r")[-1]
-    assert last.startswith("hil study [####......] 4/10 cases, 1 failed") and "s left" in last
+    assert last.startswith("hil study [####......] 4/10 cases, 1 failed") and last.endswith("s left\x1b[K")
     assert pipe.getvalue() == ""
 
 

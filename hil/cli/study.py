@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     if todo:
         with Cluster(args.scheduler, args.workers) as cluster:
             begin(args.out, ident)  # the directory only now: a cluster that cannot start leaves nothing behind
-            print(f"hil study: Dask scheduler {cluster.address}, {len(cluster.workers())} workers", file=sys.stderr)
+            n = len(cluster.workers())
+            print(f"hil study: Dask scheduler {cluster.address}, {n} worker{'s' * (n != 1)}", file=sys.stderr)
             progress = Progress(len(cases), len(done))
             progress.draw()
             with ResultsFile(args.out, cols) as results:

@@ -12,8 +12,8 @@ are scored by the same :func:`hil.analysis.scoring.score_blocks` as that run's s
 last bit.
 
 Between master and emulator the frames go over an in-process pair of python-can buses (:func:`link_pair`) or
-python-can's own ``virtual`` interface (:attr:`Transport.VIRTUAL`): the same frames either way, but ``virtual``
-deep-copies each frame into a locked queue, which costs about as much as the rest of the case (bench/study.py).
+python-can's own ``virtual`` interface (:attr:`Transport.VIRTUAL`): the same frames and results either way, but
+``virtual`` deep-copies each frame into a locked queue, which made a case 1.8–2.2× slower here (bench/study.py).
 """
 
 from __future__ import annotations

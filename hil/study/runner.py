@@ -94,6 +94,11 @@ class Progress:
         self._t0 = time.monotonic()
         self.enabled = stream.isatty()
 
+    def start(self) -> None:
+        """The cases start now (the clock of the estimate; the workers' warm-up is not a case)."""
+        self._t0 = time.monotonic()
+        self.draw()
+
     def update(self, failed: bool) -> None:
         self.done += 1
         self.failed += failed
@@ -108,7 +113,7 @@ class Progress:
         eta = elapsed / ran * (self.total - self.done) if ran else float("nan")
         eta_text = f"{eta:5.0f} s left" if ran else "     ... left"
         self._stream.write(f"\rhil study [{'#' * fill}{'.' * (self._width - fill)}] {self.done}/{self.total} cases, "
-                           f"{self.failed} failed, {elapsed:5.0f} s, {eta_text}")
+                           f"{self.failed} failed, {elapsed:5.0f} s, {eta_text}\x1b[K")  # erase the rest of the line
         self._stream.flush()
 
     def finish(self) -> None:
@@ -146,6 +151,8 @@ def run_cases(cluster: Cluster, cases: Sequence[Case], results: ResultsFile, pro
         raise StudyError(f"the cluster at {cluster.address} has no workers")
     if warm:  # every worker compiles its kernels before its first case is timed
         client.run(warm_up, cases[0])
+    if progress is not None:
+        progress.start()
     t0 = time.perf_counter()
     futures = {client.submit(run_case, c, key=f"hil-study-{c.name}-{os.getpid()}-{time.monotonic_ns()}",
                              pure=False): c for c in cases}
