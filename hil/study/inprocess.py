@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import enum
+import logging
 import math
 import time
 import uuid
@@ -220,6 +221,7 @@ class LockstepResult:
     wall_s: float
     held_over: int = 0  # samples the loop held over for a missing TPDO
     late: int = 0  # TPDOs that came after their window
+    warnings: tuple[str, ...] = ()  # bring-up's
 
     @property
     def completed(self) -> bool:
@@ -239,10 +241,16 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     t0 = time.perf_counter()
     emu = Emulator(emulated, emulator_end, truth_sink=truth, rate=cfg.loop.rate)
     link = LockstepLink(master_end, emulator_end, emu)
+    bringup_log = logging.getLogger("drivers.bringup")
+    level = bringup_log.level
+    # Bring-up's warnings (the same for every case, e.g. an object the emulated drives lack) are in the result;
+    # on a worker's stderr they would only bury the study's progress.
+    bringup_log.setLevel(logging.ERROR)
     try:
         result = run_session(cfg, link, None, {}, SignalGuard(), lockstep=True, tpdo_deadline=STALL_TOLERANCE,
                              log=cycles)
     finally:
+        bringup_log.setLevel(level)
         emu.close()
         link.shutdown()
     wall = time.perf_counter() - t0
@@ -250,4 +258,4 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     return LockstepResult(result.reason, result.message, result.stats.cycles,
                           {n: s.vs_encoder[n].rmse for n in cfg.observer.run},
                           {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall, result.stats.held_over,
-                          result.stats.late)
+                          result.stats.late, result.warnings)
