@@ -121,7 +121,7 @@ def test_a_second_study_into_the_same_dir_or_a_changed_spec_is_refused(local: tu
     assert "holds a study already" in capsys.readouterr().err
     (tmp_path / "spec.yaml").write_text(SPEC.replace("samples: 3", "samples: 4"), encoding="utf-8")
     assert study(tmp_path, "--out", str(out), "--resume") == 2
-    assert "--resume: the spec differ" in capsys.readouterr().err
+    assert "--resume: the spec changed since the study in" in capsys.readouterr().err
     assert (out / RESULTS).read_bytes() == before
 
 

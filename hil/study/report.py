@@ -62,7 +62,9 @@ def _fmt(v: object) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.3e}" if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e5) else f"{v:g}"
+        if v.is_integer() and abs(v) < 1e12:  # a rate, a resolution: whole numbers as such
+            return str(int(v))
+        return f"{v:.3e}" if abs(v) < 1e-2 or abs(v) >= 1e5 else f"{v:g}"
     return str(v)
 
 

@@ -130,7 +130,7 @@ def prepare(out: Path, ident: dict[str, Any], resume: bool) -> set[str]:
     for key, what in (("config_sha256", "configuration"), ("spec_sha256", "spec"), ("cases", "cases"),
                       ("columns", "columns")):
         if before.get(key) != ident[key]:
-            raise ConfigError(f"--resume: the {what} differ from those of the study in {out}")
+            raise ConfigError(f"--resume: the {what} changed since the study in {out} began")
     if not results.exists():
         return set()
     raw = results.read_bytes()
