@@ -25,7 +25,7 @@ def rmse_columns(observers: tuple[str, ...]) -> tuple[str, ...]:
 @functools.lru_cache(maxsize=256)
 def certified(plant: PlantParams, rate: float, gain: tuple[float, float, float, float], epsilon: float) -> bool:
     """Whether ``gain`` passes ``hil design --method certify`` on ``plant`` at ``rate`` (a pure function: cached,
-    since a grid repeats the same plant many times)."""
+    since the cases of a study share a few models and gains)."""
     from observer.design import DesignMethod, design  # cvxpy: seconds to import, once per worker
     from observer.errors import ObserverDesignError
 
@@ -49,8 +49,10 @@ def worker_address() -> str:
 def run_case(case: Case, transport: Transport = Transport.LINK) -> Row:
     """The results row of one case (see :mod:`hil.study.results` for the columns).
 
-    ``certified``: the case's gain (``observer.gain``) passes ``certify`` on the plant the case emulates — for a
-    grid case the configured model, for a drawn ``plant.*`` sample the plant as it really is in that case.
+    ``certified``: the case's gain (``observer.gain``) passes ``certify`` on the case's model — the observers'
+    (``plant.*`` keys leave it as configured: a certificate is about the observer's own assumptions, and what a
+    mismatched plant does to it is what the RMSEs show) — at the case's rate. Cached: one solve per distinct model
+    and gain on each worker.
     """
     t0 = time.perf_counter()
     observers = case.observed.observer.run
@@ -60,7 +62,7 @@ def run_case(case: Case, transport: Transport = Transport.LINK) -> Row:
     cert: bool | None = None
     try:
         o = case.observed
-        cert = certified(case.emulated.plant, o.loop.rate, o.observer.gain, o.observer.epsilon)
+        cert = certified(o.plant, o.loop.rate, o.observer.gain, o.observer.epsilon)
         res = run_lockstep(case.observed, case.emulated, transport)
         if res.completed and (res.held_over or res.late) and not case.emulated.emulator.faults:
             error = (f"STALLED: {res.held_over} samples held over, {res.late} TPDOs late: the worker stalled for "
@@ -83,4 +85,4 @@ def warm_up(case: Case) -> None:
     that the first case's ``seconds`` is its own."""
     short = dataclasses.replace(case.observed, loop=dataclasses.replace(case.observed.loop, duration=0.02))
     run_lockstep(short, dataclasses.replace(short, plant=case.emulated.plant))
-    certified(case.emulated.plant, short.loop.rate, short.observer.gain, short.observer.epsilon)
+    certified(short.plant, short.loop.rate, short.observer.gain, short.observer.epsilon)
