@@ -39,7 +39,7 @@ from hil.log.columns_read import Columns
 from hil.log.runlog import NullLog
 from hil.log.schemas import CYCLE_HEAD
 from hil.log.truth import FIELDS as TRUTH_FIELDS
-from hil.run.loop import StopReason
+from hil.run.loop import TIMING_FIELDS, StopReason
 from hil.run.session import run_session
 from hil.run.signals import SignalGuard
 from sim_plant.emulator import Emulator
@@ -53,6 +53,7 @@ STALL_TOLERANCE = 10.0  # s
 _IDLE = 0.05  # s: the longest sleep while the master waits and the emulator has nothing due
 _T, _THETA_L = CYCLE_HEAD.index("t"), CYCLE_HEAD.index("theta_l")
 _TRUTH_THETA_L = TRUTH_FIELDS.index("theta_l")
+_GAP = TIMING_FIELDS.index("gap")
 
 
 class Transport(enum.IntEnum):
@@ -165,20 +166,23 @@ class CycleRecords(NullLog):
     def __init__(self, observers: Sequence[str]) -> None:
         self.keys = tuple(f"{n}_theta_l" for n in observers)
         self._cycle: list[int] = []
+        self._gap: list[int] = []  # the loop's gap marks (hil.run.pipeline.Gap), the last of its extra fields
         self._rows: list[tuple[float, ...]] = []  # t, θl, θ̂l of each observer
 
     def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,
               extra: Sequence[float] = ()) -> None:
         self._cycle.append(int(head[0]))
+        self._gap.append(int(extra[_GAP]))
         self._rows.append((head[_T], head[_THETA_L], *(e.theta_l for e in estimates)))
 
     def blocks(self) -> Iterator[Columns]:
         """``BLOCK`` records a block, the way the run-log writer cuts its /hil/columns messages."""
         cycles = np.asarray(self._cycle, dtype=np.int64)
+        gaps = np.asarray(self._gap, dtype=np.int64)
         values = np.asarray(self._rows, dtype=np.float64).reshape(len(self._rows), 2 + len(self.keys))
         for i in range(0, len(self._rows), BLOCK):
             block: Columns = {"cycle": cycles[i:i + BLOCK], "t": values[i:i + BLOCK, 0],
-                              "theta_l": values[i:i + BLOCK, 1]}
+                              "theta_l": values[i:i + BLOCK, 1], "gap": gaps[i:i + BLOCK]}
             for j, key in enumerate(self.keys):
                 block[key] = values[i:i + BLOCK, 2 + j]
             yield block
