@@ -159,7 +159,7 @@ def test_wall_clock_truth_is_the_plant_on_jittered_sync_instants(tmp_path: Path)
             rig.emu.handle(can.Message(timestamp=float(stamp), arbitration_id=0x080, is_extended_id=False), rig.now)
             rig.received()
     rec = read_truth(path)[-len(stamps):]
-    t = np.array([r["log_time"] for r in rec])
+    t = np.array([r["t"] for r in rec]) * 1e9  # plant time; log_time is the run's clock at the handling (issue 14)
     # plant time [ns] counted from a base instant, not summed: within a rounding of the instants' differences
     assert np.max(np.abs(np.diff(t) - np.diff(stamps) * 1e9)) <= 1.0
     worst = 0.0
