@@ -165,12 +165,13 @@ class DriveNode:
         out.append(codec.make_heartbeat(self.node, NmtState.BOOT_UP))
         if not communication_only:
             self._later.clear()
-            self._set_state(S.SWITCH_ON_DISABLED)
             self.torque = 0.0
             self.values[(Obj.ERROR_REGISTER, 0)] = 0
-            if self.faults.boot_in_fault and not self._booted_once:
+            if self.faults.boot_in_fault and not self._booted_once:  # straight into fault, never seen enabled-able
                 out += self.fault(EmcyCode.DEVICE_HARDWARE)
                 self._set_state(S.FAULT)
+            else:
+                self._set_state(S.SWITCH_ON_DISABLED)
         elif was_enabled:
             out += self.fault(EmcyCode.COMMUNICATION)
         self._booted_once = True

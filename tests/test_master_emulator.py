@@ -50,6 +50,7 @@ def rig(cfg: Config, faults: tuple[str, ...] = (), records: list[FrameRecord] | 
     ebus = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
     emu = Emulator(cfg, ebus, faults=parse_faults(faults))
+    emu.start(time.monotonic_ns())  # power on here, not whenever the thread gets to it: tests look at the drives
     thread = threading.Thread(target=emu.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
     try:

@@ -70,6 +70,9 @@ def test_summary_json_scores_equal_the_json_records(run: Run) -> None:
     assert set(s) == {"stop", "message", "cycles", "missed", "held_over", "rate_hz", "bus_load", "late_us",
                       "compute_us", "log", "errors", "truth_log", "drives", "warnings", "acceleration"}
     assert s["cycles"] == CYCLES and s["log"] == str(log) and s["truth_log"] == str(truth)
+    assert [(d["role"], d["node"], d["name"]) for d in s["drives"]] == [("motor", "1", "sim_plant CiA 402 drive"),
+                                                                       ("load", "2", "sim_plant CiA 402 drive")]
+    assert s["warnings"] == [f"node {n}: 0x60C2:01 absent, interpolation period value 1 not written" for n in (1, 2)]
     names = ("proposed", "conventional", "rigid", "luenberger")
     ref = score(RunLogReader(log).cycles(), names, 1.0, (rec for _t, rec in RunLogReader(truth).messages(TRUTH_TOPIC)))
     for key, table in (("vs_load_encoder", ref.vs_encoder), ("vs_true_link_angle", ref.vs_truth)):
