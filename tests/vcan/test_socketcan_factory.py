@@ -30,7 +30,7 @@ CHANNEL = "vcan0"
 RATE = 1000.0  # written to 0x1006 / 0x60C2 (as in the host test); lockstep: the plant waits for each SYNC
 DEADLINE = 2.0
 CYCLES = 200
-READY_TIMEOUT = 400.0  # s: the emulator starts slowly in the guest (70 s seen idle, more on a busy host)
+READY_TIMEOUT = 900.0  # s: the emulator starts slowly in the guest (70 s seen idle; far more on a busy host)
 
 
 def test_factory_default_bring_up_on_vcan(tmp_path: Path) -> None:
