@@ -38,7 +38,6 @@ from hil.log.errors import BadLogError, LogError
 from hil.log.read import RunLogReader, event_kind
 from hil.log.runlog import LOG_FORMAT
 from hil.log.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
-from hil.run.accelerometer import describe_source, make_sensor_input
 from hil.run.metrics import percentiles_us
 from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
 from observer.errors import ConfigError, HilError
@@ -135,7 +134,6 @@ class ReplayResult:
     series: Series
     wall_s: float
     lockstep: bool = False  # the run was lockstep: its wake lateness is zero by construction
-    acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
 
 
 def _bad(path: Path, why: str) -> BadLogError:
@@ -244,11 +242,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     used = {n: tuple(gains.get(n, cfg.observer.gain)) for n in names}
     dt = 1.0 / cfg.loop.rate
     sm, sl = scales(cfg)
-    sensor = make_sensor_input(cfg)
-    if sensor is not None and "counts_a" not in rec.fields:
-        raise ConfigError("observer.acceleration: accelerometer, but the log has no accelerometer counts (counts_a): "
-                          "it was run on the load encoder")
-    pipeline = EstimationPipeline(obs, sm, sl, dt, make_lowpass(cfg), sensor)
+    pipeline = EstimationPipeline(obs, sm, sl, dt, make_lowpass(cfg))
     t_from, t_to = window[0], (math.inf if window[1] is None else window[1])
     if not t_to > t_from:
         raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}] s")
@@ -270,13 +264,12 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     expected_s = rec.expected_cycles * dt
     try:
         instants = all(f in rec.fields for f in _INSTANT_FIELDS)
-        needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()), *(("counts_a",) if sensor is not None else ()),
+        needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()),
                   *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
         for b in batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH):
             n = b["t_ns"].shape[0]
             _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"],
-                                                    b["h"] if instants else None, b["gap"] if instants else None,
-                                                    b.get("counts_a"))
+                                                    b["h"] if instants else None, b["gap"] if instants else None)
             t = b["t"]
             last_t = float(t[-1])
             for i, name in logged:
@@ -328,8 +321,7 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                         config is None and not gains and observers is None,
                         (t_from, min(t_to, last_t)), total,
                         {name: Identity(k, mismatch[name], max_diff[name]) for _i, name in logged}, loop, series,
-                        time.perf_counter() - t_start, rec.config.emulator.mode is EmulatorMode.LOCKSTEP,
-                        describe_source(cfg))
+                        time.perf_counter() - t_start, rec.config.emulator.mode is EmulatorMode.LOCKSTEP)
 
 
 def _compare(est: np.ndarray, block: Mapping[str, np.ndarray], name: str, mismatch: dict[str, int],

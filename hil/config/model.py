@@ -9,7 +9,6 @@ import enum
 from dataclasses import dataclass
 
 from drivers.od import DriveProfile
-from drivers.sensor_codec import SensorsConfig
 from drivers.settings import BusConfig, DrivesConfig
 from hil.config.faults import FaultSpec
 from observer.kinds import ObserverKind
@@ -33,12 +32,10 @@ class CpuPin(enum.IntEnum):
 
 
 class AccelFilter(enum.IntEnum):
-    """Where the link acceleration y₂ comes from: the load encoder (differenced twice, optionally low-passed) or an
-    accelerometer on the link (``sensors.accelerometer``; the load encoder is then only a reference)."""
+    """How the link acceleration is taken from the load encoder."""
 
     SECOND_DIFFERENCE = 0
     LOWPASS = 1
-    ACCELEROMETER = 2
 
 
 class EmulatorMode(enum.IntEnum):
@@ -54,7 +51,6 @@ class TrajectoryKind(enum.IntEnum):
     TRAPEZOID = 4
 
 
-NO_SENSORS = SensorsConfig()  # frozen: one shared instance is safe
 OBSERVER_NAMES = tuple(k.value for k in ObserverKind)
 
 
@@ -146,4 +142,3 @@ class Config:
     bus: BusConfig
     drives: DrivesConfig
     emulator: EmulatorConfig
-    sensors: SensorsConfig = NO_SENSORS

@@ -24,7 +24,6 @@ from hil.log.candump import channel_name
 from hil.log.errors import LogError
 from hil.log.live import LiveOptions
 from hil.log.runlog import EventKind, NullLog, RunLog
-from hil.run.accelerometer import SENSOR_FIELDS, make_sensor_input
 from hil.run.controller import Pid, make_load_torque
 from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
 from hil.run.pipeline import build_observers
@@ -74,8 +73,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     if log is None:
         log = (NullLog() if log_path is None  # LogError at open: nothing left behind
-               else RunLog(log_path, cfg.observer.run, metadata, clock=clock,
-                           extra_fields=(*TIMING_FIELDS, *(SENSOR_FIELDS if make_sensor_input(cfg) else ())),
+               else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS, clock=clock,
                            can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
                            frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
                            overwrite=overwrite, cpus=helper_cpus))
@@ -87,16 +85,14 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
             log.frame(r.t_ns, r, r.is_rx)
 
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
-                    frame_sink=sink, lockstep=lockstep, sync_echo=sync_echo, sensor=cfg.sensors.accelerometer)
+                    frame_sink=sink, lockstep=lockstep, sync_echo=sync_echo)
     loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
                    make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
                    lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
     reason, message = StopReason.COMPLETED, ""
     logged = False
-    acc = cfg.sensors.accelerometer
     log.event(clock.now(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
-              f"{cfg.drives.load.node_id}{'' if acc is None else f', accelerometer {acc.node_id}'} on "
-              f"{cfg.bus.interface} {cfg.bus.channel}")
+              f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
     try:
         if guard.received is not None:  # a signal during set-up: never start the drives
             raise StopRequested(guard.received)
@@ -107,8 +103,6 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         guard.raising = False
         log_bringup(log, master.report, cfg, clock.now())
         logged = True
-        if master.sensor_identity is not None:
-            log.event(clock.now(), EventKind.INFO, master.sensor_identity.describe())
         log.event(clock.now(), EventKind.STATE, "drives in operation enabled; loop starts")
         reason = loop.run(cfg.loop.duration)
     except StopRequested as exc:
@@ -129,10 +123,6 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     code = peer_exit() if peer_exit is not None else None
     if code is not None and reason is not StopReason.COMPLETED:
         message += f" (the emulator process exited with code {code})"
-    receiver = master.collector.sensor
-    if receiver is not None and receiver.overloads:  # its range clipped these: y₂ was wrong there
-        log.event(clock.now(), EventKind.FAULT, f"accelerometer: {receiver.overloads} samples clipped at "
-                  f"its range of {acc.range if acc else 0:g} (sensors.accelerometer.range)")
     if reason is StopReason.COMPLETED:
         log.event(clock.now(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
     else:
