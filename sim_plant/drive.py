@@ -22,13 +22,7 @@ Behaviour chosen where CiA 402 leaves options (documented here, tested in ``test
   that 0x6061 shows; the PDOs follow CiA 301 (:mod:`sim_plant.pdo`), configurable in pre-operational;
 - no EMCY and no SDO in *stopped*; a *silent* drive sends nothing at all and applies no torque.
 
-The profile ``CIA402_DEFAULT`` (``emulator.drive_profile``) plays an off-the-shelf drive (:class:`Quirks`): the
-factory PDOs and no 0x608F of :func:`drivers.od.build_dictionary`; no boot-up when the emulator starts (it was
-powered long before; an NMT reset makes it announce itself); expedited SDO answers without the size indicated;
-0x6061 follows 0x6060 only ``mode_delay`` later and the enabling transitions (2, 3, 4, 16) take effect
-``transition_delay`` after the controlword (disabling ones, quick stop and fault reset at once); entering
-*operation enabled* in CST while 0x1006 is 0 faults with EMCY 0x6320; statusword bits 8 (torque non-zero), 14
-and 15 (a SYNC counter) change while running.
+The profile ``CIA402_DEFAULT`` (``emulator.drive_profile``) plays an off-the-shelf drive: see :mod:`sim_plant.quirks`.
 """
 
 from __future__ import annotations
@@ -59,6 +53,7 @@ from drivers.units import (
 )
 from hil.config.faults import FaultKind
 from sim_plant import cia402
+from sim_plant import drive_keys as keys
 from sim_plant.encoder import Encoder
 from sim_plant.faults import NodeFaults, Outgoing, shape
 from sim_plant.pdo import PDO_INDICES, PdoTable, RuntimePdo
@@ -75,27 +70,6 @@ _STATE_LOCKED = frozenset({Obj.MODES_OF_OPERATION, Obj.RATED_TORQUE, Obj.ENCODER
 _ENABLING = frozenset({(S.SWITCH_ON_DISABLED, S.READY_TO_SWITCH_ON), (S.READY_TO_SWITCH_ON, S.SWITCHED_ON),
                        (S.READY_TO_SWITCH_ON, S.OPERATION_ENABLED), (S.SWITCHED_ON, S.OPERATION_ENABLED),
                        (S.QUICK_STOP_ACTIVE, S.OPERATION_ENABLED)})
-
-
-# Plain-int dictionary keys of the objects touched at every SYNC (an int hashes faster than an IntEnum member).
-K_STATUSWORD = (int(Obj.STATUSWORD), 0)
-K_CONTROLWORD = (int(Obj.CONTROLWORD), 0)
-K_MODE = (int(Obj.MODES_OF_OPERATION), 0)
-K_MODE_DISPLAY = (int(Obj.MODES_DISPLAY), 0)
-K_POSITION = (int(Obj.POSITION_ACTUAL), 0)
-K_VELOCITY = (int(Obj.VELOCITY_ACTUAL), 0)
-K_TARGET = (int(Obj.TARGET_TORQUE), 0)
-K_MAX_TORQUE = (int(Obj.MAX_TORQUE), 0)
-K_TORQUE = (int(Obj.TORQUE_ACTUAL), 0)
-K_CYCLE_PERIOD = (int(Obj.CYCLE_PERIOD), 0)
-_COB_KEYS = frozenset((i, 1) for i in PDO_INDICES if i & 0x200 == 0)  # 0x14xx/0x18xx :01, + node ID
-
-
-def error_register_for(code: int) -> int:
-    """Error register 0x1001 for an EMCY code: generic bit plus the class bit of the code's first digit."""
-    classes = {0x2: ErrorRegister.CURRENT, 0x3: ErrorRegister.VOLTAGE, 0x4: ErrorRegister.TEMPERATURE,
-               0x8: ErrorRegister.COMMUNICATION}
-    return int(ErrorRegister.GENERIC | classes.get(code >> 12, ErrorRegister.GENERIC))
 
 
 class DriveNode:
@@ -139,7 +113,7 @@ class DriveNode:
             if communication_only and not 0x1000 <= key[0] < 0x2000:
                 continue
             value = entry.default
-            if key in _COB_KEYS:
+            if key in keys.COB_KEYS:
                 value += self.node
             self.values[key] = value
         self.pdos.invalidate()
@@ -212,7 +186,7 @@ class DriveNode:
         mode = self._later.get("mode")
         if mode is not None and mode[1] <= now_ns:
             del self._later["mode"]
-            self.values[K_MODE_DISPLAY] = mode[0]
+            self.values[keys.K_MODE_DISPLAY] = mode[0]
         state = self._later.get("state")
         if state is not None and state[1] <= now_ns:
             del self._later["state"]
@@ -242,19 +216,19 @@ class DriveNode:
         if state is S.OPERATION_ENABLED and self.state is not S.OPERATION_ENABLED:
             self._missed = 0
         self.state = state
-        self.values[K_STATUSWORD] = cia402.statusword(state) | self._manufacturer
+        self.values[keys.K_STATUSWORD] = cia402.statusword(state) | self._manufacturer
 
     def _enter(self, state: Cia402State) -> None:
         """A transition takes effect; a CST enable without a cycle period faults (quirk)."""
-        if (state is S.OPERATION_ENABLED and self.quirks.needs_cycle_period and self.values[K_CYCLE_PERIOD] == 0
-                and self.values[K_MODE_DISPLAY] == CST):
+        if (state is S.OPERATION_ENABLED and self.quirks.needs_cycle_period and self.values[keys.K_CYCLE_PERIOD] == 0
+                and self.values[keys.K_MODE_DISPLAY] == CST):
             self._emit += self.fault(EmcyCode.PARAMETER)
             return
         self._set_state(state)
 
     def _controlword(self, controlword: int) -> None:
-        previous = self.values[K_CONTROLWORD]
-        self.values[K_CONTROLWORD] = controlword
+        previous = self.values[keys.K_CONTROLWORD]
+        self.values[keys.K_CONTROLWORD] = controlword
         self._later.pop("state", None)  # a new command replaces one still taking effect
         state = cia402.next_state(self.state, controlword, previous)
         if state is self.state:
@@ -276,7 +250,7 @@ class DriveNode:
         """Enter *fault reaction active* (torque 0) and send EMCY ``code``; no-op if already faulted."""
         if self.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
             return []
-        register = error_register_for(code)
+        register = keys.error_register_for(code)
         self.values[(Obj.ERROR_REGISTER, 0)] = register
         self._later.pop("state", None)
         self._set_state(S.FAULT_REACTION_ACTIVE)
@@ -328,7 +302,7 @@ class DriveNode:
         if self.quirks.mode_delay_ns:
             self._later["mode"] = (mode, self._now_ns + self.quirks.mode_delay_ns)
         else:
-            self.values[K_MODE_DISPLAY] = mode
+            self.values[keys.K_MODE_DISPLAY] = mode
 
     # ---- frames ------------------------------------------------------------------------------------------
 
@@ -368,9 +342,9 @@ class DriveNode:
     def _apply(self, received: dict[tuple[int, int], int]) -> None:
         """Take the objects of an RPDO: the controlword drives the state machine, the mode its delay."""
         for key, value in received.items():
-            if key == K_CONTROLWORD:
+            if key == keys.K_CONTROLWORD:
                 self._controlword(value)
-            elif key == K_MODE:
+            elif key == keys.K_MODE:
                 if value in SUPPORTED_MODES and self.state is not S.OPERATION_ENABLED:
                     self.values[key] = value
                     self._set_mode(value)
@@ -406,12 +380,12 @@ class DriveNode:
                     self._set_state(S.SWITCH_ON_DISABLED)
             out = [Outgoing(f) for f in self._emit if f is not None]
         scale = self.encoder.scale = self.scale()
-        self.values[K_POSITION] = self.encoder.sample(theta)
-        self.values[K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
+        self.values[keys.K_POSITION] = self.encoder.sample(theta)
+        self.values[keys.K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
         if self.quirks.manufacturer_bits:
             self._syncs += 1
-            self._manufacturer = (0x0100 if self.values[K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
-            self.values[K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
+            self._manufacturer = (0x0100 if self.values[keys.K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
+            self.values[keys.K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
         if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
             action = self.faults.tpdo_action(t)
             out += [Outgoing(f) for f in frames] if not action else shape(action, frames, self.faults.delay)
@@ -464,8 +438,8 @@ class DriveNode:
                 self._emit += self.fault(EmcyCode.RPDO_TIMEOUT)
         self._rpdo_seen = False
         permille = 0
-        if self.state is S.OPERATION_ENABLED and self.values[K_MODE_DISPLAY] == CST:
-            limit = self.values[K_MAX_TORQUE]
-            permille = max(-limit, min(limit, self.values[K_TARGET]))
-        self.values[K_TORQUE] = permille
+        if self.state is S.OPERATION_ENABLED and self.values[keys.K_MODE_DISPLAY] == CST:
+            limit = self.values[keys.K_MAX_TORQUE]
+            permille = max(-limit, min(limit, self.values[keys.K_TARGET]))
+        self.values[keys.K_TORQUE] = permille
         self.torque = scale.permille_to_torque(permille)

@@ -2,6 +2,13 @@
 
 ``CIA402_DEFAULT`` plays an off-the-shelf drive: the delays are of the order real drives show (a few ms for the
 power stage to enable, a mode switch taking effect some ms after 0x6060 is written).
+
+What it does: the factory PDOs and no 0x608F of :func:`drivers.od.build_dictionary`; no boot-up when the emulator
+starts (it was powered long before; an NMT reset makes it announce itself); expedited SDO answers without the size
+indicated; 0x6061 follows 0x6060 only ``mode_delay`` later and the enabling transitions (2, 3, 4, 16) take effect
+``transition_delay`` after the controlword (disabling ones, quick stop and fault reset at once); entering
+*operation enabled* in CST while 0x1006 is 0 faults with EMCY 0x6320; statusword bits 8 (torque non-zero), 14 and
+15 (a SYNC counter) change while running.
 """
 
 from __future__ import annotations
