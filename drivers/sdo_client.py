@@ -163,7 +163,9 @@ class SdoClient:
         deadline = port.send(request.arbitration_id, request.data) + self.timeout_ns
         while True:
             remaining = deadline - port.clock()
-            got = port.recv(max(0.0, remaining * 1e-9)) if remaining > 0 else None
+            # Past the deadline still one look without waiting: after a stall of this process (a GC pause, a busy
+            # Dask worker) the answer may be in the queue, in time, and must not read as a timeout.
+            got = port.recv(max(0.0, remaining * 1e-9))
             if got is None:
                 self._abort(index, subindex, SdoAbort.TIMEOUT)
                 raise DriveTimeoutError(f"node {self.node}: no SDO answer to {what} within "

@@ -176,3 +176,21 @@ def test_round_trip_any_length(served: _Served, value: bytes) -> None:
     served.client.download(0x2000, 0, value)
     assert served.server.strings[(0x2000, 0)] == value
     assert served.client.upload(0x2000, 0, None) == value
+
+
+def test_an_answer_in_the_queue_is_taken_even_after_a_stall() -> None:
+    """The process stalled past the deadline (GC pause, a busy worker) while the answer was already queued: it is
+    read, not reported as a timeout."""
+    channel = f"sdo-stall-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ticks = iter(range(0, 10**12, 10**9))  # every reading of the clock is a second later: always past 100 ms
+    try:
+        peer.send(can.Message(arbitration_id=0x581, data=bytes.fromhex("4b41600037020000"), is_extended_id=False))
+        sdo = SdoClient(Port(bus, lambda: next(ticks), None), 1, 0.1, lambda _m, _t: None)
+        assert sdo.read(0x6041, 0, U16) == 0x0237
+        assert peer.recv(1.0).data == bytes.fromhex("4041600000000000")  # the request went out; no abort after it
+        assert peer.recv(0.05) is None
+    finally:
+        bus.shutdown()
+        peer.shutdown()
