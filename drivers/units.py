@@ -174,8 +174,13 @@ SI_UNITS: dict[str, str] = {
 
 
 def format_si(value: float, dimension: str) -> str:
-    """An SI value as a config string, ``"1500000.0 N*m/rad"``; :func:`parse_quantity` gives ``value`` back exactly."""
-    return f"{float(value)!r} {SI_UNITS[dimension]}"
+    """An SI value as a config string, ``"1500000.0 N*m/rad"``; :func:`parse_quantity` gives ``value`` back exactly.
+    A dimension without a spelling in :data:`SI_UNITS` is written in base units (``kg*m^2*s^-2``)."""
+    unit = SI_UNITS.get(dimension)
+    if unit is None:
+        exp = DIMENSIONS[dimension]
+        unit = "*".join(b if e == 1 else f"{b}^{e}" for b, e in zip(BASES, exp, strict=True) if e) or "1"
+    return f"{float(value)!r} {unit}"
 
 
 def counts_per_rad(resolution: int) -> float:

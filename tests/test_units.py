@@ -122,8 +122,13 @@ def test_every_dimension_has_an_si_spelling_of_factor_one() -> None:
     """format_si writes a value computed in SI back into a config string (hil study's drawn values)."""
     from drivers.units import DIMENSIONS, SI_UNITS, format_si, parse_quantity, parse_unit
 
-    assert set(SI_UNITS) == set(DIMENSIONS)
     for name, unit in SI_UNITS.items():
         assert parse_unit(unit) == (DIMENSIONS[name], 1.0), name
+    for name in DIMENSIONS:  # a dimension without a readable spelling is written in base units
         for v in (0.1 + 0.2, 1.5e6, -3.0e-9):
             assert parse_quantity(format_si(v, name)) == (v, name)
+    del SI_UNITS["torque"]  # the fallback: base units
+    try:
+        assert format_si(1.5, "torque") == "1.5 kg*m^2*s^-2" and parse_quantity("1.5 kg*m^2*s^-2") == (1.5, "torque")
+    finally:
+        SI_UNITS["torque"] = "N*m"
