@@ -151,12 +151,13 @@ def dask_cluster(tmp_path: Path) -> Iterator[tuple[str, str]]:
     address = f"tcp://127.0.0.1:{port}"
     dask = Path(sys.executable).with_name("dask")
     log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115 - closed below
-    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    http = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")  # their HTTP servers too: loopback, a free port
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port), *http],
                               stdout=log, stderr=subprocess.STDOUT)]
     try:
         procs.append(subprocess.Popen([str(dask), "worker", address, "--host", "127.0.0.1", "--worker-port",
-                                       str(worker_port), "--nthreads", "1", "--nworkers", "1", "--no-nanny",
-                                       "--no-dashboard"], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT))
+                                       str(worker_port), "--nthreads", "1", "--nworkers", "1", "--no-nanny", *http],
+                                      stdout=log, stderr=subprocess.STDOUT, cwd=ROOT))
         from distributed import Client
 
         with Client(address, timeout=60) as c:

@@ -44,11 +44,12 @@ from hil.run.session import run_session
 from hil.run.signals import SignalGuard
 from sim_plant.emulator import Emulator
 
-# The emulator answers in the thread that waits for it: a TPDO is there the moment its SYNC has been sent, and a
-# heartbeat whenever one is due. So a TPDO window or a heartbeat timeout can only run out on a stall of the whole
-# process (a loaded Dask worker: stalls past hil run's 1 s window were seen at a load of 10 on 2 cores, and each
-# held-over sample changes the result). The in-process run allows this long for both; a clean lockstep run does
-# not depend on either, and a case whose run still held a sample over is reported, not scored.
+# The emulator answers in the thread that waits for it: a TPDO is there the moment its SYNC has been sent, an SDO
+# answer the moment its request has, a heartbeat whenever one is due. So a TPDO window, an SDO, state or boot
+# timeout or a heartbeat timeout can only run out on a stall of the whole process (a loaded Dask worker: stalls
+# past hil run's 1 s TPDO window and its 200 ms SDO timeout were seen at loads of 3-10 on 2 cores, and each
+# held-over sample changes the result). The in-process run allows this long for all of them; a clean lockstep run
+# depends on none, and a case whose run still held a sample over is reported, not scored.
 STALL_TOLERANCE = 10.0  # s
 _IDLE = 0.05  # s: the longest sleep while the master waits and the emulator has nothing due
 _T, _THETA_L = CYCLE_HEAD.index("t"), CYCLE_HEAD.index("theta_l")
@@ -237,8 +238,10 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
 
     The two differ only in ``plant`` (a model mismatch); the emulator takes its rate from ``observed``.
     """
-    cfg = dataclasses.replace(observed, drives=dataclasses.replace(
-        observed.drives, heartbeat_timeout=max(observed.drives.heartbeat_timeout, STALL_TOLERANCE)))
+    d = observed.drives
+    cfg = dataclasses.replace(observed, drives=dataclasses.replace(  # see STALL_TOLERANCE
+        d, heartbeat_timeout=max(d.heartbeat_timeout, STALL_TOLERANCE), sdo_timeout=max(d.sdo_timeout, STALL_TOLERANCE),
+        state_timeout=max(d.state_timeout, STALL_TOLERANCE), boot_timeout=max(d.boot_timeout, STALL_TOLERANCE)))
     master_end, emulator_end = link_pair() if transport is Transport.LINK else virtual_pair()
     truth = TruthRecords()
     cycles = CycleRecords(cfg.observer.run)

@@ -24,6 +24,8 @@ from hil.study.results import ResultsFile
 from hil.study.worker import Row, rmse_columns, run_case, warm_up
 from observer.errors import ConfigError, HilError
 
+_LOOPBACK_ANY_PORT = "127.0.0.1:0"
+
 
 class StudyError(HilError, RuntimeError):
     """The study could not run: no cluster, or no worker for its cases."""
@@ -49,8 +51,11 @@ class Cluster:
             raise ConfigError(f"--workers: must be >= 1, got {workers}")
         try:
             if scheduler is None:
+                # Dask serves HTTP (health, metrics) on the scheduler and every worker even without a dashboard,
+                # the scheduler on port 8787 first: here on 127.0.0.1, a free port each.
                 self._cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                             processes=True, host="127.0.0.1", dashboard_address=None,
+                                             processes=True, host="127.0.0.1", dashboard_address=_LOOPBACK_ANY_PORT,
+                                             worker_dashboard_address=_LOOPBACK_ANY_PORT,
                                              silence_logs=logging.CRITICAL)  # a case's errors are in its row
                 self.client = Client(self._cluster, timeout=timeout)
             else:
