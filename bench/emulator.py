@@ -38,6 +38,7 @@ from drivers.settings import BusConfig, BusInterface
 from hil.config import Config, EmulatorMode, load_config
 from hil.timing import pin_loop, place
 from observer.errors import HilError
+from sim_plant.cli import realtime_priority
 from sim_plant.emulator import Emulator
 from sim_plant.plant import Plant
 
@@ -163,6 +164,7 @@ def child_main(config: Path, port: int, mode: EmulatorMode) -> None:
     bus = open_bus(dataclasses.replace(cfg.bus, interface="udp_multicast", channel=GROUP), port=port)
     with LagEmulator(cfg, bus, mode=mode) as emu:
         emu.lags = []
+        realtime_priority(cfg.emulator.rt_priority)  # as sim-plant in wall-clock mode
         print("ready", flush=True)
         try:
             emu.serve(stop)
@@ -280,7 +282,7 @@ def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool)
     finally:
         out = child.stop()
         bus.shutdown()
-    lags = np.array(json.loads(out.strip().splitlines()[-1])) * 1e6
+    lags = np.array(json.loads(out.strip().splitlines()[-1]) or [math.nan]) * 1e6
     d = np.array(delays) / 1e3 if delays else np.array([math.nan])
     total = 2 * cycles
     late = int(np.sum(d > 200.0)) + missing
