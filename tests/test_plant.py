@@ -102,7 +102,9 @@ def _rodas4_reference(p: PlantParams, x: np.ndarray, h: float, tau_m: float, tau
     """One RODAS4 step written plainly: observer.model's f and J, a dense 4×4 solve per stage, no 2×2 reduction.
 
     Returns x1, u6 and their rounding scales: Σ|terms| of the final sum, and γh·Σ|terms| of the last stage's
-    right-hand side (the cancellation in these sums, not x1 or u6, sets how far two correct codes may differ).
+    right-hand side (the cancellation in these sums, not x1 or u6, sets how far two correct codes may differ),
+    each plus 1e-9 (u6: 1e-8) of the stages' |M⁻¹|(Σ|terms| + |J||arg|): through the stiff coupling the solve carries one
+    component's rounding into another (at x = (1, 0, 1, 0), τ = 0 a velocity of 1e-10 differed by 6e-14).
     """
     d = x[2] - x[0]
     dk = stiffness_slope(p, d)
@@ -113,7 +115,9 @@ def _rodas4_reference(p: PlantParams, x: np.ndarray, h: float, tau_m: float, tau
         [dk / p.J_m, p.D / p.J_m, -dk / p.J_m, -(p.D + friction_slope(p, x[3])) / p.J_m],
     ])
     m = np.eye(4) / (0.25 * h) - jac
+    m_inv_abs = np.abs(np.linalg.inv(m))
     u: list[np.ndarray] = []
+    mixed: list[np.ndarray] = []
     r_scale = np.zeros(4)
     for i in range(6):
         # stages 5 and 6 are evaluated at the embedded solution and at x1 (stiffly accurate)
@@ -122,10 +126,16 @@ def _rodas4_reference(p: PlantParams, x: np.ndarray, h: float, tau_m: float, tau
             arg = arg + u[4]
         f = plant_rhs(p, arg, tau_m, tau_l)
         terms = [_RODAS4_C[i - 1, j] * u[j] / h for j in range(i)]
-        r_scale = 0.25 * h * (np.abs(f) + sum((np.abs(t) for t in terms), np.zeros(4)))
+        rhs_abs = np.abs(f) + sum((np.abs(t) for t in terms), np.zeros(4))
+        r_scale = 0.25 * h * rhs_abs
+        # the solve mixes the components: a stiff coupling carries the rounding of one into another
+        mixed.append(m_inv_abs @ (rhs_abs + np.abs(jac) @ np.abs(arg)))
         u.append(np.linalg.solve(m, f + sum(terms, np.zeros(4))))
     parts = [x] + [_RODAS4_A[3, j] * u[j] for j in range(4)] + [u[4], u[5]]
-    return sum(parts, np.zeros(4)), u[5], sum((np.abs(q) for q in parts), np.zeros(4)), r_scale
+    weights = [abs(_RODAS4_A[3, j]) for j in range(4)] + [1.0, 1.0]
+    spread = sum((w * q for w, q in zip(weights, mixed, strict=True)), np.zeros(4))
+    s_x = sum((np.abs(q) for q in parts), np.zeros(4)) + 1e-9 * spread
+    return sum(parts, np.zeros(4)), u[5], s_x, r_scale + 1e-8 * mixed[5]
 
 
 @settings(max_examples=100, deadline=None)
