@@ -5,7 +5,13 @@ Per cycle k (all times on the master's monotonic clock, ns)::
     drain   frames already queued (answers to SYNC k−1 that came after its collection ended)
     t_k     SYNC sent
     collect until both TPDO1 (and, with ``sync_echo``, the echo of the SYNC) are in or t_k + tpdo_deadline,
-            whichever is first — never later
+            whichever is first — never later; with ``sync_echo`` then one look at what is already queued
+
+With ``sync_echo`` the window is judged on the bus's timestamps, not on when this process read a frame: a TPDO1
+belongs to SYNC k when it is stamped inside [wire time of SYNC k, + tpdo_deadline]. A master preempted for a
+while still takes the answers that were on time; one stamped after the window is late whenever it is read. An
+echo that never comes (a frame the bus did not deliver back) is not waited for once both answers are in — the
+echo precedes them on any bus — and the answers are judged against the instant the SYNC was handed over.
 
 The SYNC's wire time: the drives sample when the SYNC is on the bus, not when the master handed it to its socket.
 The echo of the master's own SYNC carries that instant as its bus timestamp (SocketCAN with own messages received:
@@ -19,11 +25,11 @@ sample.
 
 Flags of an :class:`AxisSample`: ``missing`` — no valid TPDO1 of this axis in the window (the fields then hold the
 last values received); ``duplicate`` — a second TPDO1 of the same axis for one SYNC (the first one is kept);
-``late`` — a TPDO1 received after its window had closed (discarded; found while draining before SYNC k, it is
-flagged on sample k). Without a SYNC counter and without the SYNC's echo (below) a frame for SYNC k−1 that
-arrives inside window k cannot be told from the answer to SYNC k: it is taken as such, and the real answer then
-counts as a duplicate. Frames from
-unknown nodes and TPDOs with a wrong DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
+``late`` — a TPDO1 outside its window (received after it closed, or with ``sync_echo`` stamped outside it;
+discarded; found while draining before SYNC k, it is flagged on sample k). Without a SYNC counter and without
+the SYNC's echo a frame for SYNC k−1 that arrives inside window k cannot be told from the answer to SYNC k: it is
+taken as such, and the real answer then counts as a duplicate. Frames from unknown nodes and TPDOs with a wrong
+DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
 (which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault`.
 
 "TPDO1" stands for the cyclic TPDO of ``drives.pdo`` (TPDO1 by default); its COB-ID and layout come from
@@ -82,8 +88,8 @@ class CycleSample:
 class _Axis:
     """Receive state of one axis."""
 
-    __slots__ = ("counts", "duplicate", "got", "late", "node", "position", "rx_ns", "size", "statusword", "torque",
-                 "unpack", "unwrap")
+    __slots__ = ("counts", "data", "duplicate", "got", "late", "node", "position", "rx_ns", "size", "stamp",
+                 "statusword", "torque", "unpack", "unwrap")
 
     def __init__(self, node: int, layout: CyclicLayout) -> None:
         self.node = node
@@ -92,6 +98,16 @@ class _Axis:
         self.unwrap = CountUnwrapper()
         self.counts = self.position = self.statusword = self.torque = self.rx_ns = 0
         self.got = self.late = self.duplicate = False
+        self.data = bytearray()  # this cycle's TPDO, decoded once the window is closed (the unwrapper sees it once)
+        self.stamp = 0.0  # its bus timestamp [s]
+
+    def take(self) -> None:
+        """Decode the TPDO accepted for this cycle."""
+        sw, counts, torque = self.unpack(self.data)
+        self.statusword = sw
+        self.counts = counts
+        self.position = self.unwrap(counts)
+        self.torque = torque
 
     def sample(self) -> AxisSample:
         return AxisSample(self.counts, self.position, self.statusword, self.torque, self.rx_ns,
@@ -118,6 +134,8 @@ class CycleCollector:
         self._sent_rt = 0.0  # the bus clock (time.time) just before this cycle's SYNC was handed over
         self.monitor = monitor
         self.deadline_ns = tpdo_deadline_ns
+        self._deadline_s = tpdo_deadline_ns * 1e-9
+        self.echo_lost = 0  # cycles whose SYNC echo did not come (their TPDOs judged against the send instant)
         cfg = PdoConfig() if pdo is None else pdo
         self.motor = _Axis(motor_node, cyclic_layout(cfg, motor_node))
         self.load = _Axis(load_node, cyclic_layout(cfg, load_node))
@@ -142,6 +160,11 @@ class CycleCollector:
             # earlier SYNC can still be queued: python-can's recv(0) ends the drain at the first filtered frame)
             if open_window and math.isnan(self._wire) and stamp >= self._sent_rt - ECHO_SLACK:
                 self._wire = stamp
+                for a in (self.motor, self.load):  # taken before the echo: stamped before it, an earlier SYNC's
+                    if a.got and a.stamp < stamp:
+                        a.got = False
+                        a.late = True
+                        self.late += 1
             return
         if kind == _HEARTBEAT:
             mon.on_heartbeat(node, data, t)
@@ -153,9 +176,7 @@ class CycleCollector:
         if len(data) != ax.size:
             mon.wrong_dlc += 1
             return
-        if not open_window or (self.sync_echo and not stamp >= self._wire):
-            # arrived after its collection window had closed — or inside it, but before this cycle's SYNC was on
-            # the wire (received before the SYNC's echo, or stamped earlier): a late answer to an earlier SYNC
+        if not (self._in_window(stamp) if self.sync_echo else open_window):
             ax.late = True
             self.late += 1
             return
@@ -163,13 +184,22 @@ class CycleCollector:
             ax.duplicate = True
             self.duplicate += 1
             return
-        sw, counts, torque = ax.unpack(data)
         ax.got = True
-        ax.statusword = sw
-        ax.counts = counts
-        ax.position = ax.unwrap(counts)
-        ax.torque = torque
+        ax.data = data
+        ax.stamp = stamp
         ax.rx_ns = t
+
+    def _in_window(self, stamp: float) -> bool:
+        """A TPDO belongs to this cycle's SYNC when the bus stamped it inside [SYNC on the wire, + deadline].
+
+        The bus timestamp is when the frame arrived, not when this process got round to reading it: a master
+        preempted for a while still takes the answers that were on time (and only those). Before the echo is in
+        (or when it was lost) the reference is the bus clock read just before the SYNC was handed over; an answer
+        taken that way and stamped before the echo that comes later is an earlier SYNC's (dropped on the echo).
+        Frames found while draining before the SYNC are passed with ``stamp`` 0: late for their own window.
+        """
+        ref = self._sent_rt if math.isnan(self._wire) else self._wire
+        return ref <= stamp <= ref + self._deadline_s
 
     def transaction(self, supervise: bool = True) -> CycleSample:
         """Drain, SYNC, collect until both TPDO1 are in or the deadline passes; see the module docstring.
@@ -192,12 +222,23 @@ class CycleCollector:
             remaining = deadline - clock()
             if remaining <= 0:
                 break
+            if motor.got and load.got:  # both answers in, no echo: it precedes them on any bus, so it is lost
+                remaining = 0
             got = port.recv(remaining * 1e-9)
             if got is None:
                 break
             msg, t = got
             self._handle(msg.arbitration_id, msg.data, t, t <= deadline, msg.timestamp)
             echo = echo or not math.isnan(self._wire)
+        if self.sync_echo:
+            # what is already queued may have arrived in time (the bus stamp says so) while this process was not
+            # running: one look at the queue, without waiting
+            while not (motor.got and load.got) and (got := port.recv(0.0)) is not None:
+                self._handle(got[0].arbitration_id, got[0].data, got[1], True, got[0].timestamp)
+            self.echo_lost += math.isnan(self._wire)
+        for ax in (motor, load):
+            if ax.got:
+                ax.take()
         self.cycle += 1
         self.missing += (not motor.got) + (not load.got)
         if supervise:
