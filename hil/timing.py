@@ -106,6 +106,62 @@ def realtime_loop(loop: LoopConfig) -> bool:
     return True
 
 
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+
+
+class CpuLatencyRequest:
+    """A PM QoS request: while it is held no CPU sleeps in an idle state slower to wake than ``latency`` [s].
+
+    Writing the latency in µs (a native int32) to ``/dev/cpu_dma_latency`` and keeping the file open asks the cpuidle
+    governor for that bound; closing the file ends the request (as cyclictest and tuned's *latency-performance* do).
+    On this VM (cpuidle driver haltpoll: states POLL, 0 µs, and halt, 1 µs) 0 µs keeps an idle vCPU polling instead
+    of halting, so the SYNC and the loop's deadline find it awake instead of waiting for the host to run it again
+    (REFERENCE.md §4: "idle vCPUs wake late"); measured in bench/realtime.py. Costs the idle time of the CPUs.
+
+    Parameters
+    ----------
+    latency : float or None
+        The bound [s]; None asks nothing.
+    device : str
+        The PM QoS file (tests give their own).
+    """
+
+    def __init__(self, latency: float | None, device: str = PM_QOS_DEVICE) -> None:
+        self.latency = latency
+        self.device = device
+        self._fd: int | None = None
+        self.refused = ""  # why the request could not be made (held: "")
+
+    def __enter__(self) -> CpuLatencyRequest:
+        if self.latency is not None:
+            try:
+                fd = os.open(self.device, os.O_WRONLY)
+            except OSError as exc:
+                self.refused = f"loop.cpu_latency: {self.device}: {exc.strerror or exc}; the CPUs may idle deeply"
+                return self
+            try:
+                os.write(fd, round(self.latency * 1e6).to_bytes(4, sys.byteorder, signed=True))
+            except OSError as exc:
+                os.close(fd)
+                self.refused = f"loop.cpu_latency: {self.device}: {exc.strerror or exc}; the CPUs may idle deeply"
+                return self
+            self._fd = fd
+        return self
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def close(self) -> None:
+        """End the request (safe to call twice)."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def pin_loop(loop: LoopConfig) -> frozenset[int] | None:
     """Pin this process to its CPU (``loop.cpu``); return the CPUs its helper processes are to use (None: any).
 

@@ -39,7 +39,14 @@ from hil.run.emulate import EmulatorProcess, free_udp_port
 from hil.run.loop import StopReason
 from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
 from hil.run.signals import SignalGuard, StopRequested
-from hil.timing import RunClock, freeze_the_heap, pin_loop, prefer_the_loop_thread, realtime_loop
+from hil.timing import (
+    CpuLatencyRequest,
+    RunClock,
+    freeze_the_heap,
+    pin_loop,
+    prefer_the_loop_thread,
+    realtime_loop,
+)
 from observer.errors import ConfigError, ObserverDesignError
 
 
@@ -159,7 +166,11 @@ def run(args: argparse.Namespace) -> int:
                 "truth_log": truth_path.name if truth_path else ""},
     }
     clock = RunClock.start()  # one clock for the run log, the truth log and the candump export
-    with SignalGuard() as guard:
+    with SignalGuard() as guard, CpuLatencyRequest(None if lockstep else cfg.loop.cpu_latency) as qos:
+        if qos.refused:
+            print(f"hil run: {qos.refused}", file=sys.stderr)
+        held = cfg.loop.cpu_latency if qos.held else None
+        metadata["run"]["cpu_latency_us"] = "not held" if held is None else repr(round(held * 1e6))
         try:
             result = _run_with_emulator(args, cfg, extra_faults, log_path, truth_path, metadata, guard, lockstep,
                                         helper_cpus, clock, live)

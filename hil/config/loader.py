@@ -147,6 +147,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         tpdo_deadline=s.quantity("tpdo_deadline", "time", positive=True),
         **_cpu(s),
         rt_priority=s.integer("rt_priority", default=0, lo=0, hi=99),
+        cpu_latency=_cpu_latency(s),
     )
     if loop.rt_priority and loop.wait is WaitStrategy.SPIN:
         s.fail(s.key("rt_priority"), "with wait: spin the kernel's RT throttling stalls the loop ~50 ms every second "
@@ -257,6 +258,17 @@ def _holdover(s: Section, rate: float) -> float:
     if isinstance(value, int | float) and not isinstance(value, bool):
         s.fail(s.key("tpdo_holdover"), f"needs a unit of time (e.g. '5 ms'), got {value!r}")
     return s.quantity("tpdo_holdover", "time", "5 ms", nonneg=True)
+
+
+def _cpu_latency(s: Section) -> float | None:
+    """``loop.cpu_latency``: none, or the longest wake-up latency the CPUs may have during the run (e.g. 0 us)."""
+    value = s.raw("cpu_latency", "none")
+    if isinstance(value, str) and value.strip().lower() == "none":
+        return None
+    latency = s.quantity("cpu_latency", "time", nonneg=True)
+    if latency > 2e-3:
+        s.fail(s.key("cpu_latency"), f"{value} is longer than the idle states it would rule out (<= 2 ms, or none)")
+    return latency
 
 
 def _cpu(s: Section) -> dict[str, Any]:

@@ -79,6 +79,7 @@ class LoopConfig:
     pin: CpuPin = CpuPin.AUTO  # see CpuPin
     cpu: int = 0  # the loop's CPU when pin is CpuPin.CPU
     rt_priority: int = 0  # SCHED_FIFO priority of the loop's process (0: normal); not with wait: spin
+    cpu_latency: float | None = None  # s: PM QoS wake-up latency asked of the CPUs for the run (None: not asked)
 
 
 @dataclass(frozen=True, slots=True)
