@@ -200,13 +200,13 @@ class HilLoop:
                 gap |= Gap.MOTOR
                 held_m = hold_m.held(k, h_ns, got, self.log)
             else:
-                held_m = hold_m.fresh(m)
+                held_m = hold_m.fresh(m, h_ns)
             if ld.missing:
                 stats.held_over += 1
                 gap |= Gap.LOAD
                 held_l = hold_l.held(k, h_ns, got, self.log)
             else:
-                held_l = hold_l.fresh(ld)
+                held_l = hold_l.fresh(ld, h_ns)
             if held_m is None or held_l is None:
                 # The drives' first answers are still on the way (the first period after bring-up is the
                 # slowest): no sample, no estimate, no cycle record; hold the rig at zero torque.
@@ -219,10 +219,13 @@ class HilLoop:
             theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position, h, gap)
 
             ref = self.reference.value(t)
-            if abs(ref - theta_m) > following:
+            # across a motor gap the PID gets the motor position extrapolated at its last velocity: a held one
+            # reads as a stop, and the derivative term would kick the torque (kd·ω: 1.5 N m at 3 rad/s)
+            theta_c = sm.counts_to_rad(hold_m.extrapolated()) if gap & Gap.MOTOR else theta_m
+            if abs(ref - theta_c) > following:
                 raise SafeStop(StopReason.FOLLOWING_ERROR,
-                               f"following error {ref - theta_m:+.4f} rad exceeds {following:.4f} rad at t={t:.3f} s")
-            tau = self.pid.update(ref, theta_m)
+                               f"following error {ref - theta_c:+.4f} rad exceeds {following:.4f} rad at t={t:.3f} s")
+            tau = self.pid.update(ref, theta_c)
             pm, _pl = self.master.command(tau, self.load_torque.value(t))
             tau_sent = sm.permille_to_torque(pm)
             pipeline.commanded(tau_sent)
@@ -253,21 +256,33 @@ class HilLoop:
 
 
 class _HoldOver:
-    """A missing TPDO is replaced by the axis' last sample (for the PID; the estimation sees a gap) while that
-    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since."""
+    r"""A missing TPDO is replaced by the axis' last sample (for the log; the estimation sees a gap) while that
+    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since.
 
-    __slots__ = ("age_ns", "last", "limit_ns", "name")
+    :meth:`extrapolated` is the position the controller takes across the gap, at the last measured velocity:
+    :math:`p_k + v\,a` with :math:`v = (p_k - p_j)/(t_k - t_j)` over the last two samples and :math:`a` the age.
+    """
+
+    __slots__ = ("age_ns", "last", "limit_ns", "name", "velocity")
 
     def __init__(self, name: str, limit_ns: int) -> None:
         self.name = name
         self.limit_ns = limit_ns
         self.age_ns = 0
         self.last: AxisSample | None = None
+        self.velocity = 0.0  # counts/ns between the last two samples
 
-    def fresh(self, sample: AxisSample) -> AxisSample:
+    def fresh(self, sample: AxisSample, h_ns: int) -> AxisSample:
+        if self.last is not None:
+            self.velocity = (sample.position - self.last.position) / (self.age_ns + h_ns)
         self.age_ns = 0
         self.last = sample
         return sample
+
+    def extrapolated(self) -> int:
+        """The position [counts] now, from the last sample at the last velocity."""
+        assert self.last is not None
+        return self.last.position + round(self.velocity * self.age_ns)
 
     def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog) -> AxisSample | None:
         """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
