@@ -54,8 +54,18 @@ def free_port() -> int:
 
 
 def viewer(port: int, counts: dict[str, int], stop: threading.Event) -> None:
-    """A Foxglove WebSocket client subscribed to every topic, counting the messages, until the server goes."""
+    """A Foxglove WebSocket client subscribed to every topic, counting the messages, until the server goes.
+
+    It runs off the loop's CPU (``loop.cpu: auto`` takes the last one), as a viewer on another machine or core
+    would: on the loop's CPU this thread's decoding, not the live view, would be what delays the loop.
+    """
+    import os
+
     import websockets
+
+    cpus = os.sched_getaffinity(0)
+    if len(cpus) > 1:
+        os.sched_setaffinity(0, cpus - {max(cpus)})  # this thread only (Linux: pid 0 is the calling thread)
 
     async def main() -> None:
         while not stop.is_set():
