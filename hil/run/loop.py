@@ -221,7 +221,7 @@ class HilLoop:
             ref = self.reference.value(t)
             # across a motor gap the PID gets the motor position extrapolated at its last velocity: a held one
             # reads as a stop, and the derivative term would kick the torque (kd·ω: 1.5 N m at 3 rad/s)
-            theta_c = sm.counts_to_rad(hold_m.extrapolated()) if gap & Gap.MOTOR else theta_m
+            theta_c = sm.counts_to_rad(hold_m.extrapolated()) if sample.motor.missing else theta_m
             if abs(ref - theta_c) > following:
                 raise SafeStop(StopReason.FOLLOWING_ERROR,
                                f"following error {ref - theta_c:+.4f} rad exceeds {following:.4f} rad at t={t:.3f} s")
@@ -234,7 +234,7 @@ class HilLoop:
             stats.late_ns.append(late)
             stats.compute_ns.append(compute)
             stats.cycles += 1
-            if k >= settle_k and not gap & Gap.LOAD:  # a held-over load position is no encoder sample
+            if k >= settle_k and not sample.load.missing:  # a held-over load position is no encoder sample
                 for e, st in zip(estimates, vs_enc, strict=True):
                     st.add(e.theta_l - theta_l)
             wire_late = sample.sync_wire_ns - (woke if self.lockstep else deadline)

@@ -114,10 +114,13 @@ class EstimationPipeline:
                 o.reset(x0)
             est = Estimate(theta_l, 0.0, theta_m, 0.0)
             return theta_m, theta_l, acc_l, tau, [est] * len(self._obs)
-        measured = not gap & Gap.MOTOR
+        if not gap:  # the usual cycle: no IntFlag arithmetic (a Python-level call each) on the hot path
+            measured, load_gap = True, False
+        else:
+            measured, load_gap = not gap & Gap.MOTOR, bool(gap & Gap.LOAD)
         if self._lp is not None:
             return theta_m, theta_l, *self._delayed(theta_m, theta_l, tau, h, gap)
-        if gap & Gap.LOAD:
+        if load_gap:
             self._pending.append((h, theta_m, tau, measured))
             return theta_m, theta_l, math.nan, tau, self._predicted()
         if self._pending:
