@@ -92,18 +92,21 @@ def prefer_the_loop_thread() -> None:
     reduce_timer_slack()
 
 
-def realtime_loop(loop: LoopConfig) -> bool:
+def realtime_loop(loop: LoopConfig) -> str:
     """SCHED_FIFO at ``loop.rt_priority`` for this process (0: nothing), reset for the processes it starts later
     (``SCHED_RESET_ON_FORK``: log writers, emulator). On a machine shared with other work a normal-priority loop is
     preempted for milliseconds; a FIFO one that sleeps to its deadline (never ``spin``: RT throttling) is not.
-    Raises :class:`ConfigError` if the kernel refuses."""
+
+    Returns why the kernel refused (e.g. not root), or "" — the run then goes on at normal priority, as the
+    emulator's does (a refusal is a fact of the machine, not bad input).
+    """
     if not loop.rt_priority:
-        return False
+        return ""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop.rt_priority))
     except OSError as exc:
-        raise ConfigError(f"loop.rt_priority: SCHED_FIFO {loop.rt_priority} refused: {exc.strerror or exc}") from None
-    return True
+        return f"loop.rt_priority: SCHED_FIFO {loop.rt_priority} refused ({exc.strerror or exc}); normal scheduling"
+    return ""
 
 
 PM_QOS_DEVICE = "/dev/cpu_dma_latency"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -77,3 +78,26 @@ def test_bad_values_name_the_key(value: str, why: str) -> None:
     with pytest.raises(ConfigError, match=r"x\.yaml: loop\.cpu_latency") as err:
         parse_config(doc, "x.yaml")
     assert why in str(err.value)
+
+
+def test_rt_priority_is_set_or_its_refusal_said_never_raised() -> None:
+    """loop.rt_priority in a child process (this one keeps its scheduling): SCHED_FIFO at that priority with
+    SCHED_RESET_ON_FORK, or — where the kernel refuses (not root) — a message and normal scheduling."""
+    code = (
+        "import os, dataclasses\n"
+        "from pathlib import Path\n"
+        "from hil.config import load_config\n"
+        "from hil.timing import realtime_loop\n"
+        "cfg = load_config(Path('configs/paper.yaml'))\n"
+        "assert realtime_loop(cfg.loop) == ''\n"  # rt_priority 0: nothing asked
+        "assert os.sched_getscheduler(0) == os.SCHED_OTHER\n"
+        "msg = realtime_loop(dataclasses.replace(cfg.loop, rt_priority=7))\n"
+        "policy = os.sched_getscheduler(0)\n"
+        "print(repr(msg), policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=CONFIGS.parent, capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    if out[0] == "''":
+        assert out[1:] == ["True", "7"]
+    else:
+        assert out[0].startswith("'loop.rt_priority: SCHED_FIFO 7 refused (") and out[1:] == ["False", "0"]

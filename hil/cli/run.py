@@ -153,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
     helper_cpus = pin_loop(cfg.loop)
-    realtime_loop(cfg.loop)
+    if not lockstep and (refused := realtime_loop(cfg.loop)):  # in lockstep nothing waits on the clock
+        print(f"hil run: {refused}", file=sys.stderr)
     freeze_the_heap()
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
