@@ -99,6 +99,12 @@ def wait_for_nodes(port: Port, monitor: Monitor, boot_timeout: float) -> None:
             return
         now = clock()
         if now >= deadline:
+            # what is already queued came in time (this process may have been kept from reading it): one look
+            while (got := port.recv(0.0)) is not None:
+                monitor.dispatch(*got)
+            missing = [n for n, w in monitor.watch.items() if not w.heard]
+            if not missing:
+                return
             raise DriveTimeoutError(
                 f"node {', '.join(map(str, missing))}: no boot-up or heartbeat within {boot_timeout:g} s"
                 f"{' (NMT reset communication sent)' if reset_sent else ''}")

@@ -165,6 +165,8 @@ def listen(port: Port, monitor: Monitor, reports: list[NodeReport]) -> None:
             got = port.recv(left * 1e-9)
             if got is not None:
                 monitor.dispatch(*got)
+        while (got := port.recv(0.0)) is not None:  # queued in time, not read yet: one last look
+            monitor.dispatch(*got)
     for r in reports:
         w = monitor.watch[r.node]
         r.nmt = w.nmt_state
@@ -177,8 +179,10 @@ def scan(port: Port, dispatch: Callable[..., None], nodes: range = range(1, 128)
     for node in nodes:
         f = make_sdo_upload_request(node, Obj.DEVICE_TYPE, 0)
         deadline = port.send(f.arbitration_id, f.data) + seconds_to_ns(timeout)
-        while (left := deadline - port.clock()) > 0:
-            got = port.recv(left * 1e-9)
+        while True:
+            # after the deadline, one last look at what is queued (an answer in time that was not read yet)
+            left = deadline - port.clock()
+            got = port.recv(max(0.0, left * 1e-9))
             if got is None:
                 break
             msg, t = got

@@ -255,3 +255,24 @@ def test_not_a_cia402_device_is_refused() -> None:
             session(steps) as (m, peer):
         m.bring_up()
     assert peer.errors == []
+
+
+def test_a_boot_up_queued_in_time_is_taken_though_read_after_the_deadline() -> None:
+    """The master's process was kept from running past the boot timeout while the boot-ups were on the bus:
+    they are in its queue, and one last look finds them (a clock that jumps past the deadline at once)."""
+    from drivers.bringup import wait_for_nodes
+    from drivers.monitor import Monitor, Port
+
+    channel = f"late-boot-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as master_bus, \
+            can.Bus(interface="virtual", channel=channel) as drives:
+        for node in (1, 2):
+            drives.send(can.Message(arbitration_id=0x700 + node, data=b"\x00", is_extended_id=False))
+        ticks = iter(range(0, 10**12, 10**10))  # 10 s a reading: the first check is already past a 3 s timeout
+        monitor = Monitor((1, 2), 10**9)
+        wait_for_nodes(Port(master_bus, lambda: next(ticks), None), monitor, 3.0)
+        assert all(w.heard for w in monitor.watch.values())
+        monitor = Monitor((1, 2, 3), 10**9)  # node 3 never answers: still the timeout, naming it
+        drives.send(can.Message(arbitration_id=0x701, data=b"\x00", is_extended_id=False))
+        with pytest.raises(DriveTimeoutError, match=r"node 2, 3: no boot-up or heartbeat within 3 s"):
+            wait_for_nodes(Port(master_bus, lambda: next(ticks), None), monitor, 3.0)
