@@ -10,8 +10,9 @@ Per cycle k (all times on the master's monotonic clock, ns)::
 With ``sync_echo`` the window is judged on the bus's timestamps, not on when this process read a frame: a TPDO1
 belongs to SYNC k when it is stamped inside [wire time of SYNC k, + tpdo_deadline]. A master preempted for a
 while still takes the answers that were on time; one stamped after the window is late whenever it is read. An
-echo that never comes (a frame the bus did not deliver back) is not waited for once both answers are in — the
-echo precedes them on any bus — and the answers are judged against the instant the SYNC was handed over.
+answer read before the echo is judged by its stamp too (``udp_multicast`` may queue the answers ahead of the
+looped-back SYNC, which is stamped when it was sent). An echo that never comes is not waited for once both answers
+are in, and the answers are judged against the instant the SYNC was handed over.
 
 The SYNC's wire time: the drives sample when the SYNC is on the bus, not when the master handed it to its socket.
 The echo of the master's own SYNC carries that instant as its bus timestamp (SocketCAN with own messages received:
@@ -222,7 +223,7 @@ class CycleCollector:
             remaining = deadline - clock()
             if remaining <= 0:
                 break
-            if motor.got and load.got:  # both answers in, no echo: it precedes them on any bus, so it is lost
+            if motor.got and load.got:  # both answers in and no echo yet: look at the queue, do not wait for it
                 remaining = 0
             got = port.recv(remaining * 1e-9)
             if got is None:
