@@ -22,6 +22,7 @@ PERMILLE_SPAN = PERMILLE_MAX / 1000.0  # 32.767: the largest |τ| a drive can ex
 INT32_SPAN = 1 << 32
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
+STANDARD_GRAVITY = 9.80665  # m/s^2 per g (CGPM 1901)
 
 # Base dimensions of a unit expression; the angle is one of them (N·m and N·m/rad must not be confused), and so
 # are encoder counts, loop cycles and bits.
@@ -48,6 +49,8 @@ DIMENSIONS: dict[str, Exponents] = {
     "counts": (0, 0, 0, 0, 1, 0, 0),
     "resolution": (0, 0, 0, -1, 1, 0, 0),  # counts/rev
     "cycles": (0, 0, 0, 0, 0, 1, 0),
+    "length": (0, 1, 0, 0, 0, 0, 0),  # an accelerometer's radius
+    "linear_acceleration": (0, 1, -2, 0, 0, 0, 0),  # a tangential accelerometer's m/s^2
 }
 _NAMES = {e: n for n, e in DIMENSIONS.items()}
 
@@ -356,3 +359,78 @@ def interpolation_period(t: float) -> tuple[int, int]:
         if 1 <= value <= 255:
             return value, index
     raise ValueError(f"a cycle period of {t!r} s is outside what 0x60C2 can hold (1 us to 255 s)")
+
+
+# Accelerometer units (parse_sensor_quantity): g is standard gravity here, not the gram.
+_GRAVITY = {"g": STANDARD_GRAVITY, "mg": 1e-3 * STANDARD_GRAVITY, "ug": 1e-6 * STANDARD_GRAVITY,
+            "µg": 1e-6 * STANDARD_GRAVITY}
+_PER_ROOT_HZ = ("/rtHz", "/√Hz")
+
+
+def parse_sensor_quantity(text: object) -> tuple[float, str]:
+    """An accelerometer's quantity: ``"16 g"``, ``"0.5 mg"``, ``"0.01 m/s^2"``, ``"2 rad/s^2"``, or a noise density
+    per √Hz: ``"100 ug/rtHz"`` (also ``/√Hz``), ``"0.01 rad/s^2/rtHz"``. Here g is standard gravity
+    g_n = 9.80665 m/s² (accelerometer datasheets' g), never the gram.
+
+    Returns
+    -------
+    (value in SI, dimension)
+        ``linear_acceleration`` [m/s²] or ``acceleration`` [rad/s²], with ``_density`` appended for a value per √Hz.
+    """
+    if isinstance(text, bool) or not isinstance(text, str) or len(text.split()) != 2:
+        raise ValueError(f"expected '<number> <unit>' such as '16 g' or '100 ug/rtHz', got {text!r}")
+    number, unit = text.split()
+    suffix = next((s for s in _PER_ROOT_HZ if unit.endswith(s)), "")
+    base = unit[: len(unit) - len(suffix)]
+    tail = "_density" if suffix else ""
+    if base in _GRAVITY:  # parse_unit would read a mass (the gram)
+        try:
+            value = float(number)
+        except ValueError:
+            raise ValueError(f"{number!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{number!r} is not finite")
+        return value * _GRAVITY[base], "linear_acceleration" + tail
+    si, dim = parse_quantity(f"{number} {base}")
+    return si, dim + tail
+
+
+def lowpass_noise_std(density: float, bandwidth: float) -> float:
+    r"""Standard deviation of white noise of one-sided density ``density`` [unit/√Hz] behind a first-order low-pass
+    of -3 dB bandwidth ``bandwidth`` [Hz]: its noise-equivalent bandwidth is π/2 · f_b, so
+
+    .. math:: \sigma = n_d \sqrt{\pi f_b / 2}
+
+    (100 µg/√Hz at 1 kHz: 3.96 mg, 0.389 rad/s² tangential at r = 0.1 m). It is the standard deviation of every
+    sample, whatever the sampling rate; consecutive samples Δt apart correlate by exp(−2π f_b Δt).
+    """
+    return density * math.sqrt(0.5 * math.pi * bandwidth)
+
+
+@dataclass(frozen=True, slots=True)
+class AccelScale:
+    """Conversion between an accelerometer's i32 counts and the link's angular acceleration.
+
+    a = counts·scale (the sensor's own unit: m/s² for a tangential sensor, rad/s² for an angular one);
+    ω̇l = sign·a / r, with r the radius of a tangential sensor (1 for an angular one).
+    """
+
+    scale: float  # sensor unit per count
+    radius: float = 1.0  # m (tangential); 1.0 for an angular sensor
+    sign: int = 1
+
+    def counts_to_angular(self, counts: int) -> float:
+        """Counts → ω̇l [rad/s²]."""
+        return self.sign * (counts * self.scale) / self.radius
+
+    def counts_to_angular_array(self, counts: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        """:meth:`counts_to_angular` of every element, the same operations in the same order (bit-identical)."""
+        return self.sign * (counts.astype(np.float64) * self.scale) / self.radius
+
+    def angular_to_sensor(self, alpha: float) -> float:
+        """ω̇l [rad/s²] → what the sensor measures, in its own unit (m/s² or rad/s²)."""
+        return self.sign * alpha * self.radius
+
+    def sensor_to_counts(self, value: float) -> int:
+        """A value in the sensor's unit → the nearest count (not clamped)."""
+        return round(value / self.scale)

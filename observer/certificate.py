@@ -81,6 +81,11 @@ class DesignResult:
         H∞ bound of (15) (hinf only).
     decay_rate : float or None
         Certified decay rate α [s⁻¹] of V = eᵀPe (V̇ ≤ −2αV).
+    noise_bound : float or None
+        Certified H∞ bound γ [s²] from link-acceleration noise to the link-angle error over every slope vertex
+        (structured with the noise channel, :mod:`observer.lmi_noise`).
+    noise_norms : tuple of float
+        The exact H∞ norm of each vertex's closed loop from that noise to the link-angle error [s²].
     """
 
     method: DesignMethod
@@ -91,6 +96,8 @@ class DesignResult:
     certificate: Certificate
     kappa: float | None = None
     decay_rate: float | None = None
+    noise_bound: float | None = None
+    noise_norms: tuple[float, ...] = ()
 
     @property
     def margin(self) -> float:

@@ -46,7 +46,7 @@ from observer.errors import ConfigError
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
 from sim_plant.faults import NodeFaults
-from sim_plant.plant import Plant, PlantError, Tolerance
+from sim_plant.plant import Plant, PlantError, PlantSnapshot, Tolerance
 
 STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
 # Without SYNC the plant does not advance, so a SYNC-counting RPDO watchdog would never fire once the master is
@@ -134,7 +134,7 @@ class Emulator:
         self.plant = Plant(cfg.plant, tolerance=Tolerance())
         # plant time [ns] at the last SYNC, plus the drives' latency (drives.sample_latency: they act that late)
         self.t_ns = round(cfg.drives.sample_latency * 1e9)
-        self._ahead: tuple[tuple[tuple[float, float, float, float], float, float, int, int], float] | None = None
+        self._ahead: tuple[PlantSnapshot, float] | None = None
         self._ahead_s = (self.period_ns * 1e-9 if self.mode is EmulatorMode.LOCKSTEP
                          else round(self.period_ns * (1.0 - LOOK_AHEAD_SHORT)) * 1e-9)
         self._instant: float | None = None  # wall-clock: bus time [s] of the last SYNC; None: none since start/expiry

@@ -40,7 +40,9 @@ import numpy as np
 from observer.errors import HilError
 from observer.model import friction_coefficients, phi_coefficients
 from observer.params import PlantParams
-from sim_plant import rodas4
+from sim_plant import accel_model, rodas4
+
+SENSOR_SUBSTEPS = 32  # sub-intervals per period for an accelerometer's low-pass (sim_plant.accel_model)
 
 
 class PlantError(HilError, ArithmeticError):
@@ -48,6 +50,7 @@ class PlantError(HilError, ArithmeticError):
 
 State = tuple[float, float, float, float]
 JacobianRows = tuple[float, float, float, float, float, float, float, float]
+PlantSnapshot = tuple[State, float, float, int, int, float]  # state, step memory, t, steps, rejected, sensor low-pass
 FloatArray = rodas4.FloatArray
 
 
@@ -148,12 +151,16 @@ class Plant:
         Initial state (θl, ωl, θm, ωm) [rad, rad/s, rad, rad/s].
     tolerance : Tolerance
         Local-error tolerances of the sub-steps.
+    sensor_time_constant : float, optional
+        T [s] of an accelerometer's first-order low-pass on the link: the plant then carries its state along
+        (:attr:`filtered_acceleration`, :func:`sim_plant.accel_model.advance_filtered`), in ``SENSOR_SUBSTEPS``
+        sub-intervals per period.
     """
 
-    __slots__ = ("_c", "_fk", "_h_next", "_p", "_pk", "_tol", "_x", "rejected", "steps", "t")
+    __slots__ = ("_c", "_fk", "_h_next", "_p", "_pk", "_tf", "_tol", "_x", "_y", "rejected", "steps", "t")
 
     def __init__(self, params: PlantParams, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
-                 tolerance: Tolerance = Tolerance()) -> None:
+                 tolerance: Tolerance = Tolerance(), sensor_time_constant: float | None = None) -> None:
         if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
             raise ValueError(f"plant x0 must be 4 finite numbers (θl, ωl, θm, ωm), got {tuple(x0)!r}")
         self._p = params
@@ -163,6 +170,14 @@ class Plant:
         # of lateness in wall-clock mode. The result is discarded.
         rodas4.advance_period(self._c, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0)
         self._x: State = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
+        self._tf = sensor_time_constant
+        self._y = 0.0  # the sensor's low-pass of ω̇l [rad/s²]: at rest from the start
+        if sensor_time_constant is not None:
+            if not (sensor_time_constant >= 0.0 and math.isfinite(sensor_time_constant)):
+                raise ValueError(f"plant: sensor time constant must be >= 0 s, got {sensor_time_constant!r}")
+            self._y = self.link_acceleration(0.0)
+            accel_model.advance_filtered(self._c, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 2,
+                                         1e-4, 0.0)
         self._h_next = 0.0  # first sub-step of the next period; 0: not known yet
         self.t = 0.0
         self.steps = 0  # accepted sub-steps since construction
@@ -172,13 +187,23 @@ class Plant:
     def params(self) -> PlantParams:
         return self._p
 
-    def snapshot(self) -> tuple[State, float, float, int, int]:
+    def snapshot(self) -> PlantSnapshot:
         """Everything :meth:`advance` changes, for :meth:`restore` (the emulator integrates one period ahead)."""
-        return self._x, self._h_next, self.t, self.steps, self.rejected
+        return self._x, self._h_next, self.t, self.steps, self.rejected, self._y
 
-    def restore(self, snap: tuple[State, float, float, int, int]) -> None:
+    def restore(self, snap: PlantSnapshot) -> None:
         """Return to a :meth:`snapshot`: the next :meth:`advance` computes exactly what it would have then."""
-        self._x, self._h_next, self.t, self.steps, self.rejected = snap
+        self._x, self._h_next, self.t, self.steps, self.rejected, self._y = snap
+
+    @property
+    def filtered_acceleration(self) -> float:
+        """The accelerometer's low-pass of ω̇l at :attr:`t` [rad/s²] (0 without ``sensor_time_constant``)."""
+        return self._y
+
+    def link_acceleration(self, tau_l: float) -> float:
+        """The true ω̇l [rad/s²] at :attr:`t` with the load torque ``tau_l`` [N m] (the motor torque does not enter)."""
+        x = self._x
+        return rodas4.rhs(self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], 0.0, float(tau_l))[1]
 
     @property
     def state(self) -> State:
@@ -202,9 +227,16 @@ class Plant:
         if not (math.isfinite(tau_m) and math.isfinite(tau_l)):
             raise ValueError(f"plant advance: torques must be finite, got tau_m={tau_m!r}, tau_l={tau_l!r}")
         x = self._x
-        x0, x1, x2, x3, self._h_next, accepted, rejected, done, h, status = rodas4.advance_period(
-            self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], self._h_next, float(dt), float(tau_m),
-            float(tau_l))
+        if self._tf is None:
+            x0, x1, x2, x3, self._h_next, accepted, rejected, done, h, status = rodas4.advance_period(
+                self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], self._h_next, float(dt), float(tau_m),
+                float(tau_l))
+        else:
+            x0, x1, x2, x3, self._h_next, accepted, rejected, done, h, status, y = accel_model.advance_filtered(
+                self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], self._h_next, float(dt), float(tau_m),
+                float(tau_l), SENSOR_SUBSTEPS, self._tf, self._y)
+            if status == rodas4.OK:
+                self._y = y
         self.steps += accepted
         self.rejected += rejected
         if status != rodas4.OK:

@@ -1,8 +1,12 @@
 """``hil design``: design or certify the observer gain for a configuration.
 
-``hil design --config FILE --method paper|hinf|structured|certify [--gain L1,L2,L3,L4] [--json]``
+``hil design --config FILE --method paper|hinf|structured|certify [--gain L1,L2,L3,L4] [--noise] [--json]``
 
 Prints the gain (SI: 1/s, 1/s², 1/s, 1/s²), the certificate margin and eig(A − LC), or the infeasibility reason.
+``--noise``: structured minimises the H∞ bound γ from link-acceleration noise to the link-angle error and prints
+it, certify prints each vertex's exact H∞ norm of that channel, hinf the noise its κ is for; with
+``sensors.accelerometer`` configured, the noise at the observers' input σ_ā and the bound γσ_ā on the RMS of the
+link-angle error it causes.
 Exit 0 certified, 1 infeasible / not certified, 2 bad input (config or ``--gain``).
 """
 
@@ -16,6 +20,7 @@ import sys
 import numpy as np
 
 from hil.config import load_config
+from hil.config.sensors import observer_noise_std
 from observer.design import DesignMethod, DesignResult, design
 from observer.errors import ConfigError, ObserverDesignError
 from observer.model import system_matrices
@@ -31,6 +36,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", required=True, help="YAML configuration file")
     p.add_argument("--method", required=True, choices=[m.name.lower() for m in DesignMethod])
     p.add_argument("--gain", default=None, help="L1,L2,L3,L4 in SI units (certify; default: the config's gain)")
+    p.add_argument("--noise", action="store_true",
+                   help="structured: minimise the H-infinity bound from acceleration noise to the link angle; "
+                        "certify/hinf: report it, with the configured accelerometer's noise")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -80,6 +88,24 @@ def _report(res: DesignResult, eigs: list[complex]) -> str:
     return "\n".join(lines)
 
 
+def _noise_lines(res: DesignResult, sigma: float | None) -> list[str]:
+    lines = []
+    if sigma is not None:
+        lines.append(f"noise       sigma_a = {sigma:.6g} rad/s^2 per sample at the observers' input "
+                     "(sensors.accelerometer, its low-pass inverted)")
+    if res.noise_bound is not None:
+        lines.append(f"noise bound gamma = {res.noise_bound:.6g} s^2 (link-angle error per link-acceleration noise, "
+                     "RMS gain, every slope vertex; certified in float64)")
+        if sigma is not None:
+            lines.append(f"            RMS link-angle error from that noise <= gamma*sigma_a = "
+                         f"{res.noise_bound * sigma:.4g} rad")
+    if res.noise_norms:
+        lines.append("vertex H-infinity norms (exact) " + ", ".join(f"{v:.4g}" for v in res.noise_norms) + " s^2")
+    if res.kappa is not None and sigma is not None:
+        lines.append(f"            kappa*sigma_a = {res.kappa * sigma:.4g} (LMI (15), paper coordinates)")
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
     method = DesignMethod[str(args.method).upper()]
     gain: tuple[float, float, float, float] | None = None
@@ -90,9 +116,16 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if method is DesignMethod.CERTIFY and gain is None:
         gain = cfg.observer.gain
+    acc = cfg.sensors.accelerometer
+    sigma = observer_noise_std(acc, cfg.loop.rate)[1] if args.noise and acc is not None else None
+    if args.noise and method is DesignMethod.PAPER:
+        raise ConfigError("--noise: not with --method paper (LMI (9) has no noise channel; hinf is (15))")
     try:
-        res = design(cfg.plant, method, epsilon=cfg.observer.epsilon, rate=cfg.loop.rate, gain=gain)
+        res = design(cfg.plant, method, epsilon=cfg.observer.epsilon, rate=cfg.loop.rate, gain=gain,
+                     noise=args.noise)
     except ObserverDesignError as exc:
+        if sigma is not None:
+            exc.args = (f"{exc} (the configured accelerometer's noise: sigma_a = {sigma:.4g} rad/s^2 per sample)",)
         if not args.json:
             raise
         print(json.dumps({"method": method.name.lower(), "gain": list(gain) if gain else None,
@@ -113,8 +146,11 @@ def run(args: argparse.Namespace) -> int:
             "status": res.status,
             "decay_rate": res.decay_rate,
             "kappa": res.kappa,
+            "noise_bound": res.noise_bound,
+            "noise_vertex_norms": list(res.noise_norms),
+            "noise_sigma": sigma,
             "config": args.config,
         }))
     else:
-        print(_report(res, eigs))
+        print("\n".join([_report(res, eigs), *(_noise_lines(res, sigma) if args.noise else [])]))
     return 0 if res.certificate.certified else 1

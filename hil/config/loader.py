@@ -34,6 +34,7 @@ from hil.config.model import (
 )
 from hil.config.pdo import parse_pdo
 from hil.config.section import Section
+from hil.config.sensors import parse_sensors
 from observer.errors import ConfigError
 from observer.kinds import ObserverKind
 from observer.params import PlantParams
@@ -202,6 +203,10 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         s.fail(s.key("heartbeat"), "exceeds 65535 ms (object 0x1017 is u16)")
     s.done()
 
+    sensors = parse_sensors(top.section("sensors", {}), drives)
+    if observer.acceleration is AccelFilter.ACCELEROMETER and sensors.accelerometer is None:
+        raise ConfigError(f"{source}: observer.acceleration: accelerometer needs a sensors.accelerometer section")
+
     s = top.section("emulator", {})
     faults = s.raw("faults", [])
     if not isinstance(faults, list) or not all(isinstance(f, str) for f in faults):
@@ -218,7 +223,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
                               rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99))
     s.done()
     top.done()
-    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator)
+    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator, sensors)
 
 
 def with_bus(cfg: Config, *, interface: str | None = None, channel: str | None = None,

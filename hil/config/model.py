@@ -9,6 +9,7 @@ import enum
 from dataclasses import dataclass
 
 from drivers.od import DriveProfile
+from drivers.sensor_codec import SensorsConfig
 from drivers.settings import BusConfig, DrivesConfig
 from hil.config.faults import FaultSpec
 from observer.kinds import ObserverKind
@@ -32,10 +33,12 @@ class CpuPin(enum.IntEnum):
 
 
 class AccelFilter(enum.IntEnum):
-    """How the link acceleration is taken from the load encoder."""
+    """Where the link acceleration y₂ comes from: the load encoder (differenced twice, optionally low-passed) or an
+    accelerometer on the link (``sensors.accelerometer``; the load encoder is then only a reference)."""
 
     SECOND_DIFFERENCE = 0
     LOWPASS = 1
+    ACCELEROMETER = 2
 
 
 class EmulatorMode(enum.IntEnum):
@@ -51,6 +54,7 @@ class TrajectoryKind(enum.IntEnum):
     TRAPEZOID = 4
 
 
+NO_SENSORS = SensorsConfig()  # frozen: one shared instance is safe
 OBSERVER_NAMES = tuple(k.value for k in ObserverKind)
 
 
@@ -143,3 +147,4 @@ class Config:
     bus: BusConfig
     drives: DrivesConfig
     emulator: EmulatorConfig
+    sensors: SensorsConfig = NO_SENSORS

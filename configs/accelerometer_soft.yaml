@@ -1,0 +1,80 @@
+# soft_shaft.yaml's plant with the accelerometer of accelerometer.yaml as the source of y2 (issue 15).
+# A soft elastic joint with a visible resonance (≈120 Hz, lightly damped): where the observers differ visibly.
+# Same motor and friction as the paper; shaft and link chosen here (not from the paper).
+plant:
+  J_m: 0.001027 kg*m^2        # Table 1
+  J_l: 0.004108 kg*m^2        # 4 x J_m
+  D: 0.02 N*m*s/rad
+  k1: 500 N*m/rad
+  k2: 1.0e6 N*m/rad^3
+  theta_B: 0.5 deg
+  f_v: 0.006 N*m*s/rad
+  f_c: 1.5 N*m
+  mu_k: 0.5
+  alpha: 5 s/rad
+  beta: 0.5 s/rad
+  mgl: 0 N*m                  # no gravity on the two-inertia rig
+
+encoder:
+  resolution: 8388608 counts/rev   # 2^23, a 23-bit servo encoder (the paper does not say)
+  noise: 0 counts
+
+observer:
+  epsilon: 1.0e-6                  # Table 2
+  gain: [332.71 1/s, 3285.0 1/s^2, 735.49 1/s, 5.0081e5 1/s^2]   # hil design --method structured at 1 kHz (Table 2's L is not stable here)
+  run: [proposed, conventional, rigid, luenberger]
+  acceleration: accelerometer     # y2 from sensors.accelerometer; the 2^23 load encoder is only the reference
+
+loop:
+  rate: 1000 Hz
+  duration: 10 s
+  wait: spin                     # 100 % of the loop's CPU (loop.cpu); sleep and sleep_spin miss more (bench/loop.py)
+  spin_margin: 200 us
+  tpdo_deadline: 500 us
+  cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
+
+controller:                        # the paper's "pre-installed PID" on motor position
+  kp: 20 N*m/rad
+  ki: 50 N*m/(rad*s)
+  kd: 0.5 N*m*s/rad
+  torque_limit: 10 N*m
+  trajectory: {kind: sine, amplitude: 1 rad, frequency: 0.5 Hz}
+  load_torque: {kind: none}
+
+safety:
+  following_error: 0.5 rad
+  tpdo_holdover: 3 cycles
+
+bus:                               # the emulator: a private multicast group, never off this machine (hop_limit=0)
+  interface: udp_multicast
+  channel: 239.74.163.2
+  port: 0                          # 0: a port of its own for every run
+  bitrate: 1 Mbit/s
+
+drives:
+  motor: {node_id: 1, rated_torque: 2 N*m, torque_limit: 10 N*m, direction: 1, offset: 0 rad}
+  load:  {node_id: 2, rated_torque: 2 N*m, torque_limit: 10 N*m, direction: 1, offset: 0 rad}
+  heartbeat: 100 ms
+  heartbeat_timeout: 350 ms
+  boot_timeout: 3 s
+  sdo_timeout: 200 ms
+  state_timeout: 500 ms
+  watchdog_cycles: 5 cycles
+
+sensors:                           # a MEMS accelerometer on the link (the emulator adds the node, CiA 301 + 404 AI objects)
+  accelerometer:
+    node_id: 3
+    measures: tangential             # a_t at radius r: the link acceleration is a_t / r
+    radius: 0.1 m
+    direction: 1
+    scale: 1 ug                      # per count of the i32 process value in its TPDO
+    range: 16 g
+    resolution: 0.48828125 mg        # 16 bits over ±16 g
+    noise_density: 100 ug/rtHz       # σ = 3.96 mg = 0.389 rad/s^2 per sample behind the 1 kHz low-pass
+    bias: 0 mg
+    bandwidth: 1 kHz                 # first-order; the observers invert it exactly (observer.discrete.measured)
+
+emulator:
+  mode: lockstep
+  faults: []
+  seed: 1
