@@ -1,6 +1,6 @@
 # Table 1 with an accelerometer on the link as the source of y2 (issue 15): the paper's set-up, "based on an
 # accelerometer". The load encoder (2^23 counts/rev) stays as the independent reference the estimates are scored
-# against. Same plant, gain, controller and bus as paper.yaml, plus the sensor node 3.
+# against. Same plant, controller and bus as paper.yaml, plus the sensor node 3; the gain is designed for its noise.
 plant:
   J_m: 0.001027 kg*m^2        # Table 1
   J_l: 0.001027 kg*m^2        # NOT in the paper: assumed equal to J_m (two equal motors). The observer never uses it.
@@ -21,7 +21,8 @@ encoder:
 
 observer:
   epsilon: 1.0e-6                  # Table 2
-  gain: [324.77 1/s, 302.86 1/s^2, 160.21 1/s, 667.88 1/s^2]   # Table 2, used by proposed and conventional
+  gain: [515.537 1/s, 451859 1/s^2, 514.451 1/s, 451613 1/s^2]   # hil design --method structured --noise (1 kHz):
+        # noise bound 6.9e-6 s^2 where Table 2's L has 3.1e-3 s^2 (its vertex H-infinity norms)
   run: [proposed, conventional, rigid, luenberger]
   acceleration: accelerometer     # y2 from sensors.accelerometer; the 2^23 load encoder is only the reference
 

@@ -6,7 +6,8 @@ Worst-case length of a standard-ID data frame with n data bytes, bit stuffing in
 
 (47 fixed bits; of these, 34 + 8n lie in the stuffed region, worst case one stuff bit per 4 after the first).
 One cycle is SYNC + the cyclic TPDO and RPDO of each drive (``drives.pdo``); with the default CST mapping
-55 + 2·135 + 2·95 = 515 bits.
+55 + 2·135 + 2·95 = 515 bits; an accelerometer's TPDO1 (5 bytes) adds 105: 620 bits, 62.0 % of 1 Mbit/s
+at 1 kHz.
 """
 
 from __future__ import annotations
@@ -41,10 +42,12 @@ def pdo_bytes(mapping: Sequence[int]) -> int:
     return bits // 8
 
 
-def cycle_frame_sizes(pdo: PdoConfig | None = None) -> tuple[int, ...]:
-    """Data bytes of every frame of one cycle: SYNC, then the TPDO and the RPDO of each drive (``drives.pdo``)."""
+def cycle_frame_sizes(pdo: PdoConfig | None = None, sensor_tpdos: Sequence[int] = ()) -> tuple[int, ...]:
+    """Data bytes of every frame of one cycle: SYNC, then the TPDO and the RPDO of each drive (``drives.pdo``),
+    then the TPDOs of the sensor nodes (``sensor_tpdos``, data bytes each: an accelerometer's is 5)."""
     cfg = PdoConfig() if pdo is None else pdo
-    return (0,) + (pdo_bytes(cfg.tpdo.entries),) * DRIVES + (pdo_bytes(cfg.rpdo.entries),) * DRIVES
+    return ((0,) + (pdo_bytes(cfg.tpdo.entries),) * DRIVES + (pdo_bytes(cfg.rpdo.entries),) * DRIVES
+            + tuple(sensor_tpdos))
 
 
 def bits_per_cycle(sizes: Sequence[int] | None = None) -> int:
@@ -67,21 +70,22 @@ class Budget:
                 f" = {100 * self.load:.1f} % of {self.bitrate:g} bit/s (100 % at {self.max_rate:.0f} Hz)")
 
 
-def budget(rate: float, bitrate: float, pdo: PdoConfig | None = None) -> Budget:
+def budget(rate: float, bitrate: float, pdo: PdoConfig | None = None, sensor_tpdos: Sequence[int] = ()) -> Budget:
     """The :class:`Budget` of ``rate`` [Hz] cycles on a bus of ``bitrate`` [bit/s]; no warning, no check."""
     if not (rate > 0 and bitrate > 0):
         raise ConfigError(f"bus budget: rate {rate!r} Hz and bitrate {bitrate!r} bit/s must be positive")
-    bits = bits_per_cycle(cycle_frame_sizes(pdo))
+    bits = bits_per_cycle(cycle_frame_sizes(pdo, sensor_tpdos))
     return Budget(bits, rate, bitrate, bits * rate / bitrate, bitrate / bits)
 
 
-def check_budget(rate: float, bitrate: float, pdo: PdoConfig | None = None) -> Budget:
+def check_budget(rate: float, bitrate: float, pdo: PdoConfig | None = None,
+                 sensor_tpdos: Sequence[int] = ()) -> Budget:
     """Check the cyclic load before any bus I/O.
 
     Warns (:class:`BusLoadWarning`) above 70 % of the bitrate, raises :class:`ConfigError` above 100 %,
     both with the numbers in the message.
     """
-    b = budget(rate, bitrate, pdo)
+    b = budget(rate, bitrate, pdo, sensor_tpdos)
     if b.load > 1.0:
         raise ConfigError(f"bus budget exceeded: {b.describe()}")
     if b.load > WARN_FRACTION:

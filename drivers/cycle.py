@@ -54,6 +54,7 @@ from drivers.errors import DriveFault
 from drivers.monitor import Monitor, Port
 from drivers.pdo import CyclicLayout, cyclic_layout
 from drivers.settings import PdoConfig
+from drivers.sensor import SensorReceiver, SensorSample
 from drivers.units import CountUnwrapper
 
 
@@ -84,6 +85,7 @@ class CycleSample:
     duplicate_count: int
     unknown_count: int
     wrong_dlc_count: int
+    sensor: SensorSample | None = None  # the accelerometer's TPDO, when there is one (drivers.sensor)
 
 
 class _Axis:
@@ -116,7 +118,7 @@ class _Axis:
 
 
 _SYNC = make_sync()
-_TPDO, _HEARTBEAT, _EMCY, _ECHO = 1, 2, 3, 4
+_TPDO, _HEARTBEAT, _EMCY, _ECHO, _SENSOR = 1, 2, 3, 4, 5
 # s: an echo stamped this much before the master's clock read at its send is not of this SYNC (bus stamps are
 # CLOCK_REALTIME like time.time(), rounded to 0.24 µs in python-can's float; the previous SYNC's echo is a period
 # older)
@@ -128,11 +130,13 @@ class CycleCollector:
     """Runs :meth:`transaction`; holds the unwrappers and the counters."""
 
     def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int,
-                 pdo: PdoConfig | None = None, sync_echo: bool = False) -> None:
+                 pdo: PdoConfig | None = None, sync_echo: bool = False,
+                 sensor: SensorReceiver | None = None) -> None:
         self.port = port
         self.sync_echo = sync_echo  # wait for the echo of the SYNC too (the bus delivers the master's own frames)
         self._wire = math.nan  # bus timestamp of this cycle's SYNC echo
         self._sent_rt = 0.0  # the bus clock (time.time) just before this cycle's SYNC was handed over
+        self.sensor = sensor
         self.monitor = monitor
         self.deadline_ns = tpdo_deadline_ns
         self._deadline_s = tpdo_deadline_ns * 1e-9
@@ -146,6 +150,11 @@ class CycleCollector:
         for ax in (self.motor, self.load):
             n = ax.node
             self._route[cyclic_layout(cfg, n).tpdo_cob] = (_TPDO, ax, n)
+            self._route[cob_id(FunctionCode.HEARTBEAT, n)] = (_HEARTBEAT, None, n)
+            self._route[cob_id(FunctionCode.EMCY, n)] = (_EMCY, None, n)
+        if sensor is not None:
+            n = sensor.node
+            self._route[sensor.tpdo_id] = (_SENSOR, None, n)
             self._route[cob_id(FunctionCode.HEARTBEAT, n)] = (_HEARTBEAT, None, n)
             self._route[cob_id(FunctionCode.EMCY, n)] = (_EMCY, None, n)
 
@@ -172,6 +181,16 @@ class CycleCollector:
             return
         if kind == _EMCY:
             mon.on_emcy(node, data)
+            return
+        if kind == _SENSOR:
+            assert self.sensor is not None
+            why = self.sensor.accept(data, t, open_window)
+            if why == "dlc":
+                mon.wrong_dlc += 1
+            elif why == "late":
+                self.late += 1
+            elif why == "duplicate":
+                self.duplicate += 1
             return
         assert ax is not None
         if len(data) != ax.size:
@@ -210,16 +229,21 @@ class CycleCollector:
         """
         port, motor, load = self.port, self.motor, self.load
         motor.late = motor.duplicate = load.late = load.duplicate = False
+        sensor = self.sensor
+        if sensor is not None:
+            sensor.late = sensor.duplicate = False
         while (got := port.recv(0.0)) is not None:
             self._handle(got[0].arbitration_id, got[0].data, got[1], False, 0.0)
         motor.got = load.got = False
+        if sensor is not None:
+            sensor.got = sensor.valid = False
         self._wire = math.nan
         echo = not self.sync_echo  # True: not waited for
         self._sent_rt = rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's
         t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
         deadline = t_sync + self.deadline_ns
         clock = port.clock
-        while not (motor.got and load.got and echo):
+        while not (motor.got and load.got and echo and (sensor is None or sensor.got)):
             remaining = deadline - clock()
             if remaining <= 0:
                 break
@@ -241,7 +265,7 @@ class CycleCollector:
             if ax.got:
                 ax.take()
         self.cycle += 1
-        self.missing += (not motor.got) + (not load.got)
+        self.missing += (not motor.got) + (not load.got) + (sensor is not None and not sensor.valid)
         if supervise:
             self.monitor.check_heartbeats(clock())
             for ax in (motor, load):
@@ -251,7 +275,8 @@ class CycleCollector:
         wire = self._wire
         wire_ns = t_sync if math.isnan(wire) else t_sync + round((wire - rt) * 1e9)
         return CycleSample(self.cycle, t_sync, wire, wire_ns, motor.sample(), load.sample(), self.missing, self.late,
-                           self.duplicate, mon.unknown_frames, mon.wrong_dlc)
+                           self.duplicate, mon.unknown_frames, mon.wrong_dlc,
+                           None if sensor is None else sensor.sample())
 
     def _left_enabled(self, ax: _Axis) -> None:
         state = decode_statusword(ax.statusword)

@@ -31,6 +31,7 @@ from types import TracebackType
 import can
 
 from drivers import bringup
+from drivers import sensor as sensor_link
 from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_sync
 from drivers.cycle import AxisSample, CycleCollector, CycleSample
 from drivers.errors import DriveError
@@ -38,6 +39,8 @@ from drivers.identity import DriveIdentity, read_identity
 from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
 from drivers.pdo import cyclic_layout
 from drivers.sdo_client import SdoClient
+from drivers.sensor import SensorIdentity, SensorReceiver
+from drivers.sensor_codec import AccelerometerConfig
 from drivers.settings import DrivesConfig
 from drivers.units import AxisScale, seconds_to_ns
 from observer.errors import ConfigError, HilError
@@ -63,12 +66,16 @@ class Phase(enum.IntEnum):
     PREPARED = 4  # boot-up seen, NMT pre-operational, identities read: nothing moves yet
 
 
-def master_can_ids(drives: DrivesConfig) -> tuple[int, ...]:
+def master_can_ids(drives: DrivesConfig, sensor: AccelerometerConfig | None = None) -> tuple[int, ...]:
     """COB-IDs the master receives (kernel filters): the cyclic TPDO, EMCY, SDO answer and heartbeat of both
-    nodes."""
-    return tuple(i for d in (drives.motor, drives.load)
-                 for i in (cyclic_layout(drives.pdo, d.node_id).tpdo_cob, cob_id(FunctionCode.EMCY, d.node_id),
-                           cob_id(FunctionCode.SDO_TX, d.node_id), cob_id(FunctionCode.HEARTBEAT, d.node_id)))
+    drives, and TPDO1, EMCY, SDO answer and heartbeat of an accelerometer."""
+    drive_ids = tuple(i for d in (drives.motor, drives.load)
+                      for i in (cyclic_layout(drives.pdo, d.node_id).tpdo_cob, cob_id(FunctionCode.EMCY, d.node_id),
+                                cob_id(FunctionCode.SDO_TX, d.node_id), cob_id(FunctionCode.HEARTBEAT, d.node_id)))
+    if sensor is None:
+        return drive_ids
+    return drive_ids + tuple(cob_id(f, sensor.node_id) for f in (FunctionCode.TPDO1, FunctionCode.EMCY,
+                                                                FunctionCode.SDO_TX, FunctionCode.HEARTBEAT))
 
 
 class Master:
@@ -96,11 +103,15 @@ class Master:
     sync_echo : bool
         The bus delivers the master's own SYNC back (:func:`drivers.bus.open_bus` with ``sync_echo``): each
         transaction also waits for it, for the SYNC's wire time (:mod:`drivers.cycle`).
+    sensor : AccelerometerConfig, optional
+        An accelerometer node on the bus: brought up with the drives (:mod:`drivers.sensor`), its TPDO collected
+        in every transaction (``CycleSample.sensor``), its heartbeat consumed like theirs.
     """
 
     def __init__(self, bus: can.BusABC, drives: DrivesConfig, resolution: int, rate: float, tpdo_deadline: float,
                  *, clock: Callable[[], int] = time.monotonic_ns, frame_sink: FrameSink | None = None,
-                 lockstep: bool = False, sync_echo: bool = False) -> None:
+                 lockstep: bool = False, sync_echo: bool = False,
+                 sensor: AccelerometerConfig | None = None) -> None:
         if not rate > 0:
             raise ConfigError(f"master: loop rate must be positive, got {rate!r} Hz")
         if not (tpdo_deadline > 0 and (lockstep or tpdo_deadline < 1.0 / rate)):
@@ -115,10 +126,17 @@ class Master:
         self.period_ns = seconds_to_ns(1.0 / rate)
         self.port = Port(bus, clock, frame_sink)
         nodes = (drives.motor.node_id, drives.load.node_id)
-        self.monitor = Monitor(nodes, seconds_to_ns(drives.heartbeat_timeout))
+        if sensor is not None and sensor.node_id in nodes:
+            raise ConfigError(f"master: the accelerometer's node ID {sensor.node_id} is a drive's")
+        self.sensor = sensor
+        self.monitor = Monitor(nodes + ((sensor.node_id,) if sensor else ()), seconds_to_ns(drives.heartbeat_timeout))
         self._sdo = tuple(SdoClient(self.port, n, drives.sdo_timeout, self.monitor.dispatch) for n in nodes)
+        self._sensor_sdo = (None if sensor is None
+                            else SdoClient(self.port, sensor.node_id, drives.sdo_timeout, self.monitor.dispatch))
+        self.sensor_identity: SensorIdentity | None = None
         self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline),
-                                        drives.pdo, sync_echo)
+                                        drives.pdo, sync_echo,
+                                        None if sensor is None else SensorReceiver(sensor.node_id))
         self._rpdo = tuple((layout.rpdo_cob, layout.pack_rpdo) for layout in (cyclic_layout(drives.pdo, n)
                                                                                for n in nodes))
         self.rate = rate
@@ -161,8 +179,10 @@ class Master:
         d, port, nodes = self.drives, self.port, tuple(self.monitor.watch)
         self._scales = (bringup.configure(self._sdo[0], d.motor, d, self.resolution, self.rate, self.report),
                         bringup.configure(self._sdo[1], d.load, d, self.resolution, self.rate, self.report))
+        if self.sensor is not None and self._sensor_sdo is not None:
+            self.sensor_identity = sensor_link.configure(self._sensor_sdo, self.sensor, d.heartbeat)
         bringup.send_nmt(port, NmtCommand.START, nodes)
-        bringup.enable(self._sdo, self.monitor, d.state_timeout)
+        bringup.enable(self._sdo, self.monitor, d.state_timeout)  # the drives; a sensor has no CiA 402 states
         self.monitor.start_consuming(port.clock())
         self.phase = Phase.CYCLIC
 

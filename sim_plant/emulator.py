@@ -1,8 +1,9 @@
-"""The emulated rig on the bus: two CiA 402 drive nodes around one :class:`~sim_plant.plant.Plant`.
+"""The emulated rig on the bus: two CiA 402 drive nodes around one :class:`~sim_plant.plant.Plant`, and the
+accelerometer on its link when the configuration has one (:mod:`sim_plant.sensor`).
 
 Per SYNC k, in this order: bring the plant to the SYNC's instant t_k with the torques active since SYNC k−1; sample
-both encoders and send both TPDOs; then activate the RPDO commands received since SYNC k−1 for [t_k, t_{k+1}), log
-the truth, and integrate the next period ahead (:meth:`Emulator._look_ahead`).
+both encoders (and the accelerometer's low-pass) and send the TPDOs; then activate the RPDO commands received since
+SYNC k−1 for [t_k, t_{k+1}), log the truth, and integrate the next period ahead (:meth:`Emulator._look_ahead`).
 The motor drive measures (θm, ωm) and drives τm; the load drive measures (θl, ωl) and drives τl on the link.
 
 The instants (wall-clock mode): on a CAN bus every node sees a SYNC within a bit time of its transmission, and a
@@ -43,10 +44,12 @@ from hil.config.faults import FaultSpec
 from hil.log.truth import TruthLog, TruthSink
 from hil.timing import RunClock
 from observer.errors import ConfigError
+from sim_plant.accel_model import AccelerometerModel
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
 from sim_plant.faults import NodeFaults
 from sim_plant.plant import Plant, PlantError, PlantSnapshot, Tolerance
+from sim_plant.sensor import AccelerometerNode
 
 STOP_CHECK = 0.05  # s: longest sleep in serve(), so a stop event is seen promptly
 # Without SYNC the plant does not advance, so a SYNC-counting RPDO watchdog would never fire once the master is
@@ -114,11 +117,13 @@ class Emulator:
             raise ConfigError(f"emulator rate must be > 0 Hz, got {rate!r}")
         self.period_ns = round(1e9 / rate)
         specs = cfg.emulator.faults + tuple(faults)
-        ids = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
+        acc = cfg.sensors.accelerometer
+        ids = (cfg.drives.motor.node_id, cfg.drives.load.node_id, *(() if acc is None else (acc.node_id,)))
         for s in specs:
             if s.node not in ids:
-                raise ConfigError(f"fault {s.text!r}: node {s.node} is not a drive (nodes {ids[0]}, {ids[1]})")
-        seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(4)
+                raise ConfigError(f"fault {s.text!r}: node {s.node} is not on the bus (nodes "
+                                  f"{', '.join(map(str, ids))})")
+        seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(6)  # child i does not depend on the count
         profile = cfg.emulator.drive_profile if profile is None else profile
         self.drives: list[DriveNode] = []
         for i, dcfg in enumerate((cfg.drives.motor, cfg.drives.load)):
@@ -129,9 +134,18 @@ class Emulator:
             self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
                                          node_faults, profile))
         self.motor, self.load = self.drives
+        # The accelerometer (sim_plant.sensor): its low-pass is integrated with the plant, its noise seeded here.
+        self.sensor: AccelerometerNode | None = None
+        if acc is not None:
+            self.sensor = AccelerometerNode(acc.node_id, AccelerometerModel(acc, np.random.default_rng(seeds[4])),
+                                            NodeFaults([s for s in specs if s.node == acc.node_id],
+                                                       np.random.default_rng(seeds[5])))
+        self.nodes: list[DriveNode | AccelerometerNode] = [*self.drives, *(() if self.sensor is None
+                                                                           else (self.sensor,))]
         # The same tolerances in both modes (compiled RODAS4: p99 ≈ 4 µs a period), so that the truth of a
         # wall-clock run is as exact as that of a lockstep one.
-        self.plant = Plant(cfg.plant, tolerance=Tolerance())
+        self.plant = Plant(cfg.plant, tolerance=Tolerance(),
+                           sensor_time_constant=None if acc is None else acc.time_constant)
         # plant time [ns] at the last SYNC, plus the drives' latency (drives.sample_latency: they act that late)
         self.t_ns = round(cfg.drives.sample_latency * 1e9)
         self._ahead: tuple[PlantSnapshot, float] | None = None
@@ -192,12 +206,12 @@ class Emulator:
         """Send the delayed frames and heartbeats that are due at ``now_ns``."""
         while self._delayed and self._delayed[0][0] <= now_ns:
             self._send(heapq.heappop(self._delayed)[2])
-        for drive in self.drives:
-            for frame in drive.poll(now_ns):
+        for node in self.nodes:
+            for frame in node.poll(now_ns):
                 self._send(frame)
 
     def next_deadline_ns(self) -> int | None:
-        deadlines = [d for d in (drive.next_deadline_ns() for drive in self.drives) if d is not None]
+        deadlines = [d for d in (node.next_deadline_ns() for node in self.nodes) if d is not None]
         if self._delayed:
             deadlines.append(self._delayed[0][0])
         return min(deadlines, default=None)
@@ -210,8 +224,8 @@ class Emulator:
             return
         self._started = True
         self._last_sync_ns = now_ns
-        for drive in self.drives:
-            for frame in drive.power_on(now_ns):
+        for node in self.nodes:
+            for frame in node.power_on(now_ns):
                 self._send(frame)
 
     def handle(self, msg: can.Message, now_ns: int) -> None:
@@ -223,11 +237,12 @@ class Emulator:
         if msg.arbitration_id == FunctionCode.SYNC:
             self._sync(now_ns, msg.timestamp)
             return
-        for drive in self.drives:
-            for frame in drive.handle(msg.arbitration_id, data, now_ns):
+        for node in self.nodes:
+            for frame in node.handle(msg.arbitration_id, data, now_ns):
                 self._send(frame)
 
     def _sync(self, now_ns: int, stamp: float) -> None:
+        t_prev_ns = self.t_ns
         self._last_sync_ns = now_ns
         self._last_sync_wall_ns = now_ns
         if self.mode is EmulatorMode.LOCKSTEP:
@@ -237,12 +252,17 @@ class Emulator:
             self._to_instant(stamp if stamp > 0.0 else now_ns * 1e-9, stamp > 0.0)
         self.syncs += 1
         t = self.t_ns * 1e-9
+        dt_s = (self.t_ns - t_prev_ns) * 1e-9  # since the last SYNC: the accelerometer's noise process steps by it
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         motor, load = self.motor, self.load
         # The reply path: both TPDOs out first, everything else after them — none at all for a stale SYNC.
         stale_after = stamp + self._stale_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else math.inf
         stale = False
-        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns):
+        alpha_l = self.plant.link_acceleration(self.tau[1])  # with the load torque of the interval just ended
+        sensor_out = ([] if self.sensor is None else
+                      self.sensor.sync(self.plant.filtered_acceleration, t, dt_s if dt_s > 0.0 else
+                                       self.period_ns * 1e-9, now_ns))
+        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns) + sensor_out:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
             elif _is_tpdo(out.frame) and time.time() > stale_after:  # checked at each send: stalls come anywhere
@@ -257,7 +277,7 @@ class Emulator:
                 self._send(out.frame)
         self.tau = (motor.torque, load.torque)
         if self.truth is not None:
-            self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1]))
+            self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1], alpha_l))
         self._look_ahead()
 
     @property
@@ -353,10 +373,11 @@ class Emulator:
             for drive in self.drives:
                 for frame in drive.tick_without_sync():
                     self._send(frame)
+            alpha_l = self.plant.link_acceleration(self.tau[1])
             self.tau = (self.motor.torque, self.load.torque)
             if self.truth is not None:
                 th_l, w_l, th_m, w_m = self.plant.state
-                self.truth.write(self.t_ns, now_ns, (self.t_ns * 1e-9, th_l, w_l, th_m, w_m, *self.tau))
+                self.truth.write(self.t_ns, now_ns, (self.t_ns * 1e-9, th_l, w_l, th_m, w_m, *self.tau, alpha_l))
         self._last_sync_wall_ns = now_ns
         self._instant = None  # the next SYNC (if any) starts the plant's time anew from the expiry
         self._last_sync_ns = now_ns

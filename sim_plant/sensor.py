@@ -58,6 +58,10 @@ class AccelerometerNode:
 
     # ---- boot, NMT, heartbeat ------------------------------------------------------------------------------
 
+    def power_on(self, now_ns: int) -> list[Frame]:
+        """The emulator starts: :meth:`boot` (the sensor announces itself, as it does after power-on)."""
+        return self.boot(now_ns)
+
     def boot(self, now_ns: int, communication_only: bool = False) -> list[Frame]:
         """Power-on / reset: defaults, boot-up message, pre-operational."""
         for key, entry in self.entries.items():

@@ -60,7 +60,7 @@ def test_event_round_trip(t_ns: int, kind: EventKind, text: str, file: str, line
     assert file2 == file.encode("utf-8", "replace").decode("utf-8", "replace")
 
 
-@given(I64, I64, st.lists(F64, min_size=7, max_size=7))
+@given(I64, I64, st.lists(F64, min_size=8, max_size=8))
 def test_truth_round_trip(t_ns: int, pub: int, values: list[float]) -> None:
     rec = logwire.make_truth(t_ns, pub, values)
     assert logwire.HEAD.unpack_from(rec)[0] == Kind.TRUTH

@@ -38,6 +38,7 @@ from hil.log.errors import BadLogError, LogError
 from hil.log.read import RunLogReader, event_kind
 from hil.log.runlog import LOG_FORMAT
 from hil.log.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
+from hil.run.accelerometer import describe_source, make_sensor_input
 from hil.run.metrics import percentiles_us
 from hil.run.pipeline import EstimationPipeline, build_observers, make_lowpass
 from observer.errors import ConfigError, HilError
@@ -134,6 +135,7 @@ class ReplayResult:
     series: Series
     wall_s: float
     lockstep: bool = False  # the run was lockstep: its wake lateness is zero by construction
+    acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
 
 
 def _bad(path: Path, why: str) -> BadLogError:
@@ -242,7 +244,11 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     used = {n: tuple(gains.get(n, cfg.observer.gain)) for n in names}
     dt = 1.0 / cfg.loop.rate
     sm, sl = scales(cfg)
-    pipeline = EstimationPipeline(obs, sm, sl, dt, make_lowpass(cfg))
+    sensor = make_sensor_input(cfg)
+    if sensor is not None and "counts_a" not in rec.fields:
+        raise ConfigError("observer.acceleration: accelerometer, but the log has no accelerometer counts (counts_a): "
+                          "it was run on the load encoder")
+    pipeline = EstimationPipeline(obs, sm, sl, dt, make_lowpass(cfg), sensor)
     t_from, t_to = window[0], (math.inf if window[1] is None else window[1])
     if not t_to > t_from:
         raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}] s")
@@ -264,12 +270,13 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     expected_s = rec.expected_cycles * dt
     try:
         instants = all(f in rec.fields for f in _INSTANT_FIELDS)
-        needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()),
+        needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()), *(("counts_a",) if sensor is not None else ()),
                   *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
         for b in batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH):
             n = b["t_ns"].shape[0]
             _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"],
-                                                    b["h"] if instants else None, b["gap"] if instants else None)
+                                                    b["h"] if instants else None, b["gap"] if instants else None,
+                                                    b.get("counts_a"))
             t = b["t"]
             last_t = float(t[-1])
             for i, name in logged:
@@ -321,7 +328,8 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
                         config is None and not gains and observers is None,
                         (t_from, min(t_to, last_t)), total,
                         {name: Identity(k, mismatch[name], max_diff[name]) for _i, name in logged}, loop, series,
-                        time.perf_counter() - t_start, rec.config.emulator.mode is EmulatorMode.LOCKSTEP)
+                        time.perf_counter() - t_start, rec.config.emulator.mode is EmulatorMode.LOCKSTEP,
+                        describe_source(cfg))
 
 
 def _compare(est: np.ndarray, block: Mapping[str, np.ndarray], name: str, mismatch: dict[str, int],

@@ -46,7 +46,7 @@ def build_report(res: ReplayResult, plots: list[Path]) -> dict[str, Any]:
         "log": str(res.log), "truth_log": None if res.truth_log is None else str(res.truth_log),
         "truncated": res.truncated, "replayed_cycles": res.cycles, "duration_s": res.duration, "rate_hz": res.rate,
         "configuration": {"recorded": res.recorded_config, "lockstep": res.lockstep, "observers": list(res.observers),
-                          "gains": {n: list(g) for n, g in res.gains.items()}},
+                          "gains": {n: list(g) for n, g in res.gains.items()}, "acceleration": res.acceleration},
         "window": {"from_s": res.window[0], "to_s": res.window[1],
                    "note": "observers run from the first cycle; only errors inside the window are scored"},
         "errors": errors, "ratios": ratios,
@@ -82,6 +82,7 @@ def markdown(rep: dict[str, Any]) -> str:
     cfg = rep["configuration"]
     lines += [f"- cycles replayed: {rep['replayed_cycles']} ({rep['duration_s']:.3f} s at {rep['rate_hz']:g} Hz)",
               f"- configuration: {'as recorded' if cfg['recorded'] else 'changed (--config/--observers/--gain)'}",
+              f"- link acceleration y2: {cfg['acceleration']}",
               f"- scored window: {w['from_s']:g} s to {w['to_s']:g} s ({w['note']})",
               f"- truth log: {rep['truth_log'] or 'none'}", ""]
     lines += ["| observer | gain L1, L2, L3, L4 | bit-identical to the log |", "|---|---|---|"]

@@ -16,6 +16,7 @@ from hil.config import Config
 from hil.log.columns_read import open_truth
 from hil.log.errors import LogError
 from hil.log.read import RunLogReader
+from hil.run.accelerometer import describe_source
 from hil.run.loop import LoopStats, StopReason
 from hil.run.metrics import percentiles_us
 
@@ -42,6 +43,7 @@ class RunSummary:
     drives: tuple[dict[str, str], ...] = ()  # each drive's role and identity as bring-up read it
     drive_lines: tuple[str, ...] = ()  # the same, one line each
     warnings: tuple[str, ...] = ()  # what bring-up worked around (e.g. an optional object a drive lacks)
+    acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -51,6 +53,7 @@ class RunSummary:
             "held_over": self.held_over, "rate_hz": self.rate_hz, "bus_load": self.bus_load, "late_us": self.late_us,
             "compute_us": self.compute_us, "log": str(self.log), "errors": self.errors,
             "drives": list(self.drives), "warnings": list(self.warnings),
+            "acceleration": self.acceleration,
         }
         if self.log_error is not None:
             out["log_error"] = self.log_error
@@ -73,6 +76,7 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
     bringup: dict[str, Any] = {
         "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
         "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
+        "acceleration": describe_source(cfg),
         "warnings": tuple(warnings)}
     if log_path is None:
         return RunSummary(*head, {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}},
@@ -109,6 +113,7 @@ def print_summary(s: RunSummary) -> None:
     else:
         print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
         print(f"compute time   {_us(comp, period_us)}")
+    print(f"link acceleration y2: {s.acceleration}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
         table = s.errors.get(key)

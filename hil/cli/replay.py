@@ -91,10 +91,13 @@ def run(args: argparse.Namespace) -> int:
     rep = write_report(res, plots, out)
     if res.truncated:
         print(f"hil replay: the log ended early after {res.cycles} cycles ({res.duration:.3f} s)", file=sys.stderr)
+    print(f"link acceleration y2: {res.acceleration}")
     enc = rep["errors"].get("vs_load_encoder", {})
+    truth = rep["errors"].get("vs_true_link_angle", {})
     for n, e in enc.items():
         ident = rep["bit_identity"].get(n, {}).get("identical")
-        print(f"{n:<13} RMSE vs encoder {e['rmse_rad']:.3e} rad  {e['rmse_arcsec']:.3e} arcsec"
+        vs_truth = f"  vs truth {truth[n]['rmse_rad']:.3e} rad" if n in truth else ""
+        print(f"{n:<13} RMSE vs encoder {e['rmse_rad']:.3e} rad  {e['rmse_arcsec']:.3e} arcsec{vs_truth}"
               + ("" if ident is None else f"  bit-identical {'yes' if ident else 'no'}"))
     ratio = rep["target"]["ratio"]
     if ratio is not None:

@@ -22,6 +22,7 @@ import can
 from drivers.budget import check_budget
 from drivers.bus import open_bus
 from drivers.master import Master, master_can_ids
+from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
 from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
 from hil.cli.busopts import add_bus_options, bus_from_args
@@ -132,7 +133,8 @@ def _log_path(args: argparse.Namespace) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     cfg, extra_faults = _resolve(args)
-    budget = check_budget(cfg.loop.rate, cfg.bus.bitrate, cfg.drives.pdo)  # before any bus I/O; > 100 %: ConfigError
+    sensor_tpdos = (SENSOR_TPDO1_FORMAT.size,) if cfg.sensors.accelerometer is not None else ()
+    budget = check_budget(cfg.loop.rate, cfg.bus.bitrate, cfg.drives.pdo, sensor_tpdos)  # before any bus I/O
     if args.no_log and args.candump:
         raise ConfigError("--candump: needs the run log (not with --no-log)")
     live = _live(args, cfg)
@@ -233,7 +235,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                                                            cancelled=lambda: guard.received, cpus=helper_cpus,
                                                            channel=cfg.bus.channel, clock=clock))
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
-                       master_can_ids(cfg.drives), sync_echo=True)
+                       master_can_ids(cfg.drives, cfg.sensors.accelerometer), sync_echo=True)
         stack.callback(bus.shutdown)
         if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
             _confirm(args, cfg, bus, guard, lockstep)

@@ -76,7 +76,7 @@ CYCLE_HEAD = ("cycle", "t", "counts_m", "counts_l", "theta_m", "theta_l", "acc_l
 CYCLE_TAIL = ("late_us", "compute_us")
 OBSERVER_SUFFIXES = ("theta_l", "omega_l", "theta_m", "omega_m")
 ERR_SUFFIX = "err"  # /hil/cycle <observer>_err = <observer>_theta_l − theta_l, added by the writer (format 3)
-INTEGER_FIELDS = frozenset({"cycle", "counts_m", "counts_l", "t_ns", "gap"})
+INTEGER_FIELDS = frozenset({"cycle", "counts_m", "counts_l", "counts_a", "t_ns", "gap"})
 
 T_NS = ("monotonic clock [ns] (the loop's); log_time = t_ns + clock_offset_ns of the 'log' metadata record, "
         "ns since the Unix epoch")
@@ -85,7 +85,11 @@ _DESCRIPTIONS = {
     "t_ns": f"SYNC of the cycle on the {T_NS}",
     "counts_m": "motor encoder, unwrapped [counts]", "counts_l": "load encoder, unwrapped [counts]",
     "theta_m": "motor position [rad]", "theta_l": "load encoder position [rad]",
-    "acc_l": "link acceleration from the load encoder [rad/s^2]", "reference": "motor position reference [rad]",
+    "acc_l": "link acceleration y2 the observers take: the load encoder's, or the accelerometer's measurement "
+             "[rad/s^2]",
+    "acc_l_encoder": "the load encoder's second difference, beside an accelerometer's acc_l [rad/s^2]",
+    "counts_a": "accelerometer process value [counts of its scale]",
+    "reference": "motor position reference [rad]",
     "tau_cmd": "commanded motor torque, as sent [N m]", "tau_actual": "motor torque actual [N m]",
     "late_us": "wake lateness after the deadline [us]", "compute_us": "compute time of the cycle [us]",
     "sync_wire": "the SYNC's wire time: bus timestamp of its echo [s, the bus clock; null without an echo]",

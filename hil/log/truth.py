@@ -1,7 +1,9 @@
 """The emulator's truth log: the true plant state at every SYNC, as MCAP (zstd chunks, JSON with a JSON Schema).
 
 Topic ``/plant/truth``; one message per SYNC with ``t`` (plant time), ``theta_l``, ``omega_l``, ``theta_m``,
-``omega_m`` (state at that SYNC) and ``tau_m``, ``tau_l`` (torques applied from that SYNC to the next), SI units.
+``omega_m`` (state at that SYNC), ``tau_m``, ``tau_l`` (torques applied from that SYNC to the next) and
+``alpha_l``, the true link acceleration at that SYNC with the load torque of the interval it ends (what an
+accelerometer then senses), SI units.
 ``log_time`` and ``publish_time`` are the run's clock (:class:`hil.timing.RunClock`, ns since the Unix epoch) when
 the emulator handled the SYNC; after a ``hil run``, :func:`hil.log.truthsync.align_truth` moves each record that
 belongs to a cycle to that cycle's ``log_time`` and adds ``/plant/observer_err``. Encoding and writing run in a
@@ -19,9 +21,9 @@ from hil.log.pipe import PIPE_MAX, RecordPipe
 
 TOPIC = "/plant/truth"
 TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as base64 columns (hil.log.columns)
-FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l")
+FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l", "alpha_l")
 UNITS = {"t": "s", "theta_l": "rad", "omega_l": "rad/s", "theta_m": "rad", "omega_m": "rad/s", "tau_m": "N*m",
-         "tau_l": "N*m"}
+         "tau_l": "N*m", "alpha_l": "rad/s^2"}
 DESCRIPTIONS = {
     "t": "plant time at the SYNC, SYNC index / rate in lockstep [s]",
     "t_ns": "plant time at the SYNC [ns]",
@@ -29,6 +31,7 @@ DESCRIPTIONS = {
     "theta_m": "true motor angle at the SYNC [rad]", "omega_m": "true motor speed at the SYNC [rad/s]",
     "tau_m": "motor torque applied from this SYNC to the next [N*m]",
     "tau_l": "load torque applied from this SYNC to the next [N*m]",
+    "alpha_l": "true link acceleration at the SYNC, with the load torque of the interval it ends [rad/s^2]",
 }
 SCHEMA = {
     "title": "plant_truth",
@@ -62,7 +65,7 @@ class TruthLog:
 
     def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
         """Log one record: plant time ``t_ns``, the run's monotonic clock ``publish_ns``, ``values`` = (t, θl, ωl,
-        θm, ωm, τm, τl)."""
+        θm, ωm, τm, τl, α_l)."""
         if not self._pipe.add(logwire.make_truth(t_ns, publish_ns, values)):
             self.dropped += 1
         self._pipe.handover()

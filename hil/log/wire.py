@@ -12,8 +12,8 @@ A record is ``kind`` (u8) and the payload length (u32), then the payload, little
   finishes the file with its summary;
 - METADATA: JSON ``{"name": …, "record": {str: str}}``, a metadata record known only after the file was opened
   (the drives' identities, read at bring-up);
-- TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), seven f64 (t, θl, ωl, θm,
-  ωm, τm, τl).
+- TRUTH (the emulator's truth log): ``t_ns`` (i64, plant time), ``publish_ns`` (i64), eight f64 (t, θl, ωl, θm,
+  ωm, τm, τl, α_l).
 
 Packing costs the loop ≈ 1 µs a record, against ≈ 8 µs for a JSON message (REFERENCE.md), and the JSON and MCAP
 work then runs in another process, off the loop's GIL.
@@ -33,7 +33,7 @@ HEAD = struct.Struct("<BI")
 _FRAME = struct.Struct("<qdIBBB")
 _EVENT = struct.Struct("<qBIH")
 _RX, _EXTENDED, _ERROR = 1, 2, 4
-_TRUTH = struct.Struct("<qq7d")
+_TRUTH = struct.Struct("<qq8d")
 
 
 class Kind(enum.IntEnum):
@@ -110,6 +110,6 @@ def make_truth(t_ns: int, publish_ns: int, values: Sequence[float]) -> bytes:
 
 
 def read_truth(payload: bytes) -> tuple[int, int, tuple[float, ...]]:
-    """(t_ns, publish_ns, (t, θl, ωl, θm, ωm, τm, τl)) of a TRUTH payload."""
+    """(t_ns, publish_ns, (t, θl, ωl, θm, ωm, τm, τl, α_l)) of a TRUTH payload."""
     t_ns, publish_ns, *values = _TRUTH.unpack(payload)
     return t_ns, publish_ns, tuple(values)

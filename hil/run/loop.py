@@ -17,13 +17,16 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from drivers.cycle import AxisSample
 from drivers.master import CycleSample, Master
+from drivers.sensor import SensorSample
 from hil.config import Config
 from hil.log.runlog import EventKind, NullLog, RunLog
+from hil.run.accelerometer import make_sensor_input
 from hil.run.controller import Pid
 from hil.run.metrics import ErrorStats
 from hil.run.pipeline import EstimationPipeline, Gap, make_lowpass
@@ -31,6 +34,8 @@ from hil.run.trajectory import Trajectory
 from hil.timing import wait_until
 from observer.discrete import Observer
 from observer.errors import HilError
+
+S = TypeVar("S", AxisSample, SensorSample)
 
 
 class StopReason(enum.IntEnum):
@@ -160,11 +165,14 @@ class HilLoop:
         sm = self.master.scale_motor
         names = [n for n, _ in self.observers]
         pipeline = EstimationPipeline([o for _, o in self.observers], sm, self.master.scale_load, self.dt,
-                                      make_lowpass(cfg))
+                                      make_lowpass(cfg), make_sensor_input(cfg))
         stats = self.stats
         vs_enc = [stats.vs_encoder[n] for n in names]
         settle_k = round(self.settle * cfg.loop.rate)
-        hold_m, hold_l = _HoldOver("motor", holdover_ns), _HoldOver("load", holdover_ns)
+        hold_m, hold_l = _AxisHoldOver("motor", holdover_ns), _AxisHoldOver("load", holdover_ns)
+        # the accelerometer (y₂ or not, its TPDO is supervised like a drive's once it is on the bus)
+        hold_a = _HoldOver[SensorSample]("accelerometer", holdover_ns) if self.master.sensor is not None else None
+        sensor_extra = make_sensor_input(cfg) is not None
         instants = SampleClock(self.dt, self.lockstep)
         log_cycle = self.log.cycle
         progress = self.progress
@@ -207,7 +215,15 @@ class HilLoop:
                 held_l = hold_l.held(k, h_ns, got, self.log)
             else:
                 held_l = hold_l.fresh(ld, h_ns)
-            if held_m is None or held_l is None:
+            held_a: SensorSample | None = None
+            if hold_a is not None and sample.sensor is not None:
+                if sample.sensor.missing:
+                    stats.held_over += 1
+                    gap |= Gap.ACCEL
+                    held_a = hold_a.held(k, h_ns, got, self.log)
+                else:
+                    held_a = hold_a.fresh(sample.sensor, h_ns)
+            if held_m is None or held_l is None or (hold_a is not None and held_a is None):
                 # The drives' first answers are still on the way (the first period after bring-up is the
                 # slowest): no sample, no estimate, no cycle record; hold the rig at zero torque.
                 self.master.command(0.0, 0.0)
@@ -216,7 +232,9 @@ class HilLoop:
             m, ld = held_m, held_l
 
             t = k * self.dt
-            theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position, h, gap)
+            counts_a = 0 if held_a is None else held_a.counts
+            theta_m, theta_l, acc_l, _tau_used, estimates = pipeline.estimate(m.position, ld.position, h, gap,
+                                                                              counts_a)
 
             ref = self.reference.value(t)
             # across a motor gap the PID gets the motor position extrapolated at its last velocity: a held one
@@ -240,7 +258,8 @@ class HilLoop:
             wire_late = sample.sync_wire_ns - (woke if self.lockstep else deadline)
             log_cycle(sample.sync_time_ns, (k, t, m.position, ld.position, theta_m, theta_l, acc_l, ref, tau_sent,
                                             sm.permille_to_torque(m.torque_permille)), estimates, late, compute,
-                      (sample.sync_wire, wire_late * 1e-3, h, int(gap)))
+                      (sample.sync_wire, wire_late * 1e-3, h, int(gap),
+                       *((counts_a, pipeline.encoder_acc) if sensor_extra else ())))
         return StopReason.COMPLETED
 
     def _anomaly(self, sample: CycleSample, k: int) -> None:
@@ -255,36 +274,24 @@ class HilLoop:
         self.log.event(sample.sync_time_ns, EventKind.FAULT, f"cycle {k}: ignored {text}")
 
 
-class _HoldOver:
-    r"""A missing TPDO is replaced by the axis' last sample (for the log; the estimation sees a gap) while that
-    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since.
+class _HoldOver(Generic[S]):
+    """A missing TPDO is replaced by the node's last sample (for the log; the estimation sees a gap) while that
+    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since."""
 
-    :meth:`extrapolated` is the position the controller takes across the gap, at the last measured velocity:
-    :math:`p_k + v\,a` with :math:`v = (p_k - p_j)/(t_k - t_j)` over the last two samples and :math:`a` the age.
-    """
-
-    __slots__ = ("age_ns", "last", "limit_ns", "name", "velocity")
+    __slots__ = ("age_ns", "last", "limit_ns", "name")
 
     def __init__(self, name: str, limit_ns: int) -> None:
         self.name = name
         self.limit_ns = limit_ns
         self.age_ns = 0
-        self.last: AxisSample | None = None
-        self.velocity = 0.0  # counts/ns between the last two samples
+        self.last: S | None = None
 
-    def fresh(self, sample: AxisSample, h_ns: int) -> AxisSample:
-        if self.last is not None:
-            self.velocity = (sample.position - self.last.position) / (self.age_ns + h_ns)
+    def fresh(self, sample: S, h_ns: int) -> S:
         self.age_ns = 0
         self.last = sample
         return sample
 
-    def extrapolated(self) -> int:
-        """The position [counts] now, from the last sample at the last velocity."""
-        assert self.last is not None
-        return self.last.position + round(self.velocity * self.age_ns)
-
-    def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog) -> AxisSample | None:
+    def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog) -> S | None:
         """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
         self.age_ns += h_ns
         age, limit = f"{self.age_ns * 1e-6:.3g} ms", f"{self.limit_ns * 1e-6:.3g} ms"
@@ -295,3 +302,26 @@ class _HoldOver:
             return None
         log.event(t_ns, EventKind.HELD_OVER, f"cycle {k}: {self.name} TPDO missing, held over ({age} of {limit})")
         return self.last
+
+
+class _AxisHoldOver(_HoldOver[AxisSample]):
+    r""":class:`_HoldOver` of a drive; :meth:`extrapolated` is the position the controller takes across the gap, at
+    the last measured velocity: :math:`p_k + v\,a` with :math:`v = (p_k - p_j)/(t_k - t_j)` over the last two samples
+    and :math:`a` the age.
+    """
+
+    __slots__ = ("velocity",)
+
+    def __init__(self, name: str, limit_ns: int) -> None:
+        super().__init__(name, limit_ns)
+        self.velocity = 0.0  # counts/ns between the last two samples
+
+    def fresh(self, sample: AxisSample, h_ns: int) -> AxisSample:
+        if self.last is not None:
+            self.velocity = (sample.position - self.last.position) / (self.age_ns + h_ns)
+        return super().fresh(sample, h_ns)
+
+    def extrapolated(self) -> int:
+        """The position [counts] now, from the last sample at the last velocity."""
+        assert self.last is not None
+        return self.last.position + round(self.velocity * self.age_ns)

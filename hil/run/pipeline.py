@@ -25,6 +25,12 @@ ignored: the observers run d samples behind, stepping sample j = k − d with θ
 measured θm_i, their torques and ã_k held (a prediction; the observers' own state stays at sample j). Across a load
 gap the low-pass gets the last acceleration again (the FIR needs one value a cycle; its link side is not an exact
 inverse anyway), and the next sample's acceleration spans the gap.
+
+Accelerometer (``observer.acceleration: accelerometer``, :mod:`hil.run.accelerometer`): y₂ is the sensor's sample,
+its low-pass inverted over the interval h (ā_k, :class:`observer.discrete.measured.LowPassInverse`); the load encoder
+is only the reference (its second difference goes to ``encoder_acc`` for the log, NaN in a load gap, spanning it
+after), so a load gap changes nothing for the observers. A missing accelerometer sample (``Gap.ACCEL``) is its last
+one held (the loop passes the last counts): ā_k = y_{k−1}, the last acceleration measured.
 """
 
 from __future__ import annotations
@@ -40,7 +46,9 @@ import numpy.typing as npt
 from drivers.units import AxisScale
 from hil.config import AccelFilter, Config
 from hil.run.acceleration import LowPassFir, SecondDifference
+from hil.run.accelerometer import SensorInput
 from observer.discrete import Estimate, Observer, ObserverKind, make_observer
+from observer.discrete.measured import make_measured_observer
 
 FloatArray = npt.NDArray[np.float64]
 Pending = tuple[float, float, float, bool]  # a load gap's cycle: (h, θm, τ, θm measured)
@@ -53,6 +61,7 @@ class Gap(enum.IntFlag):
     NONE = 0
     MOTOR = 1
     LOAD = 2
+    ACCEL = 4  # the accelerometer's sample (its last one held)
 
 
 def build_observers(cfg: Config, names: Sequence[str] | None = None,
@@ -60,7 +69,8 @@ def build_observers(cfg: Config, names: Sequence[str] | None = None,
     """The configured observers (``observer.run``), each with the configured gain unless ``gains`` names one."""
     dt = 1.0 / cfg.loop.rate
     gains = gains or {}
-    return [make_observer(ObserverKind[n.upper()], cfg.plant, gains.get(n, cfg.observer.gain), dt)
+    make = make_measured_observer if cfg.observer.acceleration is AccelFilter.ACCELEROMETER else make_observer
+    return [make(ObserverKind[n.upper()], cfg.plant, gains.get(n, cfg.observer.gain), dt)
             for n in (names if names is not None else cfg.observer.run)]
 
 
@@ -79,10 +89,11 @@ class EstimationPipeline:
     module docstring for gaps and for the low-pass ``lowpass``).
     """
 
-    __slots__ = ("_acc", "_accel", "_delay", "_dt", "_lag", "_lp", "_obs", "_pending", "_sl", "_sm", "_started")
+    __slots__ = ("_acc", "_accel", "_delay", "_dt", "_enc_gap", "_lag", "_lp", "_obs", "_pending", "_sensor", "_sl",
+                 "_sm", "_started", "encoder_acc")
 
     def __init__(self, observers: Sequence[Observer], scale_motor: AxisScale, scale_load: AxisScale,
-                 dt: float, lowpass: LowPassFir | None = None) -> None:
+                 dt: float, lowpass: LowPassFir | None = None, sensor: SensorInput | None = None) -> None:
         self._obs = tuple(observers)
         self._sm = scale_motor
         self._sl = scale_load
@@ -94,18 +105,24 @@ class EstimationPipeline:
         self._acc = (0.0, 0.0)  # the last (a, h) of a load sample: held across a load gap
         self._delay = [0.0, 0.0]  # motor torque commanded in cycles k−1 and k−2 [N m]
         self._started = False
+        self._sensor = sensor  # an accelerometer: y₂ from it, the load encoder only a reference
+        self._enc_gap: list[float] = []  # with an accelerometer: the intervals of a load gap (for encoder_acc)
+        self.encoder_acc = math.nan  # with an accelerometer: the load encoder's second difference [rad/s²]
 
-    def estimate(self, counts_m: int, counts_l: int, h: float | None = None, gap: Gap = Gap.NONE
-                 ) -> tuple[float, float, float, float, list[Estimate]]:
+    def estimate(self, counts_m: int, counts_l: int, h: float | None = None, gap: Gap = Gap.NONE,
+                 counts_a: int = 0) -> tuple[float, float, float, float, list[Estimate]]:
         """(θm, θl, a_l, τ used, estimates) at this sample, ``h`` [s] after the previous one (None: Δt).
 
         ``gap`` names the axes whose counts are not a sample of this cycle (the loop passes the last ones held);
-        a_l is NaN when the load sample is missing (the acceleration of that interval is not known yet).
+        a_l is NaN when the load sample is missing (the acceleration of that interval is not known yet). With an
+        accelerometer a_l is its measurement y_k (``counts_a``) and the observers take ā_k (module docstring).
         """
         h = self._dt if h is None else h
         theta_m = self._sm.counts_to_rad(counts_m)
         theta_l = self._sl.counts_to_rad(counts_l)
         tau = self._delay[1]
+        if self._sensor is not None:
+            return self._measured(theta_m, theta_l, tau, h, gap, counts_a)
         if not self._started:  # the first sample starts everything (the loop waits for both axes' first TPDO)
             self._started = True
             acc_l = self._accel.at(theta_l, h)[0]
@@ -132,6 +149,29 @@ class EstimationPipeline:
         if measured:
             return theta_m, theta_l, acc_l, tau, [o.step_at(theta_m, acc_l, tau, h, h_mid) for o in self._obs]
         return theta_m, theta_l, acc_l, tau, [o.predict(acc_l, tau, h, h_mid) for o in self._obs]
+
+    def _measured(self, theta_m: float, theta_l: float, tau: float, h: float, gap: Gap, counts_a: int
+                  ) -> tuple[float, float, float, float, list[Estimate]]:
+        """:meth:`estimate` on the accelerometer (module docstring)."""
+        assert self._sensor is not None
+        y, abar = self._sensor.at(counts_a, h)
+        if gap & Gap.LOAD:
+            self._enc_gap.append(h)
+            self.encoder_acc = math.nan
+        elif self._enc_gap:
+            self.encoder_acc = self._accel.span(self._enc_gap, theta_l, h)[-1][0]
+            self._enc_gap.clear()
+        else:
+            self.encoder_acc = self._accel.at(theta_l, h)[0]
+        if not self._started:
+            self._started = True
+            x0 = (theta_l, 0.0, theta_m, 0.0)
+            for o in self._obs:
+                o.reset(x0)
+            return theta_m, theta_l, y, tau, [Estimate(theta_l, 0.0, theta_m, 0.0)] * len(self._obs)
+        if gap & Gap.MOTOR:
+            return theta_m, theta_l, y, tau, [o.predict(abar, tau, h, h) for o in self._obs]
+        return theta_m, theta_l, y, tau, [o.step_at(theta_m, abar, tau, h, h) for o in self._obs]
 
     def _bridge(self, theta_l: float, h: float) -> None:
         """The load sample after a gap: step every observer over the gap's cycles on the spanning second difference;
@@ -201,15 +241,20 @@ class EstimationPipeline:
         return acc_f, tau, out
 
     def estimate_block(self, counts_m: npt.NDArray[np.int64], counts_l: npt.NDArray[np.int64],
-                       tau_cmd: FloatArray, h: FloatArray | None = None, gap: npt.NDArray[np.int64] | None = None
-                       ) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
+                       tau_cmd: FloatArray, h: FloatArray | None = None, gap: npt.NDArray[np.int64] | None = None,
+                       counts_a: npt.NDArray[np.int64] | None = None) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
         """:meth:`estimate` then :meth:`commanded` for each of n cycles, at once (replay): (θm, θl, estimates),
         one (n, 4) array of (θl, ωl, θm, ωm) per observer; bit-identical to the cycle-by-cycle calls.
 
         The runs of cycles without a gap go to the observers' block step (:meth:`Observer.run`); the first sample,
         the gaps and the cycle that ends a load gap go cycle by cycle, as do all cycles with the low-pass.
+        ``counts_a``: the accelerometer's counts (required with one; it goes cycle by cycle).
         """
         n = counts_m.shape[0]
+        if self._sensor is not None:
+            if counts_a is None:
+                raise ValueError("estimate_block: an accelerometer pipeline needs counts_a")
+            return self._block_measured(counts_m, counts_l, tau_cmd, h, gap, counts_a)
         hs = np.full(n, self._dt) if h is None else np.asarray(h, dtype=np.float64)
         gaps = np.zeros(n, dtype=np.int64) if gap is None else np.asarray(gap, dtype=np.int64)
         theta_m = self._sm.counts_to_rad_array(counts_m)
@@ -230,6 +275,24 @@ class EstimationPipeline:
             j = int(nxt[0]) if nxt.size else n
             self._run(theta_m[i:j], theta_l[i:j], tau_cmd[i:j], hs[i:j], [o[i:j] for o in out])
             i = j
+        return theta_m, theta_l, out
+
+    def _block_measured(self, counts_m: npt.NDArray[np.int64], counts_l: npt.NDArray[np.int64], tau_cmd: FloatArray,
+                        h: FloatArray | None, gap: npt.NDArray[np.int64] | None, counts_a: npt.NDArray[np.int64]
+                        ) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
+        """:meth:`estimate_block` on the accelerometer: cycle by cycle (≈ 3 µs a cycle and observer; replay stays
+        far faster than real time)."""
+        n = counts_m.shape[0]
+        hs = np.full(n, self._dt) if h is None else np.asarray(h, dtype=np.float64)
+        gaps = np.zeros(n, dtype=np.int64) if gap is None else np.asarray(gap, dtype=np.int64)
+        theta_m, theta_l = np.empty(n), np.empty(n)
+        out = [np.empty((n, 4)) for _ in self._obs]
+        for i in range(n):
+            theta_m[i], theta_l[i], _a, _t, est = self.estimate(int(counts_m[i]), int(counts_l[i]), float(hs[i]),
+                                                                Gap(int(gaps[i])), int(counts_a[i]))
+            self.commanded(float(tau_cmd[i]))
+            for o, e in zip(out, est, strict=True):
+                o[i] = (e.theta_l, e.omega_l, e.theta_m, e.omega_m)
         return theta_m, theta_l, out
 
     def _run(self, theta_m: FloatArray, theta_l: FloatArray, tau_cmd: FloatArray, h: FloatArray,

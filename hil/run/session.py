@@ -24,6 +24,7 @@ from hil.log.candump import channel_name
 from hil.log.errors import LogError
 from hil.log.live import LiveOptions
 from hil.log.runlog import EventKind, NullLog, RunLog
+from hil.run.accelerometer import SENSOR_FIELDS, make_sensor_input
 from hil.run.controller import Pid, make_load_torque
 from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
 from hil.run.pipeline import build_observers
@@ -73,7 +74,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     if log is None:
         log = (NullLog() if log_path is None  # LogError at open: nothing left behind
-               else RunLog(log_path, cfg.observer.run, metadata, extra_fields=TIMING_FIELDS, clock=clock,
+               else RunLog(log_path, cfg.observer.run, metadata, extra_fields=(*TIMING_FIELDS, *(SENSOR_FIELDS if make_sensor_input(cfg) else ())), clock=clock,
                            can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
                            frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
                            overwrite=overwrite, cpus=helper_cpus))
@@ -85,14 +86,16 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
             log.frame(r.t_ns, r, r.is_rx)
 
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
-                    frame_sink=sink, lockstep=lockstep, sync_echo=sync_echo)
+                    frame_sink=sink, lockstep=lockstep, sync_echo=sync_echo, sensor=cfg.sensors.accelerometer)
     loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
                    make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
                    lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
     reason, message = StopReason.COMPLETED, ""
     logged = False
+    acc = cfg.sensors.accelerometer
     log.event(clock.now(), EventKind.START, f"bring-up of nodes {cfg.drives.motor.node_id}, "
-              f"{cfg.drives.load.node_id} on {cfg.bus.interface} {cfg.bus.channel}")
+              f"{cfg.drives.load.node_id}{'' if acc is None else f', accelerometer {acc.node_id}'} on "
+              f"{cfg.bus.interface} {cfg.bus.channel}")
     try:
         if guard.received is not None:  # a signal during set-up: never start the drives
             raise StopRequested(guard.received)
@@ -103,6 +106,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         guard.raising = False
         log_bringup(log, master.report, cfg, clock.now())
         logged = True
+        if master.sensor_identity is not None:
+            log.event(clock.now(), EventKind.INFO, master.sensor_identity.describe())
         log.event(clock.now(), EventKind.STATE, "drives in operation enabled; loop starts")
         reason = loop.run(cfg.loop.duration)
     except StopRequested as exc:

@@ -23,7 +23,7 @@ from scipy.integrate import solve_ivp
 
 from hil.config import load_config
 from observer.params import PlantParams
-from tests.reference import Pid, rhs
+from tests.reference import Pid, dfm_paper, dk_paper, fm_paper, k_paper, rhs
 
 HERE = Path(__file__).resolve().parent
 CONFIGS = HERE.parent.parent / "configs"
@@ -57,24 +57,32 @@ def load(name: str, bandwidth: float) -> AccelRun:
 
 
 def step(p: PlantParams, z0: np.ndarray, dt: float, tau: float, tf: float) -> np.ndarray:
-    """Plant and low-pass over ``dt`` with the torque ``tau`` held."""
-    f, jac = rhs(p, tau, 0.0)
+    """Plant and low-pass over ``dt`` with the torque ``tau`` held; z = (θl, ωl, θm, ωm, y).
 
-    def g(t: float, z: np.ndarray) -> np.ndarray:
-        d = f(t, z[:4])
-        return np.array([*d, (d[1] - z[4]) / tf])
+    Integrated in (θl, ωl, δ = θm − θl, ωm, y), as :func:`tests.reference.radau_step_deflection` (in θm the
+    deflection drowns in rounding and Radau stalls at the velocity reversals).
+    """
+    def g(_t: float, s: np.ndarray) -> np.ndarray:
+        th_l, w_l, d, w_m, y = s
+        k = k_paper(p, 0.0, d)
+        acc = (p.D * (w_m - w_l) + k - p.mgl * math.sin(th_l)) / p.J_l
+        return np.array([w_l, acc, w_m - w_l, (p.D * (w_l - w_m) - k - fm_paper(p, w_m) + tau) / p.J_m,
+                         (acc - y) / tf])
 
-    def gj(t: float, z: np.ndarray) -> np.ndarray:
-        j = np.zeros((5, 5))
-        j[:4, :4] = jac(t, z[:4])
-        j[4, :4] = j[1, :4] / tf
-        j[4, 4] = -1.0 / tf
-        return j
+    def gj(_t: float, s: np.ndarray) -> np.ndarray:
+        th_l, _w_l, d, w_m, _y = s
+        dk, dg = dk_paper(p, 0.0, d), p.mgl * math.cos(th_l)
+        row2 = np.array([-dg, -p.D, dk, p.D]) / p.J_l
+        return np.array([[0, 1, 0, 0, 0], [*row2, 0], [0, -1, 0, 1, 0],
+                         [0, p.D / p.J_m, -dk / p.J_m, (-p.D - dfm_paper(p, w_m)) / p.J_m, 0],
+                         [*(row2 / tf), -1.0 / tf]])
 
-    sol = solve_ivp(g, (0.0, dt), z0, method="Radau", rtol=RTOL, atol=ATOL, jac=gj)
+    s0 = np.array([z0[0], z0[1], z0[2] - z0[0], z0[3], z0[4]])
+    sol = solve_ivp(g, (0.0, dt), s0, method="Radau", rtol=RTOL, atol=ATOL, jac=gj)
     if not sol.success:
         raise RuntimeError(sol.message)
-    return np.asarray(sol.y[:, -1])
+    s1 = sol.y[:, -1]
+    return np.array([s1[0], s1[1], s1[0] + s1[2], s1[3], s1[4]])
 
 
 def main() -> None:
@@ -93,6 +101,8 @@ def main() -> None:
             tau[k] = pid(math.sin(2 * math.pi * 0.5 * k * dt) - th_m, dt)
             z[k + 1] = step(p, z[k], dt, float(tau[k]), tf)
             alpha[k + 1] = rhs(p, float(tau[k]), 0.0)[0](0.0, z[k + 1, :4])[1]  # left limit at t_k+1
+            if (k + 1) % 500 == 0:
+                print(f"  {name} {bandwidth:g} Hz: {k + 1}/{n} periods, {time.perf_counter() - t0:.0f} s", flush=True)
         np.savez_compressed(file_name(name, bandwidth), x=z[:, :4], y=z[:, 4], alpha=alpha, tau=tau, rate=RATE,
                             bandwidth=bandwidth, rtol=RTOL, atol=ATOL)
         print(f"{file_name(name, bandwidth).name}: {n} periods in {time.perf_counter() - t0:.1f} s")

@@ -1,0 +1,136 @@
+"""The master's side of the accelerometer node: bring-up (identity, PDO configuration, heartbeat) and its TPDO
+in every cycle (:class:`SensorReceiver`, driven by :class:`drivers.cycle.CycleCollector`).
+
+Bring-up, with the node in NMT *pre-operational* (the drives' sequence where it applies, :mod:`drivers.bringup`):
+
+1. identity: device type 0x1000 and 0x1018:01–04 are read (into the run's events); ``vendor_id`` /
+   ``product_code``, when configured, must match;
+2. TPDO1 by the CiA 301 procedure: COB-ID 0x180+n with bit 31 set, mapping count 0, the entries AI process
+   value 0x9130:01 (i32) and AI status 0x6150:01 (u8), count 2, transmission type 1 (every SYNC), COB-ID valid;
+   then read back;
+3. heartbeat producer time 0x1017 (the drives' ``drives.heartbeat``), consumed like a drive's.
+
+In the cyclic phase the sensor's TPDO1 is collected in the same window as the drives' TPDOs; a sample flagged
+*not valid* (AI status bit 0) counts as missing, one flagged overload is used (the value is the range) and counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from drivers.codec import FunctionCode, cob_id
+from drivers.errors import DriveError
+from drivers.od import U8, U16, U32, Obj
+from drivers.sdo_client import SdoClient
+from drivers.sensor_codec import (
+    SENSOR_TPDO1_FORMAT,
+    SENSOR_TPDO1_MAPPING,
+    TRANSMISSION_SYNC,
+    AccelerometerConfig,
+    AiStatus,
+)
+from drivers.units import seconds_to_ms
+
+PDO_INVALID = 0x8000_0000
+
+
+@dataclass(frozen=True, slots=True)
+class SensorIdentity:
+    node: int
+    device_type: int
+    vendor_id: int
+    product_code: int
+    revision: int
+    serial: int
+
+    def describe(self) -> str:
+        return (f"node {self.node}: accelerometer, device type 0x{self.device_type:08X}, vendor 0x{self.vendor_id:08X}"
+                f", product 0x{self.product_code:08X}, revision 0x{self.revision:08X}, serial {self.serial}")
+
+
+def read_identity(sdo: SdoClient) -> SensorIdentity:
+    """0x1000 and 0x1018:01–04 (all mandatory for this node)."""
+    return SensorIdentity(sdo.node, sdo.read(Obj.DEVICE_TYPE, 0, U32),
+                          *(sdo.read(Obj.IDENTITY, i, U32) for i in range(1, 5)))
+
+
+def tpdo_writes(node: int) -> list[tuple[int, int, int, int]]:
+    """The SDO writes (index, subindex, size in bytes, value) of the CiA 301 procedure for TPDO1 (module docs)."""
+    cob = cob_id(FunctionCode.TPDO1, node)
+    out: list[tuple[int, int, int, int]] = [(Obj.TPDO1_COMM, 1, 4, cob | PDO_INVALID), (Obj.TPDO1_MAPPING, 0, 1, 0)]
+    out += [(Obj.TPDO1_MAPPING, i, 4, m) for i, m in enumerate(SENSOR_TPDO1_MAPPING, start=1)]
+    out += [(Obj.TPDO1_MAPPING, 0, 1, len(SENSOR_TPDO1_MAPPING)), (Obj.TPDO1_COMM, 2, 1, TRANSMISSION_SYNC),
+            (Obj.TPDO1_COMM, 1, 4, cob)]
+    return out
+
+
+def configure(sdo: SdoClient, cfg: AccelerometerConfig, heartbeat: float) -> SensorIdentity:
+    """Bring-up steps 1–3 of one accelerometer (module docstring); the node must be pre-operational."""
+    ident = read_identity(sdo)
+    for name, want, seen in (("vendor ID 0x1018:01", cfg.vendor_id, ident.vendor_id),
+                             ("product code 0x1018:02", cfg.product_code, ident.product_code)):
+        if want is not None and want != seen:
+            raise DriveError(f"node {sdo.node}: {name} is 0x{seen:08X}, configured 0x{want:08X} "
+                             "(sensors.accelerometer: is this the accelerometer?)")
+    types = {1: U8, 2: U16, 4: U32}
+    for index, sub, size, value in tpdo_writes(sdo.node):
+        sdo.write(index, sub, types[size], value)
+    cob = sdo.read(Obj.TPDO1_COMM, 1, U32)
+    kind = sdo.read(Obj.TPDO1_COMM, 2, U8)
+    count = sdo.read(Obj.TPDO1_MAPPING, 0, U8)
+    entries = tuple(sdo.read(Obj.TPDO1_MAPPING, i, U32) for i in range(1, count + 1))
+    if (cob, kind, entries) != (cob_id(FunctionCode.TPDO1, sdo.node), TRANSMISSION_SYNC, SENSOR_TPDO1_MAPPING):
+        raise DriveError(f"node {sdo.node}: accelerometer TPDO1 read back as COB-ID 0x{cob:08X}, type {kind}, "
+                         f"mapping [{', '.join(f'0x{e:08X}' for e in entries)}]")
+    sdo.write(Obj.HEARTBEAT_TIME, 0, U16, seconds_to_ms(heartbeat))
+    return ident
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSample:
+    """The accelerometer's TPDO of one cycle; ``missing`` also when the sensor flagged it not valid."""
+
+    counts: int  # AI process value [counts of the configured scale]
+    status: AiStatus
+    rx_time_ns: int
+    missing: bool
+    late: bool
+    duplicate: bool
+
+
+class SensorReceiver:
+    """Receive state of the accelerometer's TPDO1 within one cycle (see :mod:`drivers.cycle` for the flags)."""
+
+    __slots__ = ("counts", "duplicate", "got", "late", "node", "overloads", "rx_ns", "status", "tpdo_id", "valid")
+
+    def __init__(self, node: int) -> None:
+        self.node = node
+        self.tpdo_id = cob_id(FunctionCode.TPDO1, node)
+        self.counts = self.rx_ns = 0
+        self.status = AiStatus.NOT_VALID
+        self.got = self.valid = self.late = self.duplicate = False  # got: answered this SYNC (valid or not)
+        self.overloads = 0  # samples the range clipped, since bring-up
+
+    def accept(self, data: bytes | bytearray, t_ns: int, open_window: bool) -> str:
+        """Take one TPDO1 frame: '' if used, else 'late', 'duplicate' or 'dlc' (to be counted by the caller)."""
+        if len(data) != SENSOR_TPDO1_FORMAT.size:
+            return "dlc"
+        if not open_window:
+            self.late = True
+            return "late"
+        if self.got:
+            self.duplicate = True
+            return "duplicate"
+        counts, status = SENSOR_TPDO1_FORMAT.unpack(data)
+        self.got = True
+        self.status = AiStatus(status & 0x07)
+        self.valid = not self.status & AiStatus.NOT_VALID
+        if self.valid:
+            self.counts = counts
+            self.rx_ns = t_ns
+            if self.status & (AiStatus.POSITIVE_OVERLOAD | AiStatus.NEGATIVE_OVERLOAD):
+                self.overloads += 1
+        return ""
+
+    def sample(self) -> SensorSample:
+        return SensorSample(self.counts, self.status, self.rx_ns, not self.valid, self.late, self.duplicate)
