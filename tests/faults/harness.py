@@ -47,8 +47,8 @@ DISABLED = (Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT, Cia402State.FAULT
 
 
 def campaign_config(duration: float = 1.5, rate: float = 1000.0, *, following_error: float | None = None,
-                    tpdo_holdover: float | None = None) -> Config:
-    cfg = load_config(CONFIG)
+                    tpdo_holdover: float | None = None, config: Path = CONFIG) -> Config:
+    cfg = load_config(config)
     safety = cfg.safety
     if following_error is not None:
         safety = dataclasses.replace(safety, following_error=following_error)
@@ -63,7 +63,7 @@ def campaign_config(duration: float = 1.5, rate: float = 1000.0, *, following_er
 
 def metadata(cfg: Config) -> dict[str, dict[str, str]]:
     """What ``hil run`` records, so that ``hil replay`` can run the log."""
-    return {"config": {**config_metadata(cfg), "yaml": CONFIG.read_text(encoding="utf-8"),
+    return {"config": {**config_metadata(cfg), "yaml": Path(cfg.source).read_text(encoding="utf-8"),
                        "overrides": json.dumps({"rate": None, "duration": cfg.loop.duration, "mode": "lockstep"})},
             "observer": {"gain": ",".join(repr(g) for g in cfg.observer.gain), "run": ",".join(cfg.observer.run)},
             "run": {"emulate": "True", "mode": "lockstep", "rate_hz": repr(cfg.loop.rate), "bus_load": "0.515",
