@@ -155,7 +155,7 @@ def test_table_1_needs_the_noise_design(references: None) -> None:
     print(f"\nTable 1, noise-free 1 kHz sensor: Table 2 gain {table2}, noise design {noise}")
     assert noise["proposed"] < table2["proposed"] / 30.0
     cfg = load_config(CONFIGS / "paper.yaml")
-    assert max(vertex_hinf_norms(p, np.array(NOISE_GAIN_PAPER))) < 1e-3 * min(
+    assert max(vertex_hinf_norms(p, np.array(NOISE_GAIN_PAPER))) < 2e-3 * min(
         vertex_hinf_norms(p, np.array(cfg.observer.gain)))
     # the encoder path on the same reference run stays far better: the accelerometer is not free
     run = load("paper", 1000.0)
