@@ -50,7 +50,8 @@ def test_sensor_units(text: str, value: float, dim: str) -> None:
     (lambda a: a.update(range="16 rad/s^2"), "sensors.accelerometer.range: unit of '16 rad/s^2' is a acceleration"),
     (lambda a: a.update(noise_density="100 ug"), "sensors.accelerometer.noise_density: unit of '100 ug'"),
     (lambda a: a.update(node_id=2), "sensors.accelerometer.node_id: 2 is a drive's node ID"),
-    (lambda a: a.update(scale="1 ng"), "unknown unit"),
+    (lambda a: a.update(scale="1 ng"), "scale: unit of '1 ng' is a kg, expected a linear_acceleration"),  # nanogram
+    (lambda a: a.update(scale="1 furlong"), "unknown unit"),
     (lambda a: a.update(scale="1e-9 g"), "beyond the i32 process value"),
     (lambda a: a.update(measures="angular"), "an angular accelerometer has no radius"),
     (lambda a: a.update(bandwith="1 kHz"), "sensors.accelerometer.bandwith: unknown key (did you mean 'bandwidth'?)"),
@@ -67,7 +68,7 @@ def test_bad_sensor_config_is_one_line(edit, message: str) -> None:  # type: ign
 def test_accelerometer_source_needs_the_sensor() -> None:
     doc = _doc()
     del doc["sensors"]
-    with pytest.raises(ConfigError, match="observer.acceleration: accelerometer needs a sensors.accelerometer"):
+    with pytest.raises(ConfigError, match=r"observer\.acceleration: accelerometer needs a sensors\.accelerometer"):
         parse_config(doc, "acc.yaml")
 
 
@@ -81,7 +82,7 @@ def test_noise_design_is_certified_and_bounds_the_exact_norms() -> None:
     h = 1.0 / cfg.loop.rate
     assert np.linalg.norm(np.array(res.gain) * [h, h * h, h, h * h]) <= 1.0 + 1e-6  # per-sample correction bound
     table2 = vertex_hinf_norms(cfg.plant, np.array([324.77, 302.86, 160.21, 667.88]))
-    assert 2.9e-3 < min(table2) and max(cert.vertex_norms) < 2e-3 * min(table2)  # REFERENCE: 3.1 mrad per rad/s^2
+    assert min(table2) > 2.9e-3 and max(cert.vertex_norms) < 2e-3 * min(table2)  # REFERENCE: 3.1 mrad per rad/s^2
 
 
 def test_hil_design_noise_prints_the_bound(capsys: pytest.CaptureFixture[str]) -> None:

@@ -52,10 +52,12 @@ import numpy as np
 from numba import njit
 
 from observer import model
-from observer.discrete.base import Estimate, FloatArray, Observer, ObserverKind
+from observer.discrete import _NONLINEARITY, make_observer
+from observer.discrete.base import Estimate, FloatArray, Observer
 from observer.discrete.implicit import Nonlinearity, _estimate
 from observer.discrete.kernel import FULL, LINEAR, NEWTON_MAX
 from observer.errors import ConfigError
+from observer.kinds import ObserverKind
 from observer.model import friction_and_slope_c, phi_and_slope_c
 from observer.params import PlantParams
 
@@ -64,8 +66,6 @@ _C1 = 1.0 / 3.0
 _A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
 _NEWTON_RTOL = 1e-12
 _REFRESH_RATE = 1e-3
-_NONLINEARITY = {ObserverKind.PROPOSED: Nonlinearity.FULL, ObserverKind.CONVENTIONAL: Nonlinearity.STIFFNESS_ONLY,
-                 ObserverKind.LUENBERGER: Nonlinearity.LINEAR}
 
 
 def inverse_noise_std(sigma: float, rho: float) -> float:
@@ -300,8 +300,6 @@ def make_measured_observer(kind: ObserverKind, params: PlantParams, gain: Sequen
                            dt: float) -> Observer:
     """:func:`observer.discrete.make_observer` for an accelerometer: :class:`MeasuredObserver` (the rigid baseline,
     which needs no acceleration, as on the encoder path)."""
-    from observer.discrete import make_observer  # the package imports this module's siblings first
-
     obs = make_observer(kind, params, gain, dt)  # validates gain and period
     if kind == ObserverKind.RIGID:
         return obs
