@@ -128,6 +128,10 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     code = peer_exit() if peer_exit is not None else None
     if code is not None and reason is not StopReason.COMPLETED:
         message += f" (the emulator process exited with code {code})"
+    receiver = master.collector.sensor
+    if receiver is not None and receiver.overloads:  # its range clipped these: y₂ was wrong there
+        log.event(time.monotonic_ns(), EventKind.FAULT, f"accelerometer: {receiver.overloads} samples clipped at "
+                  f"its range of {acc.range if acc else 0:g} (sensors.accelerometer.range)")
     if reason is StopReason.COMPLETED:
         log.event(clock.now(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")
     else:
