@@ -98,6 +98,21 @@ def test_step_and_run_are_bit_identical() -> None:
         assert np.array_equal(one, block), kind
 
 
+def test_step_at_the_nominal_period_is_step_and_predict_skips_the_correction() -> None:
+    cfg = load_config(CONFIGS / "accelerometer.yaml")
+    a = make_measured_observer(ObserverKind.PROPOSED, cfg.plant, cfg.observer.gain, H)
+    b = make_measured_observer(ObserverKind.PROPOSED, cfg.plant, cfg.observer.gain, H)
+    c = make_measured_observer(ObserverKind.PROPOSED, cfg.plant, (0.0, 0.0, 0.0, 0.0), H)
+    d = make_measured_observer(ObserverKind.PROPOSED, cfg.plant, cfg.observer.gain, H)
+    for o in (a, b, c, d):
+        o.reset([0.1, 0.2, 0.1, 0.2])
+    assert a.step(0.1003, 5.0, 0.3) == b.step_at(0.1003, 5.0, 0.3, H, H)  # type: ignore[attr-defined]
+    # a gap: the gain's observer predicts what a gain-free one steps to, whatever θm that one was given
+    assert d.predict(5.0, 0.3, 2 * H, 2 * H) == c.step_at(12.0, 5.0, 0.3, 2 * H, 2 * H)  # type: ignore[attr-defined]
+    inv1, inv2 = LowPassInverse(H, 1.6e-4), LowPassInverse(H, 1.6e-4)
+    assert [inv1(v) for v in (1.0, 2.0, -3.0)] == [inv2.at(v, H) for v in (1.0, 2.0, -3.0)]
+
+
 # --- accuracy against the Radau reference --------------------------------------------------------------------
 
 

@@ -200,12 +200,13 @@ class LowPassInverse:
     docstring, step 1). Before the first sample y_{−1} := y_0 (the sensor at rest on its first reading). ``T`` = 0
     (no low-pass) gives ā_k = y_k."""
 
-    __slots__ = ("_g", "_prev", "_rho", "_started")
+    __slots__ = ("_g", "_prev", "_rho", "_started", "_tf")
 
     def __init__(self, dt: float, time_constant: float) -> None:
         if not (time_constant >= 0.0 and math.isfinite(time_constant)) or not dt > 0.0:
             raise ConfigError(f"accelerometer: low-pass time constant {time_constant!r} s and period {dt!r} s "
                               "must be finite, >= 0 and > 0")
+        self._tf = time_constant
         self._rho = math.exp(-dt / time_constant) if time_constant > 0.0 else 0.0
         self._g = 1.0 / (1.0 - self._rho)
         self._prev = 0.0
@@ -220,6 +221,18 @@ class LowPassInverse:
             self._started = True
             self._prev = y
         a = (y - self._rho * self._prev) * self._g
+        self._prev = y
+        return a
+
+    def at(self, y: float, h: float) -> float:
+        """:meth:`__call__` for a sample ``h`` [s] after the previous one (ρ = exp(−h/T) of that interval)."""
+        if self._tf <= 0.0:
+            return self(y)
+        if not self._started:
+            self._started = True
+            self._prev = y
+        rho = math.exp(-h / self._tf)
+        a = (y - rho * self._prev) * (1.0 / (1.0 - rho))  # as __call__'s gain: the same bits when h = Δt
         self._prev = y
         return a
 
@@ -277,9 +290,20 @@ class MeasuredObserver:
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance by Δt with θm_k, ā_k and the torque held over [t_{k−1}, t_k)."""
+        return self._advance(theta_m, acc_l, tau, self._h, True)
+
+    def step_at(self, theta_m: float, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h = t_k − t_{k−1} [s] (ā_k is the mean over that interval: ``h_mid`` is not needed)."""
+        return self._advance(theta_m, acc_l, tau, h, True)
+
+    def predict(self, acc_l: float, tau: float, h: float, h_mid: float) -> Estimate:
+        """Advance by h without a motor sample (a gap): no correction."""
+        return self._advance(0.0, acc_l, tau, h, False)
+
+    def _advance(self, theta_m: float, acc_l: float, tau: float, h: float, measured: bool) -> Estimate:
         tl0, wl0, tm0, wm0 = self._x
         tl, wl, tm, wm, it = measured_step(self._mode, self._k, self._fk, self._pk, tl0, wl0, tm0, wm0, theta_m,
-                                           acc_l, tau, self._h, True)
+                                           acc_l, tau, h, measured)
         self.newton_iterations += it
         self._x = (tl, wl, tm, wm)
         return _estimate(tl, wl, tm, wm)
