@@ -53,8 +53,8 @@ from drivers.codec import (
 from drivers.errors import DriveFault
 from drivers.monitor import Monitor, Port
 from drivers.pdo import CyclicLayout, cyclic_layout
-from drivers.settings import PdoConfig
 from drivers.sensor import SensorReceiver, SensorSample
+from drivers.settings import PdoConfig
 from drivers.units import CountUnwrapper
 
 

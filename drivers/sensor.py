@@ -20,18 +20,15 @@ from dataclasses import dataclass
 
 from drivers.codec import FunctionCode, cob_id
 from drivers.errors import DriveError
-from drivers.od import U8, U16, U32, Obj
+from drivers.od import PDO_INVALID, TRANSMISSION_SYNC, U8, U16, U32, Obj
 from drivers.sdo_client import SdoClient
 from drivers.sensor_codec import (
     SENSOR_TPDO1_FORMAT,
     SENSOR_TPDO1_MAPPING,
-    TRANSMISSION_SYNC,
     AccelerometerConfig,
     AiStatus,
 )
 from drivers.units import seconds_to_ms
-
-PDO_INVALID = 0x8000_0000
 
 
 @dataclass(frozen=True, slots=True)

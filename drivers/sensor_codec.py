@@ -88,7 +88,6 @@ SENSOR_TPDO1_FORMAT = struct.Struct("<iB")  # AI PV i32 [counts], AI status u8
 VENDOR_ID = 0x00000F1E  # the emulator's own (drivers.od); not a registered CiA vendor ID
 PRODUCT_CODE = 0x00000404
 DEVICE_TYPE_MEASURING = 0x00020194  # CiA 404 (0x0194); the upper word: an analogue input (the emulator's choice)
-TRANSMISSION_SYNC = 1  # every SYNC
 TRANSMISSION_ASYNC = 0xFF  # manufacturer event: not sent on SYNC
 
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 from drivers import codec
 from drivers.codec import EmcyCode, ErrorRegister, Frame, FunctionCode, NmtCommand, NmtState, SdoAbort
-from drivers.od import Obj, ObjectEntry
+from drivers.od import PDO_INVALID, Obj, ObjectEntry
 from drivers.sensor_codec import AiStatus, SensorObj, build_sensor_dictionary
 from drivers.units import ms_to_ns
 from hil.config.faults import FaultKind
 from sim_plant.accel_model import AccelerometerModel
-from sim_plant.drive import PDO_INVALID, Outgoing
+from sim_plant.drive import Outgoing
 from sim_plant.faults import NodeFaults, TpdoAction
 from sim_plant.sdo import SdoServer
 
