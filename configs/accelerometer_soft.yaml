@@ -1,6 +1,4 @@
 # soft_shaft.yaml's plant with the accelerometer of accelerometer.yaml as the source of y2 (issue 15).
-# A soft elastic joint with a visible resonance (≈120 Hz, lightly damped): where the observers differ visibly.
-# Same motor and friction as the paper; shaft and link chosen here (not from the paper).
 plant:
   J_m: 0.001027 kg*m^2        # Table 1
   J_l: 0.004108 kg*m^2        # 4 x J_m
@@ -32,6 +30,7 @@ loop:
   spin_margin: 200 us
   tpdo_deadline: 500 us
   cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
+  rt_priority: 0                 # SCHED_FIFO of the loop (0: normal); needs wait: sleep_spin (RT throttling stalls spin)
 
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
@@ -43,7 +42,7 @@ controller:                        # the paper's "pre-installed PID" on motor po
 
 safety:
   following_error: 0.5 rad
-  tpdo_holdover: 3 cycles
+  tpdo_holdover: 5 ms              # the longest an axis may go without a fresh TPDO (its gap bridged by the observers)
 
 bus:                               # the emulator: a private multicast group, never off this machine (hop_limit=0)
   interface: udp_multicast
@@ -60,6 +59,11 @@ drives:
   sdo_timeout: 200 ms
   state_timeout: 500 ms
   watchdog_cycles: 5 cycles
+  pdo_setup: configure             # bring-up writes the PDOs by SDO (CiA 301); verify: a fixed mapping, only checked
+  pdo:                             # the one RPDO and one TPDO of each drive the cycle uses (PDO numbers 1-4)
+    rpdo: {number: 1, objects: [controlword, target_torque]}
+    tpdo: {number: 1, objects: [statusword, position_actual, torque_actual]}
+  sample_latency: 0 us             # a drive samples (and applies its RPDO) this long after the SYNC is on the wire
 
 sensors:                           # a MEMS accelerometer on the link (the emulator adds the node, CiA 301 + 404 AI objects)
   accelerometer:
@@ -78,3 +82,5 @@ emulator:
   mode: lockstep
   faults: []
   seed: 1
+  drive_profile: project           # or cia402_default: the emulated drives as they come out of the box
+  rt_priority: 20                  # SCHED_FIFO of the emulator process in wall-clock mode (0: normal)

@@ -74,7 +74,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     observers = list(zip(cfg.observer.run, build_observers(cfg), strict=True))
     if log is None:
         log = (NullLog() if log_path is None  # LogError at open: nothing left behind
-               else RunLog(log_path, cfg.observer.run, metadata, extra_fields=(*TIMING_FIELDS, *(SENSOR_FIELDS if make_sensor_input(cfg) else ())), clock=clock,
+               else RunLog(log_path, cfg.observer.run, metadata, clock=clock,
+                           extra_fields=(*TIMING_FIELDS, *(SENSOR_FIELDS if make_sensor_input(cfg) else ())),
                            can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
                            frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
                            overwrite=overwrite, cpus=helper_cpus))
@@ -130,7 +131,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         message += f" (the emulator process exited with code {code})"
     receiver = master.collector.sensor
     if receiver is not None and receiver.overloads:  # its range clipped these: y₂ was wrong there
-        log.event(time.monotonic_ns(), EventKind.FAULT, f"accelerometer: {receiver.overloads} samples clipped at "
+        log.event(clock.now(), EventKind.FAULT, f"accelerometer: {receiver.overloads} samples clipped at "
                   f"its range of {acc.range if acc else 0:g} (sensors.accelerometer.range)")
     if reason is StopReason.COMPLETED:
         log.event(clock.now(), EventKind.STOP, f"completed {loop.stats.cycles} cycles")

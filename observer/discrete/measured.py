@@ -176,13 +176,13 @@ def measured_step(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, tl0:
 
 @njit(cache=True)
 def measured_run(mode: int, k: FloatArray, fk: FloatArray, pk: FloatArray, x0: FloatArray, theta_m: FloatArray,
-                 acc: FloatArray, tau: FloatArray, h: float, out: FloatArray) -> int:
+                 acc: FloatArray, tau: FloatArray, h: FloatArray, out: FloatArray) -> int:
     """:func:`measured_step` over arrays (replay): ``out[i]`` = (θl, ωl, θm, ωm) after sample i; ``x0`` becomes the
     final state. Returns the Newton iterations in all."""
     tl, wl, tm, wm = x0[0], x0[1], x0[2], x0[3]
     total = 0
     for i in range(theta_m.shape[0]):
-        tl, wl, tm, wm, it = measured_step(mode, k, fk, pk, tl, wl, tm, wm, theta_m[i], acc[i], tau[i], h, True)
+        tl, wl, tm, wm, it = measured_step(mode, k, fk, pk, tl, wl, tm, wm, theta_m[i], acc[i], tau[i], h[i], True)
         total += it
         out[i, 0] = tl
         out[i, 1] = wl
@@ -308,14 +308,18 @@ class MeasuredObserver:
         self._x = (tl, wl, tm, wm)
         return _estimate(tl, wl, tm, wm)
 
-    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray) -> FloatArray:
-        """:meth:`step` over arrays of inputs: (n, 4), the same bits as n calls of :meth:`step`."""
-        out = np.empty((theta_m.shape[0], 4))
+    def run(self, theta_m: FloatArray, acc_l: FloatArray, tau: FloatArray, h: FloatArray | None = None,
+            h_mid: FloatArray | None = None) -> FloatArray:
+        """:meth:`step_at` over arrays of inputs (``h`` None: Δt; ``h_mid`` is not needed): (n, 4), the same bits as
+        n calls of :meth:`step_at` (or :meth:`step`)."""
+        n = theta_m.shape[0]
+        out = np.empty((n, 4))
         x = np.array(self._x)
+        hs = np.full(n, self._h) if h is None else np.ascontiguousarray(h, dtype=np.float64)
         self.newton_iterations += measured_run(self._mode, self._k, self._fk, self._pk, x,
                                                np.ascontiguousarray(theta_m, dtype=np.float64),
                                                np.ascontiguousarray(acc_l, dtype=np.float64),
-                                               np.ascontiguousarray(tau, dtype=np.float64), self._h, out)
+                                               np.ascontiguousarray(tau, dtype=np.float64), hs, out)
         self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
         return out
 

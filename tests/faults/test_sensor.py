@@ -51,9 +51,10 @@ def test_a_dropped_sensor_tpdo_is_held_over_and_counted(tmp_path: Path) -> None:
     assert o.result is not None and o.result.reason is StopReason.COMPLETED, o.result
     assert o.result.stats.held_over >= 1
     held = [e.message for e in o.events() if "held over" in e.message]
-    assert "cycle 499: accelerometer TPDO missing, held over (1/3)" in held
+    assert "cycle 499: accelerometer TPDO missing, held over (1 ms of 5 ms)" in held
     cycles = o.cycles()
     assert cycles[499]["counts_a"] == cycles[498]["counts_a"]  # the last value, held
+    assert cycles[499]["gap"] == 4 and cycles[498]["gap"] == 0  # Gap.ACCEL
     assert replay_ok(o, tmp_path / "replay") == 0
 
 
@@ -61,6 +62,6 @@ def test_a_lost_sensor_is_a_safe_stop(tmp_path: Path) -> None:
     o = run_in_process(tmp_path, campaign_config(1.5, config=ACCEL), ["drop_tpdo:node=3,at=0.5,count=10"])
     assert o.result is not None and o.result.reason is StopReason.TPDO_LOST and o.exit_code == 1
     ev = safe_stop_event(o, StopReason.TPDO_LOST)
-    assert "accelerometer TPDO missing for 4 cycles (hold-over 3)" in ev.message
+    assert "accelerometer TPDO missing for 6 ms (hold-over 5 ms)" in ev.message
     assert assert_safe_state(o) <= 2
     assert any(not f.rx and f.data == bytes([0x02, 3]) and f.id == 0 for f in o.frames())  # NMT stop to node 3
