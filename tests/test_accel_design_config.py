@@ -96,3 +96,14 @@ def test_hil_design_noise_prints_the_bound(capsys: pytest.CaptureFixture[str]) -
     assert main(["design", "--config", str(ACCEL), "--method", "hinf", "--noise"]) == 1
     err = capsys.readouterr().err.strip()
     assert "LMI (15) is infeasible" in err and "sigma_a = 0.3896 rad/s^2" in err and len(err.splitlines()) == 1
+
+
+def test_the_bus_budget_counts_the_sensor_tpdo() -> None:
+    """SYNC + 2 × (8-byte TPDO + 4-byte RPDO) + the accelerometer's 5-byte TPDO: 515 + 105 = 620 bits a cycle."""
+    from drivers.budget import budget, frame_bits
+    from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
+
+    assert frame_bits(SENSOR_TPDO1_FORMAT.size) == 105
+    b = budget(1000.0, 1e6, sensor_tpdos=(SENSOR_TPDO1_FORMAT.size,))
+    assert b.bits_per_cycle == 620 and math.isclose(b.load, 0.62) and round(b.max_rate) == 1613
+    assert budget(1000.0, 1e6).bits_per_cycle == 515
