@@ -159,7 +159,7 @@ def configure(sdo: SdoClient, drive: DriveConfig, drives: DrivesConfig, resoluti
     identity = report.identities.get(n) or read_identity(sdo)  # prepare() may have read it already
     report.identities[n] = identity
     check_cia402(identity)
-    _writes, report.pdo_lines[n] = pdo.configure(sdo, drives.pdo)
+    _writes, report.pdo_lines[n] = pdo.configure(sdo, drives.pdo.node_pdos())
     write_cycle_period(sdo, rate, report)
     set_mode(sdo, OperationMode.CYCLIC_SYNC_TORQUE, drives.state_timeout)
     rated = _rated_torque(sdo, drive, report)

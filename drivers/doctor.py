@@ -131,12 +131,12 @@ def _read_objects(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: Dri
     for m in (*RPDO_NEEDS, *TPDO_NEEDS):
         if (m.index, m.subindex) != (Obj.STATUSWORD, 0) and sdo.read_optional(m.index, m.subindex, m.dtype) is None:
             r.problems.append(f"node {n}: {m.name} 0x{m.index:04X} absent: the cycle cannot map it")
-    r.pdos = pdo.read_pdos(sdo, drives.pdo, full=True)
+    r.pdos = pdo.read_pdos(sdo, drives.pdo.node_pdos(), full=True)
 
 
 def _plan(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: DrivesConfig, rate: float) -> None:
     n = sdo.node
-    writes, lines, problems = pdo.plan(drives.pdo, n, r.pdos)
+    writes, lines, problems = pdo.plan(drives.pdo.node_pdos(), n, r.pdos)
     r.problems += problems
     r.writes = list(writes)
     r.plan += [f"would {line}" if not line.startswith(("TPDO", "RPDO")) else line for line in lines]

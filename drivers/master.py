@@ -180,7 +180,8 @@ class Master:
         self._scales = (bringup.configure(self._sdo[0], d.motor, d, self.resolution, self.rate, self.report),
                         bringup.configure(self._sdo[1], d.load, d, self.resolution, self.rate, self.report))
         if self.sensor is not None and self._sensor_sdo is not None:
-            self.sensor_identity = sensor_link.configure(self._sensor_sdo, self.sensor, d.heartbeat)
+            self.sensor_identity, self.report.pdo_lines[self.sensor.node_id] = sensor_link.configure(
+                self._sensor_sdo, self.sensor, d.heartbeat)
         bringup.send_nmt(port, NmtCommand.START, nodes)
         bringup.enable(self._sdo, self.monitor, d.state_timeout)  # the drives; a sensor has no CiA 402 states
         self.monitor.start_consuming(port.clock())

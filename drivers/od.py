@@ -114,6 +114,8 @@ class Obj(enum.IntEnum):
     TORQUE_ACTUAL = 0x6077
     ENCODER_RESOLUTION = 0x608F
     INTERPOLATION_PERIOD = 0x60C2  # :01 u8 value, :02 i8 power of ten (s)
+    AI_STATUS = 0x6150  # CiA 404 analogue input status (the accelerometer, drivers.sensor_codec)
+    AI_PROCESS_VALUE = 0x9130  # CiA 404 analogue input process value
 
 
 class Direction(enum.IntEnum):
@@ -184,7 +186,12 @@ MAPPABLE: dict[str, Mapped] = {m.name: m for m in (
     Mapped("max_torque", Obj.MAX_TORQUE, 0, U16),
     Mapped("torque_actual", Obj.TORQUE_ACTUAL, 0, I16),
 )}
-_BY_ENTRY = {m.entry: m for m in MAPPABLE.values()}
+# The accelerometer's (drivers.sensor_codec): its TPDO maps these; named here so that PDO descriptions read well.
+SENSOR_MAPPABLE: dict[str, Mapped] = {m.name: m for m in (
+    Mapped("ai_process_value", Obj.AI_PROCESS_VALUE, 1, I32),
+    Mapped("ai_status", Obj.AI_STATUS, 1, U8),
+)}
+_BY_ENTRY = {m.entry: m for m in (*MAPPABLE.values(), *SENSOR_MAPPABLE.values())}
 
 
 def mapped_by_entry(entry: int) -> Mapped | None:
@@ -256,13 +263,15 @@ def pdo_defaults(profile: DriveProfile, direction: Direction) -> tuple[PdoDefaul
     return _PROFILE_PDOS[profile][direction]
 
 
-def _pdos(profile: DriveProfile) -> list[ObjectEntry]:
+def pdo_entries(rx: Sequence[PdoDefault], tx: Sequence[PdoDefault]) -> list[ObjectEntry]:
+    """The communication and mapping objects of RPDO 1..len(rx) and TPDO 1..len(tx) with these factory settings
+    (COB-IDs without the node ID, which the node adds at run time)."""
     out: list[ObjectEntry] = []
-    for direction in Direction:
+    for direction, defaults in ((Direction.RX, rx), (Direction.TX, tx)):
         label = direction.label
-        for n, d in enumerate(pdo_defaults(profile, direction), start=1):
+        for n, d in enumerate(defaults, start=1):
             comm, mapping = comm_index(direction, n), mapping_index(direction, n)
-            cob = default_cob_id(direction, n, 0) | (0 if d.valid else PDO_INVALID)  # + node ID at run time
+            cob = default_cob_id(direction, n, 0) | (0 if d.valid else PDO_INVALID)
             out += [ObjectEntry(comm, 0, f"{label}{n} highest sub-index", U8, Access.CONST, 2),
                     ObjectEntry(comm, 1, f"{label}{n} COB-ID", U32, Access.RW, cob),
                     ObjectEntry(comm, 2, f"{label}{n} transmission type", U8, Access.RW, d.transmission),
@@ -290,7 +299,7 @@ def build_dictionary(rated_torque_mnm: int, max_torque_permille: int, resolution
         ObjectEntry(Obj.IDENTITY, 2, "Product code", U32, Access.CONST, PRODUCT_CODE),
         ObjectEntry(Obj.IDENTITY, 3, "Revision number", U32, Access.CONST, 0x00010000),
         ObjectEntry(Obj.IDENTITY, 4, "Serial number", U32, Access.CONST, 0),
-        *_pdos(profile),
+        *pdo_entries(pdo_defaults(profile, Direction.RX), pdo_defaults(profile, Direction.TX)),
         ObjectEntry(Obj.CONTROLWORD, 0, "Controlword", U16, Access.RW, 0, pdo_mappable=True),
         ObjectEntry(Obj.STATUSWORD, 0, "Statusword", U16, Access.RO, 0, pdo_mappable=True),
         ObjectEntry(Obj.MODES_OF_OPERATION, 0, "Modes of operation", I8, Access.RW, 0, pdo_mappable=True),

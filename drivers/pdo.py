@@ -6,7 +6,8 @@ CiA 301 procedure for a PDO the loop uses (REFERENCE.md §2): 1) COB-ID (0x14xx/
 Every other PDO that is valid gets step 1 alone, so that it costs no bus time; those are disabled first, so that
 no two valid PDOs share a COB-ID in between. A used PDO that already is exactly as configured is left alone.
 
-The same :func:`plan` serves ``hil doctor`` (which prints it and writes nothing) and bring-up (which executes it).
+The same :func:`plan` serves ``hil doctor`` (which prints it and writes nothing) and bring-up (which executes it),
+for a drive (``drives.pdo``) and for the accelerometer (its TPDO1, :data:`drivers.sensor_codec.SENSOR_PDOS`) alike.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from drivers.od import (
     mapping_index,
 )
 from drivers.sdo_client import SdoClient, abort_text
-from drivers.settings import RPDO_NEEDS, TPDO_NEEDS, PdoConfig, PdoMapping, PdoSetup
+from drivers.settings import RPDO_NEEDS, TPDO_NEEDS, NodePdos, PdoConfig, PdoMapping, PdoSetup
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,11 +79,6 @@ def label(key: PdoKey) -> str:
     return f"{key[0].label}{key[1]}"
 
 
-def used(cfg: PdoConfig) -> dict[PdoKey, PdoMapping]:
-    """The PDO of each direction the loop uses."""
-    return {(Direction.RX, cfg.rpdo.number): cfg.rpdo, (Direction.TX, cfg.tpdo.number): cfg.tpdo}
-
-
 def read_pdo(sdo: SdoClient, key: PdoKey, full: bool) -> PdoState | None:
     """The PDO ``key`` of a drive (None if it has none); mapping and type only if valid or ``full``."""
     direction, n = key
@@ -97,9 +93,9 @@ def read_pdo(sdo: SdoClient, key: PdoKey, full: bool) -> PdoState | None:
     return PdoState(cob, transmission, entries)
 
 
-def read_pdos(sdo: SdoClient, cfg: PdoConfig, full: bool = False) -> dict[PdoKey, PdoState | None]:
+def read_pdos(sdo: SdoClient, node_pdos: NodePdos, full: bool = False) -> dict[PdoKey, PdoState | None]:
     """Every PDO 1–4 of both directions (the used ones in full, the others as :func:`read_pdo` gives them)."""
-    wanted = used(cfg)
+    wanted = node_pdos.pdos
     return {(d, n): read_pdo(sdo, (d, n), full or (d, n) in wanted) for d in Direction for n in range(1, PDO_COUNT + 1)}
 
 
@@ -121,20 +117,20 @@ def wanted_state(key: PdoKey, mapping: PdoMapping, node: int) -> PdoState:
     return PdoState(default_cob_id(key[0], key[1], node), TRANSMISSION_SYNC, mapping.entries)
 
 
-def plan(cfg: PdoConfig, node: int, states: PdoStates) -> tuple[list[SdoWrite], list[str], list[str]]:
-    """(writes, what they do in words, problems that make bring-up impossible) for one drive."""
-    wanted = used(cfg)
+def plan(node_pdos: NodePdos, node: int, states: PdoStates) -> tuple[list[SdoWrite], list[str], list[str]]:
+    """(writes, what they do in words, problems that make bring-up impossible) for one node."""
+    wanted, setup, key_name = node_pdos.pdos, node_pdos.setup, node_pdos.key
     writes: list[SdoWrite] = []
     lines: list[str] = []
     problems: list[str] = []
     for key in wanted:
         if states.get(key) is None:
             problems.append(f"node {node}: has no {label(key)} (0x{comm_index(*key):04X} absent); "
-                            f"drives.pdo names {label(key)}")
+                            f"{key_name} names {label(key)}")
     for key, state in states.items():
         if key in wanted or state is None or not state.valid:
             continue
-        if cfg.setup is PdoSetup.VERIFY:
+        if setup is PdoSetup.VERIFY:
             lines.append(f"leave {label(key)} valid ({state.describe()}): pdo_setup is verify")
             continue
         lines.append(f"disable {label(key)} (was {state.describe()})")
@@ -147,9 +143,9 @@ def plan(cfg: PdoConfig, node: int, states: PdoStates) -> tuple[list[SdoWrite], 
         if state.same(target):
             lines.append(f"{label(key)} is already {text}: unchanged")
             continue
-        if cfg.setup is PdoSetup.VERIFY:
+        if setup is PdoSetup.VERIFY:
             problems.append(f"node {node}: {label(key)} is {state.describe()}, expected {text} "
-                            f"(drives.pdo_setup: verify)")
+                            f"({key_name}_setup: verify)")
             continue
         lines.append(f"map {label(key)} = {text} (was {state.describe()})")
         writes += _procedure(key, mapping, target.cob_id, state.cob_id)
@@ -179,15 +175,15 @@ def execute(sdo: SdoClient, writes: Sequence[SdoWrite]) -> None:
                              f"0x{w.value:X} aborted with {abort_text(exc.code)}") from exc
 
 
-def configure(sdo: SdoClient, cfg: PdoConfig) -> tuple[list[SdoWrite], list[str]]:
-    """Bring-up's PDO step for one drive: read, plan, write, read back. Returns (writes done, their summary)."""
-    states = read_pdos(sdo, cfg)
-    writes, lines, problems = plan(cfg, sdo.node, states)
+def configure(sdo: SdoClient, node_pdos: NodePdos) -> tuple[list[SdoWrite], list[str]]:
+    """Bring-up's PDO step for one node: read, plan, write, read back. Returns (writes done, their summary)."""
+    states = read_pdos(sdo, node_pdos)
+    writes, lines, problems = plan(node_pdos, sdo.node, states)
     if problems:
         raise DriveError(problems[0])
     execute(sdo, writes)
     if writes:
-        for key, mapping in used(cfg).items():
+        for key, mapping in node_pdos.pdos.items():
             seen, target = read_pdo(sdo, key, True), wanted_state(key, mapping, sdo.node)
             if seen is None or not seen.same(target):
                 got = "absent" if seen is None else seen.describe()

@@ -5,9 +5,9 @@ Bring-up, with the node in NMT *pre-operational* (the drives' sequence where it 
 
 1. identity: device type 0x1000 and 0x1018:01–04 are read (into the run's events); ``vendor_id`` /
    ``product_code``, when configured, must match;
-2. TPDO1 by the CiA 301 procedure: COB-ID 0x180+n with bit 31 set, mapping count 0, the entries AI process
-   value 0x9130:01 (i32) and AI status 0x6150:01 (u8), count 2, transmission type 1 (every SYNC), COB-ID valid;
-   then read back;
+2. TPDO1 = AI process value 0x9130:01 (i32) + AI status 0x6150:01 (u8), every SYNC, by the drives' PDO code
+   (:func:`drivers.pdo.configure` on :data:`drivers.sensor_codec.SENSOR_PDOS`: the CiA 301 procedure, every other
+   valid PDO disabled, read back);
 3. heartbeat producer time 0x1017 (the drives' ``drives.heartbeat``), consumed like a drive's.
 
 In the cyclic phase the sensor's TPDO1 is collected in the same window as the drives' TPDOs; a sample flagged
@@ -18,16 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from drivers import pdo
 from drivers.codec import FunctionCode, cob_id
 from drivers.errors import DriveError
-from drivers.od import PDO_INVALID, TRANSMISSION_SYNC, U8, U16, U32, Obj
+from drivers.od import U16, U32, Obj
 from drivers.sdo_client import SdoClient
-from drivers.sensor_codec import (
-    SENSOR_TPDO1_FORMAT,
-    SENSOR_TPDO1_MAPPING,
-    AccelerometerConfig,
-    AiStatus,
-)
+from drivers.sensor_codec import SENSOR_PDOS, SENSOR_TPDO1_FORMAT, AccelerometerConfig, AiStatus
 from drivers.units import seconds_to_ms
 
 
@@ -51,36 +47,26 @@ def read_identity(sdo: SdoClient) -> SensorIdentity:
                           *(sdo.read(Obj.IDENTITY, i, U32) for i in range(1, 5)))
 
 
-def tpdo_writes(node: int) -> list[tuple[int, int, int, int]]:
-    """The SDO writes (index, subindex, size in bytes, value) of the CiA 301 procedure for TPDO1 (module docs)."""
-    cob = cob_id(FunctionCode.TPDO1, node)
-    out: list[tuple[int, int, int, int]] = [(Obj.TPDO1_COMM, 1, 4, cob | PDO_INVALID), (Obj.TPDO1_MAPPING, 0, 1, 0)]
-    out += [(Obj.TPDO1_MAPPING, i, 4, m) for i, m in enumerate(SENSOR_TPDO1_MAPPING, start=1)]
-    out += [(Obj.TPDO1_MAPPING, 0, 1, len(SENSOR_TPDO1_MAPPING)), (Obj.TPDO1_COMM, 2, 1, TRANSMISSION_SYNC),
-            (Obj.TPDO1_COMM, 1, 4, cob)]
-    return out
-
-
-def configure(sdo: SdoClient, cfg: AccelerometerConfig, heartbeat: float) -> SensorIdentity:
-    """Bring-up steps 1–3 of one accelerometer (module docstring); the node must be pre-operational."""
-    ident = read_identity(sdo)
+def check_identity(ident: SensorIdentity, cfg: AccelerometerConfig) -> str | None:
+    """What is wrong with this node as the configured accelerometer (``vendor_id`` / ``product_code``), or None."""
     for name, want, seen in (("vendor ID 0x1018:01", cfg.vendor_id, ident.vendor_id),
                              ("product code 0x1018:02", cfg.product_code, ident.product_code)):
         if want is not None and want != seen:
-            raise DriveError(f"node {sdo.node}: {name} is 0x{seen:08X}, configured 0x{want:08X} "
-                             "(sensors.accelerometer: is this the accelerometer?)")
-    types = {1: U8, 2: U16, 4: U32}
-    for index, sub, size, value in tpdo_writes(sdo.node):
-        sdo.write(index, sub, types[size], value)
-    cob = sdo.read(Obj.TPDO1_COMM, 1, U32)
-    kind = sdo.read(Obj.TPDO1_COMM, 2, U8)
-    count = sdo.read(Obj.TPDO1_MAPPING, 0, U8)
-    entries = tuple(sdo.read(Obj.TPDO1_MAPPING, i, U32) for i in range(1, count + 1))
-    if (cob, kind, entries) != (cob_id(FunctionCode.TPDO1, sdo.node), TRANSMISSION_SYNC, SENSOR_TPDO1_MAPPING):
-        raise DriveError(f"node {sdo.node}: accelerometer TPDO1 read back as COB-ID 0x{cob:08X}, type {kind}, "
-                         f"mapping [{', '.join(f'0x{e:08X}' for e in entries)}]")
+            return (f"node {ident.node}: {name} is 0x{seen:08X}, configured 0x{want:08X} "
+                    "(sensors.accelerometer: is this the accelerometer?)")
+    return None
+
+
+def configure(sdo: SdoClient, cfg: AccelerometerConfig, heartbeat: float) -> tuple[SensorIdentity, list[str]]:
+    """Bring-up steps 1–3 of one accelerometer (module docstring); the node must be pre-operational. Returns its
+    identity and what the PDO step did, in words (:func:`drivers.pdo.configure`)."""
+    ident = read_identity(sdo)
+    problem = check_identity(ident, cfg)
+    if problem is not None:
+        raise DriveError(problem)
+    _writes, lines = pdo.configure(sdo, SENSOR_PDOS)
     sdo.write(Obj.HEARTBEAT_TIME, 0, U16, seconds_to_ms(heartbeat))
-    return ident
+    return ident, lines
 
 
 @dataclass(frozen=True, slots=True)

@@ -3,9 +3,10 @@
 A CiA 301 device with the analogue-input objects of CiA 404 (measuring devices): the acceleration is
 ``AI process value`` 0x9130:01 (INTEGER32, in counts of the configured scale) and its ``AI status`` 0x6150:01
 (UNSIGNED8: bit 0 not valid, bit 1 positive overload, bit 2 negative overload). The master maps both into TPDO1
-(5 bytes, transmission type 1: every SYNC), as CiA 301 prescribes (COB-ID invalid, mapping count 0, entries,
-count, transmission type, COB-ID valid); the factory default of the emulated node is a real device's: TPDO1 holds
-the process value only and is asynchronous (type 0xFF, not sent on SYNC), the heartbeat is off.
+(5 bytes, transmission type 1: every SYNC) by the drives' PDO code (:mod:`drivers.pdo`: the CiA 301 procedure,
+:data:`SENSOR_PDOS`); the emulated node checks those writes with the drives' rules too (:mod:`sim_plant.pdo`). Its
+factory default is a real device's: TPDO1 holds the process value only and is asynchronous (type 0xFF, not sent on
+SYNC), there are no other PDOs, the heartbeat is off.
 
 Scale, range, resolution, noise and bandwidth are properties of the sensor that no vendor-neutral object
 describes: they are configured (``sensors.accelerometer``), not read from the device.
@@ -19,7 +20,21 @@ import struct
 from dataclasses import dataclass
 
 from drivers.codec import Frame, FunctionCode, cob_id
-from drivers.od import I32, U8, U16, U32, Access, Obj, ObjectEntry, mapping_entry
+from drivers.od import (
+    I32,
+    SENSOR_MAPPABLE,
+    TRANSMISSION_ASYNC,
+    U8,
+    U16,
+    U32,
+    Access,
+    Direction,
+    Obj,
+    ObjectEntry,
+    PdoDefault,
+    pdo_entries,
+)
+from drivers.settings import NodePdos, PdoMapping, PdoSetup
 
 
 class AccelMeasures(enum.IntEnum):
@@ -73,22 +88,18 @@ class AiStatus(enum.IntFlag):
     NEGATIVE_OVERLOAD = 0x04
 
 
-class SensorObj(enum.IntEnum):
-    AI_PHYSICAL_UNIT = 0x6131
-    AI_STATUS = 0x6150
-    AI_PROCESS_VALUE = 0x9130
-
-
-AI_PV = mapping_entry(SensorObj.AI_PROCESS_VALUE, 1, 32)
-AI_STATUS = mapping_entry(SensorObj.AI_STATUS, 1, 8)
-SENSOR_TPDO1_MAPPING = (AI_PV, AI_STATUS)  # what the master configures
+_PV, _STATUS = SENSOR_MAPPABLE["ai_process_value"], SENSOR_MAPPABLE["ai_status"]
+AI_PV, AI_STATUS = _PV.entry, _STATUS.entry  # mapping values
+SENSOR_TPDO1 = PdoMapping(1, (_PV, _STATUS))  # what the master configures
 FACTORY_TPDO1_MAPPING = (AI_PV,)  # what the emulated node has after power-on
 SENSOR_TPDO1_FORMAT = struct.Struct("<iB")  # AI PV i32 [counts], AI status u8
+
+
+SENSOR_PDOS = NodePdos({(Direction.TX, 1): SENSOR_TPDO1}, PdoSetup.CONFIGURE, "sensors.accelerometer")
 
 VENDOR_ID = 0x00000F1E  # the emulator's own (drivers.od); not a registered CiA vendor ID
 PRODUCT_CODE = 0x00000404
 DEVICE_TYPE_MEASURING = 0x00020194  # CiA 404 (0x0194); the upper word: an analogue input (the emulator's choice)
-TRANSMISSION_ASYNC = 0xFF  # manufacturer event: not sent on SYNC
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,12 +121,7 @@ def parse_sensor_tpdo(data: bytes) -> SensorTpdo:
 
 
 def build_sensor_dictionary() -> dict[tuple[int, int], ObjectEntry]:
-    """The accelerometer's object dictionary with its factory defaults."""
-    mapping = [ObjectEntry(Obj.TPDO1_MAPPING, 0, "TPDO1 mapping number of entries", U8, Access.RW,
-                           len(FACTORY_TPDO1_MAPPING), 0, 8)]
-    for i in range(8):
-        default = FACTORY_TPDO1_MAPPING[i] if i < len(FACTORY_TPDO1_MAPPING) else 0
-        mapping.append(ObjectEntry(Obj.TPDO1_MAPPING, i + 1, f"TPDO1 mapping entry {i + 1}", U32, Access.RW, default))
+    """The accelerometer's object dictionary with its factory defaults (TPDO1 only: :func:`drivers.od.pdo_entries`)."""
     entries = [
         ObjectEntry(Obj.DEVICE_TYPE, 0, "Device type", U32, Access.CONST, DEVICE_TYPE_MEASURING),
         ObjectEntry(Obj.ERROR_REGISTER, 0, "Error register", U8, Access.RO, 0),
@@ -125,13 +131,10 @@ def build_sensor_dictionary() -> dict[tuple[int, int], ObjectEntry]:
         ObjectEntry(Obj.IDENTITY, 2, "Product code", U32, Access.CONST, PRODUCT_CODE),
         ObjectEntry(Obj.IDENTITY, 3, "Revision number", U32, Access.CONST, 0x00010000),
         ObjectEntry(Obj.IDENTITY, 4, "Serial number", U32, Access.CONST, 0),
-        ObjectEntry(Obj.TPDO1_COMM, 0, "TPDO1 highest sub-index", U8, Access.CONST, 2),
-        ObjectEntry(Obj.TPDO1_COMM, 1, "TPDO1 COB-ID", U32, Access.RW, 0x180),  # + node ID at run time
-        ObjectEntry(Obj.TPDO1_COMM, 2, "TPDO1 transmission type", U8, Access.RW, TRANSMISSION_ASYNC),
-        *mapping,
-        ObjectEntry(SensorObj.AI_STATUS, 0, "AI status number of entries", U8, Access.CONST, 1),
-        ObjectEntry(SensorObj.AI_STATUS, 1, "AI status 1", U8, Access.RO, 0, pdo_mappable=True),
-        ObjectEntry(SensorObj.AI_PROCESS_VALUE, 0, "AI process value number of entries", U8, Access.CONST, 1),
-        ObjectEntry(SensorObj.AI_PROCESS_VALUE, 1, "AI process value 1", I32, Access.RO, 0, pdo_mappable=True),
+        *pdo_entries((), (PdoDefault(True, TRANSMISSION_ASYNC, FACTORY_TPDO1_MAPPING),)),
+        ObjectEntry(Obj.AI_STATUS, 0, "AI status number of entries", U8, Access.CONST, 1),
+        ObjectEntry(Obj.AI_STATUS, 1, "AI status 1", U8, Access.RO, 0, pdo_mappable=True),
+        ObjectEntry(Obj.AI_PROCESS_VALUE, 0, "AI process value number of entries", U8, Access.CONST, 1),
+        ObjectEntry(Obj.AI_PROCESS_VALUE, 1, "AI process value 1", I32, Access.RO, 0, pdo_mappable=True),
     ]
     return {(e.index, e.subindex): e for e in entries}

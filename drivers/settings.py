@@ -6,9 +6,10 @@ They live in ``drivers`` so that the master depends on nothing in ``hil``.
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass
 
-from drivers.od import MAPPABLE, Mapped
+from drivers.od import MAPPABLE, Direction, Mapped
 
 
 class BusInterface(enum.StrEnum):
@@ -70,6 +71,22 @@ class PdoConfig:
     rpdo: PdoMapping = PdoMapping(1, RPDO_NEEDS)
     tpdo: PdoMapping = PdoMapping(1, TPDO_NEEDS)
     setup: PdoSetup = PdoSetup.CONFIGURE
+
+    def node_pdos(self) -> NodePdos:
+        """What a drive must have: this RPDO and this TPDO."""
+        return NodePdos({(Direction.RX, self.rpdo.number): self.rpdo, (Direction.TX, self.tpdo.number): self.tpdo},
+                        self.setup, "drives.pdo")
+
+
+@dataclass(frozen=True, slots=True)
+class NodePdos:
+    """The PDOs one node must have for the cycle (by (direction, number): what each maps), what bring-up may do to
+    get them there, and the configuration key that asks for them (in messages); :mod:`drivers.pdo` plans on it.
+    A drive's comes from ``drives.pdo`` (:meth:`PdoConfig.node_pdos`), the accelerometer's is fixed."""
+
+    pdos: Mapping[tuple[Direction, int], PdoMapping]
+    setup: PdoSetup
+    key: str
 
 
 @dataclass(frozen=True, slots=True)

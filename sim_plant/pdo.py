@@ -143,8 +143,8 @@ class PdoTable:
             event_tx: list[RuntimePdo] = []
             for direction in Direction:
                 for n in range(1, PDO_COUNT + 1):
-                    cob = self.values[(comm_index(direction, n), 1)]
-                    if cob & PDO_INVALID:
+                    cob = self.values.get((comm_index(direction, n), 1))
+                    if cob is None or cob & PDO_INVALID:  # a node without this PDO (the accelerometer has TPDO1 only)
                         continue
                     index = mapping_index(direction, n)
                     count = min(self.values[(index, 0)], MAX_MAPPED)

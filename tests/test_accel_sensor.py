@@ -11,11 +11,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from drivers import pdo
 from drivers.codec import NmtCommand, SdoAbort, make_nmt, make_sdo_download, make_sdo_upload_request, parse_sdo
-from drivers.od import Obj
+from drivers.od import Direction, Obj
+from drivers.pdo import PdoState
 from drivers.sensor_codec import (
     AI_PV,
     AI_STATUS,
+    SENSOR_PDOS,
     AccelerometerConfig,
     AccelMeasures,
     AiStatus,
@@ -162,13 +165,19 @@ def test_factory_default_sends_nothing_on_sync_until_configured() -> None:
     assert node.sync(5.0, 0.0, 1e-3, 0) == []  # asynchronous TPDO1 (0xFF): nothing on SYNC
     pre = make_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, 3)
     node.handle(pre.arbitration_id, pre.data, 0)
-    u32 = lambda v: v.to_bytes(4, "little")  # noqa: E731
-    cob = 0x183
-    steps = [((Obj.TPDO1_COMM, 1), u32(cob | 0x8000_0000)), ((Obj.TPDO1_MAPPING, 0), b"\x00"),
-             ((Obj.TPDO1_MAPPING, 1), u32(AI_PV)), ((Obj.TPDO1_MAPPING, 2), u32(AI_STATUS)),
-             ((Obj.TPDO1_MAPPING, 0), b"\x02"), ((Obj.TPDO1_COMM, 2), b"\x01"), ((Obj.TPDO1_COMM, 1), u32(cob))]
-    for (index, sub), data in steps:
-        assert _sdo(node, index, sub, data)[0] == "DOWNLOAD_RESPONSE", (hex(index), sub)
+    # the master's plan (the drives' PDO code) from what the node has, executed against the node's CiA 301 rules
+    found = {(d, n): None for d in Direction for n in range(1, 5)}
+    found[(Direction.TX, 1)] = PdoState(_sdo(node, 0x1800, 1, None)[1], _sdo(node, 0x1800, 2, None)[1],
+                                        (_sdo(node, 0x1A00, 1, None)[1],))
+    writes, lines, problems = pdo.plan(SENSOR_PDOS, 3, found)
+    assert problems == [] and lines == ["map TPDO1 = ai_process_value + ai_status on 0x183, every SYNC "
+                                        "(was ai_process_value on 0x183, event-driven (0xFF))"]
+    assert [(w.index, w.subindex, w.value) for w in writes] == [
+        (0x1800, 1, 0x8000_0183), (0x1A00, 0, 0), (0x1A00, 1, AI_PV), (0x1A00, 2, AI_STATUS), (0x1A00, 0, 2),
+        (0x1800, 2, 1), (0x1800, 1, 0x183)]
+    assert (AI_PV, AI_STATUS) == (0x9130_0120, 0x6150_0108)
+    for w in writes:
+        assert _sdo(node, w.index, w.subindex, w.dtype.encode(w.value))[0] == "DOWNLOAD_RESPONSE", w.step
     node.handle(start.arbitration_id, start.data, 0)
     out = node.sync(5.0, 0.0, 1e-3, 0)
     expected = make_sensor_tpdo(3, round(0.5 / (1e-6 * G)), 0)
@@ -180,7 +189,9 @@ def test_factory_default_sends_nothing_on_sync_until_configured() -> None:
     ([((Obj.TPDO1_COMM, 1), (0x8000_0183).to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 1), b"\x00" * 4)],
      SdoAbort.INCOMPATIBLE),  # entries while the count is not 0
     ([((Obj.TPDO1_COMM, 1), (0x8000_0183).to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 0), b"\x00"),
-      ((Obj.TPDO1_MAPPING, 1), (0x60640020).to_bytes(4, "little"))], SdoAbort.NOT_MAPPABLE),
+      ((Obj.TPDO1_MAPPING, 1), (0x60640020).to_bytes(4, "little"))], SdoAbort.NO_OBJECT),  # a drive's object
+    ([((Obj.TPDO1_COMM, 1), (0x8000_0183).to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 0), b"\x00"),
+      ((Obj.TPDO1_MAPPING, 1), (0x61500120).to_bytes(4, "little"))], SdoAbort.NOT_MAPPABLE),  # u8 mapped as 32 bits
     ([((Obj.TPDO1_COMM, 1), (0x8000_0183).to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 0), b"\x00"),
       ((Obj.TPDO1_MAPPING, 1), AI_PV.to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 2), AI_PV.to_bytes(4, "little")),
       ((Obj.TPDO1_MAPPING, 3), AI_PV.to_bytes(4, "little")), ((Obj.TPDO1_MAPPING, 0), b"\x03")], SdoAbort.PDO_TOO_LONG),
