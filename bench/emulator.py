@@ -40,7 +40,7 @@ from hil.timing import pin_loop, place
 from observer.errors import HilError
 from sim_plant.cli import realtime_priority
 from sim_plant.emulator import Emulator
-from sim_plant.plant import Plant
+from sim_plant.plant import Plant, PlantSnapshot
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2"
@@ -80,15 +80,22 @@ class TimedPlant:
     def state(self) -> tuple[float, float, float, float]:
         return self.inner.state
 
-    def advance(self, dt: float, tau_m: float, tau_l: float) -> None:
+    @property
+    def filtered_acceleration(self) -> float:
+        return self.inner.filtered_acceleration
+
+    def link_acceleration(self, tau_l: float) -> float:
+        return self.inner.link_acceleration(tau_l)
+
+    def advance(self, dt: float, tau_m: float, tau_l: float, continues: bool = False) -> None:
         t0 = time.perf_counter_ns()
-        self.inner.advance(dt, tau_m, tau_l)
+        self.inner.advance(dt, tau_m, tau_l, continues)
         self.ns += time.perf_counter_ns() - t0
 
-    def snapshot(self) -> tuple[tuple[float, float, float, float], float, float, int, int]:
+    def snapshot(self) -> PlantSnapshot:
         return self.inner.snapshot()
 
-    def restore(self, snap: tuple[tuple[float, float, float, float], float, float, int, int]) -> None:
+    def restore(self, snap: PlantSnapshot) -> None:
         self.inner.restore(snap)
 
 

@@ -47,7 +47,7 @@ from observer.errors import ConfigError
 from sim_plant.accel_model import AccelerometerModel
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
-from sim_plant.faults import NodeFaults
+from sim_plant.faults import NodeFaults, Outgoing
 from sim_plant.plant import Plant, PlantError, PlantSnapshot, Tolerance
 from sim_plant.sensor import AccelerometerNode
 
@@ -255,30 +255,36 @@ class Emulator:
         dt_s = (self.t_ns - t_prev_ns) * 1e-9  # since the last SYNC: the accelerometer's noise process steps by it
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         motor, load = self.motor, self.load
-        # The reply path: both TPDOs out first, everything else after them — none at all for a stale SYNC.
+        # The reply path: the drives' TPDOs out first, then the accelerometer's (its sample is computed after the
+        # drives' are on the wire), everything else after them — none at all for a stale SYNC.
         stale_after = stamp + self._stale_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else math.inf
+        stale = self._reply(motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns), now_ns,
+                            stale_after)
+        if self.sensor is not None:
+            stale |= self._reply(self.sensor.sync(self.plant.filtered_acceleration, t,
+                                                  dt_s if dt_s > 0.0 else self.period_ns * 1e-9, now_ns),
+                                 now_ns, stale_after)
+        self.stale_syncs += stale
+        self._reply(motor.activate() + load.activate(), now_ns, math.inf)
+        # the truth's ω̇l at t_k: with the load torque of the interval just ended
+        alpha_l = self.plant.link_acceleration(self.tau[1]) if self.truth is not None else 0.0
+        self.tau = (motor.torque, load.torque)
+        if self.truth is not None:
+            self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1], alpha_l))
+        self._look_ahead()
+
+    def _reply(self, outs: list[Outgoing], now_ns: int, stale_after: float) -> bool:
+        """Send ``outs`` (a delayed one later); a TPDO not at all once the bus clock is past ``stale_after`` [s].
+        Returns whether one was withheld as stale."""
         stale = False
-        alpha_l = self.plant.link_acceleration(self.tau[1])  # with the load torque of the interval just ended
-        sensor_out = ([] if self.sensor is None else
-                      self.sensor.sync(self.plant.filtered_acceleration, t, dt_s if dt_s > 0.0 else
-                                       self.period_ns * 1e-9, now_ns))
-        for out in motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns) + sensor_out:
+        for out in outs:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
             elif _is_tpdo(out.frame) and time.time() > stale_after:  # checked at each send: stalls come anywhere
                 stale = True
             else:
                 self._send(out.frame)
-        self.stale_syncs += stale
-        for out in motor.activate() + load.activate():
-            if out.delay_ns > 0:
-                self._send_later(out.frame, now_ns + out.delay_ns)
-            else:
-                self._send(out.frame)
-        self.tau = (motor.torque, load.torque)
-        if self.truth is not None:
-            self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1], alpha_l))
-        self._look_ahead()
+        return stale
 
     @property
     def state(self) -> tuple[float, float, float, float]:
@@ -286,9 +292,9 @@ class Emulator:
         already integrated towards the next one (see :meth:`_look_ahead`)."""
         return self._sync_state
 
-    def _advance(self, dt: float) -> None:
+    def _advance(self, dt: float, continues: bool = False) -> None:
         try:
-            self.plant.advance(dt, self.tau[0], self.tau[1])
+            self.plant.advance(dt, self.tau[0], self.tau[1], continues)
         except PlantError:
             raise
         except ArithmeticError as exc:  # e.g. an overflow in the model at a runaway speed
@@ -321,7 +327,7 @@ class Emulator:
         snap, length = ahead
         rest = h - length
         if rest > 0.0:
-            self._advance(rest)
+            self._advance(rest, continues=True)  # the look-ahead's torques: no step at its start
         elif rest < 0.0:
             self.plant.restore(snap)
             if h > 0.0:

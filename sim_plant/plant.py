@@ -43,6 +43,10 @@ from observer.params import PlantParams
 from sim_plant import accel_model, rodas4
 
 SENSOR_SUBSTEPS = 32  # sub-intervals per period for an accelerometer's low-pass (sim_plant.accel_model)
+# ... and for an interval that continues one with the same torques (no step at its start, e.g. the rest of a
+# wall-clock period after the emulator's look-ahead): the graded 32 resolve the transients after a torque step,
+# which such an interval does not have; on the TPDOs' reply path they cost ~4x the time (bench in the commit).
+SENSOR_TAIL_SUBSTEPS = 2
 
 
 class PlantError(HilError, ArithmeticError):
@@ -210,10 +214,13 @@ class Plant:
         """(θl, ωl, θm, ωm) [rad, rad/s, rad, rad/s] at :attr:`t`."""
         return self._x
 
-    def advance(self, dt: float, tau_m: float, tau_l: float) -> None:
+    def advance(self, dt: float, tau_m: float, tau_l: float, continues: bool = False) -> None:
         """Advance by ``dt`` [s] with motor torque ``tau_m`` and load torque ``tau_l`` [N m] held constant.
 
-        The sub-steps run in :func:`sim_plant.rodas4.advance_period`.
+        The sub-steps run in :func:`sim_plant.rodas4.advance_period`. ``continues``: the torques are those of the
+        interval just integrated (no step at this one's start); with an accelerometer's low-pass the interval is then
+        cut in ``SENSOR_TAIL_SUBSTEPS`` sub-intervals, not ``SENSOR_SUBSTEPS``, and the step memory of the interval
+        before is kept for the next (which starts at a torque step). Without a sensor it changes nothing.
 
         Raises
         ------
@@ -232,11 +239,14 @@ class Plant:
                 self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], self._h_next, float(dt), float(tau_m),
                 float(tau_l))
         else:
+            kept = self._h_next
             x0, x1, x2, x3, self._h_next, accepted, rejected, done, h, status, y = accel_model.advance_filtered(
                 self._c, self._fk, self._pk, x[0], x[1], x[2], x[3], self._h_next, float(dt), float(tau_m),
-                float(tau_l), SENSOR_SUBSTEPS, self._tf, self._y)
+                float(tau_l), SENSOR_TAIL_SUBSTEPS if continues else SENSOR_SUBSTEPS, self._tf, self._y)
             if status == rodas4.OK:
                 self._y = y
+                if continues:
+                    self._h_next = kept
         self.steps += accepted
         self.rejected += rejected
         if status != rodas4.OK:

@@ -49,8 +49,11 @@ def _cfg(**kw: object) -> AccelerometerConfig:
 
 @pytest.mark.parametrize("config, bandwidth, tol", [("paper.yaml", 1000.0, 1e-5), ("paper.yaml", 100.0, 1e-6),
                                                     ("soft_shaft.yaml", 1000.0, 1e-6)])
-def test_plant_low_pass_matches_radau(config: str, bandwidth: float, tol: float) -> None:
-    """Five torque steps: the plant's filter state against the 5-state Radau integration (relative to |y|)."""
+@pytest.mark.parametrize("split", [False, True], ids=["period", "look-ahead+rest"])
+def test_plant_low_pass_matches_radau(config: str, bandwidth: float, tol: float, split: bool) -> None:
+    """Five torque steps: the plant's filter state against the 5-state Radau integration (relative to |y|); also
+    with each period integrated as the wall-clock emulator does (0.9 ms after the step, then the rest as a
+    continuation: ``SENSOR_TAIL_SUBSTEPS`` sub-intervals)."""
     p = load_config(CONFIGS / config).plant
     tf = 1.0 / (2.0 * math.pi * bandwidth)
     plant = Plant(p, sensor_time_constant=tf)
@@ -63,7 +66,11 @@ def test_plant_low_pass_matches_radau(config: str, bandwidth: float, tol: float)
             return np.array([*d, (d[1] - s[4]) / tf])
 
         z = solve_ivp(g, (0.0, 1e-3), z, method="Radau", rtol=1e-11, atol=1e-13).y[:, -1]
-        plant.advance(1e-3, tau, 0.0)
+        if split:
+            plant.advance(0.9e-3, tau, 0.0)
+            plant.advance(0.1e-3, tau, 0.0, continues=True)
+        else:
+            plant.advance(1e-3, tau, 0.0)
         assert abs(plant.filtered_acceleration - z[4]) < tol * (1.0 + abs(z[4])), (tau, plant.filtered_acceleration, z[4])
         np.testing.assert_allclose(np.array(plant.state)[[0, 2]], z[[0, 2]], rtol=0, atol=1e-9)  # plant tolerances
         np.testing.assert_allclose(np.array(plant.state)[[1, 3]], z[[1, 3]], rtol=0, atol=1e-6)
