@@ -1,5 +1,7 @@
 """``hil doctor``'s look at a rig: read-only (SDO uploads, listening), then what bring-up would do and whether it
-would succeed.
+would succeed — for both drives and, when the configuration has one, the accelerometer (:func:`inspect_sensor`:
+its identity as :func:`drivers.sensor.configure` checks it, its TPDO1 planned by the same :func:`drivers.pdo.plan`,
+the objects it maps, its heartbeat).
 
 Nothing here sends an NMT command, a SYNC, a PDO or an SDO download: the drives are left exactly as found. The
 plan is :func:`drivers.pdo.plan` and :func:`drivers.bringup.cycle_period_writes`, the very functions bring-up
@@ -20,6 +22,8 @@ from drivers.monitor import Monitor, Port
 from drivers.od import I8, U8, U16, U32, Obj
 from drivers.pdo import PdoKey, PdoState, SdoWrite
 from drivers.sdo_client import SdoClient
+from drivers.sensor import SensorIdentity, check_identity
+from drivers.sensor_codec import SENSOR_PDOS, SENSOR_TPDO1, AccelerometerConfig, AccelMeasures, AiStatus
 from drivers.settings import RPDO_NEEDS, TPDO_NEEDS, DriveConfig, DrivesConfig
 from drivers.units import mnm_to_newton_metre, seconds_to_ms, seconds_to_ns, torque_limit_permille
 
@@ -34,7 +38,7 @@ class NodeReport:
     """Everything doctor read from one node, the plan for it, and what stands in bring-up's way."""
 
     node: int
-    role: str
+    role: str  # motor, load or accelerometer
     answered: bool = False
     nmt: NmtState | None = None
     identity: DriveIdentity | None = None
@@ -56,27 +60,80 @@ def _opt(value: int | None, fmt: Callable[[int], str]) -> str:
 def inspect(sdo: SdoClient, monitor: Monitor, drive: DriveConfig, role: str, drives: DrivesConfig,
             resolution: int, rate: float) -> NodeReport:
     """Read one configured node and plan its bring-up; a silent node is one problem, not an exception."""
-    n = sdo.node
-    r = NodeReport(n, role)
-    try:
-        r.identity = read_identity(sdo)
-    except DriveTimeoutError:
-        if monitor.watch[n].nmt_state is NmtState.STOPPED:
-            r.nmt = NmtState.STOPPED
-            r.problems.append(f"node {n} ({role}): in NMT stopped (its heartbeat says so), where it answers no SDO: "
-                              f"doctor cannot read it without changing its state (bring-up sends NMT "
-                              f"pre-operational first; or power-cycle the drive)")
-        else:
-            r.problems.append(f"node {n} ({role}): no SDO answer (not on the bus, another node ID or bitrate, or "
-                              f"in NMT stopped without heartbeat)")
+    r = NodeReport(sdo.node, role)
+    if not _identify(sdo, monitor, r):
         return r
-    r.answered = True
     try:
         _read_objects(sdo, r, drive, drives, resolution)
         _plan(sdo, r, drive, drives, rate)
     except DriveError as exc:  # e.g. an object that aborts with something other than "absent"
         r.problems.append(str(exc))
     return r
+
+
+def _identify(sdo: SdoClient, monitor: Monitor, r: NodeReport) -> bool:
+    """Read the identity into ``r``; False (and the problem noted) if the node does not answer."""
+    n = sdo.node
+    try:
+        r.identity = read_identity(sdo)
+    except DriveTimeoutError:
+        if monitor.watch[n].nmt_state is NmtState.STOPPED:
+            r.nmt = NmtState.STOPPED
+            r.problems.append(f"node {n} ({r.role}): in NMT stopped (its heartbeat says so), where it answers no SDO: "
+                              f"doctor cannot read it without changing its state (bring-up sends NMT "
+                              f"pre-operational first; or power-cycle the {'sensor' if r.role == 'accelerometer' else 'drive'})")
+        else:
+            r.problems.append(f"node {n} ({r.role}): no SDO answer (not on the bus, another node ID or bitrate, or "
+                              f"in NMT stopped without heartbeat)")
+        return False
+    r.answered = True
+    return True
+
+
+def inspect_sensor(sdo: SdoClient, monitor: Monitor, cfg: AccelerometerConfig, drives: DrivesConfig) -> NodeReport:
+    """Read the accelerometer and plan its bring-up (:func:`drivers.sensor.configure`), as :func:`inspect` a drive."""
+    n = sdo.node
+    r = NodeReport(n, "accelerometer")
+    if not _identify(sdo, monitor, r):
+        return r
+    ident = r.identity
+    assert ident is not None
+    try:
+        fields = (ident.device_type, ident.vendor_id, ident.product_code, ident.revision, ident.serial)
+        absent = [name for name, v in zip(("0x1000", "0x1018:01", "0x1018:02", "0x1018:03", "0x1018:04"), fields,
+                                          strict=True) if v is None]
+        if absent:
+            r.problems.append(f"node {n}: {', '.join(absent)} absent: bring-up reads the accelerometer's identity")
+        elif (problem := check_identity(SensorIdentity(n, *(v or 0 for v in fields)), cfg)) is not None:
+            r.problems.append(problem)
+        for m in SENSOR_TPDO1.objects:
+            value = sdo.read_optional(m.index, m.subindex, m.dtype)
+            name = f"AI {'status' if m.index == Obj.AI_STATUS else 'value'} (0x{m.index:04X}:{m.subindex})"
+            r.values[name] = "absent" if value is None else _ai_text(m.index, value, cfg)
+            if value is None:
+                r.problems.append(f"node {n}: {m.name} 0x{m.index:04X}:{m.subindex:02X} absent: its TPDO1 cannot "
+                                  f"map it")
+        heartbeat = r.heartbeat_ms = sdo.read_optional(Obj.HEARTBEAT_TIME, 0, U16)
+        r.values["heartbeat (0x1017)"] = _opt(heartbeat, lambda x: f"{x} ms" if x else "0 (none)")
+        if heartbeat is None:
+            r.problems.append(f"node {n}: producer heartbeat time 0x1017 absent: the run needs heartbeats")
+        r.pdos = pdo.read_pdos(sdo, SENSOR_PDOS, full=True)
+        writes, lines, problems = pdo.plan(SENSOR_PDOS, n, r.pdos)
+        r.problems += problems
+        r.writes = list(writes)
+        r.plan += [f"would {line}" if not line.startswith(("TPDO", "RPDO")) else line for line in lines]
+        r.plan.append(f"would write 0x1017 = {seconds_to_ms(drives.heartbeat)} ms")
+    except DriveError as exc:
+        r.problems.append(str(exc))
+    return r
+
+
+def _ai_text(index: int, value: int, cfg: AccelerometerConfig) -> str:
+    if index == Obj.AI_STATUS:
+        flags = [f.name.lower().replace("_", " ") for f in AiStatus if f and f.name and value & f]
+        return f"0x{value:02X} ({', '.join(flags) or 'valid'})"
+    unit = "m/s^2" if cfg.measures is AccelMeasures.TANGENTIAL else "rad/s^2"
+    return f"{value} counts = {value * cfg.scale:.6g} {unit}"
 
 
 def _read_objects(sdo: SdoClient, r: NodeReport, drive: DriveConfig, drives: DrivesConfig, resolution: int) -> None:

@@ -19,19 +19,23 @@ from drivers import codec
 from drivers.codec import Frame, NmtCommand
 from drivers.od import DriveProfile
 from hil.cli.main import main
+from hil.config import Config, load_config
 from sim_plant.emulator import Emulator
-from tests.drive_master import PAPER, paper_config
+from tests.drive_master import PAPER, ROOT, paper_config
+
+ACCEL = ROOT / "configs" / "accelerometer.yaml"
 
 SDO_READS = {0x40, 0x60, 0x70}  # upload initiate, upload segment (toggle 0 / 1)
 
 
 @contextmanager
-def emulated(profile: DriveProfile, setup: Sequence[Frame] = ()) -> Iterator[tuple[str, Emulator, list[can.Message]]]:
-    """The emulator serving a fresh virtual channel in a thread, and every frame seen on that channel after the
-    ``setup`` frames (sent first, by the test)."""
+def emulated(profile: DriveProfile, setup: Sequence[Frame] = (),
+             cfg: Config | None = None) -> Iterator[tuple[str, Emulator, list[can.Message]]]:
+    """The emulator (of ``cfg``, default paper.yaml) serving a fresh virtual channel in a thread, and every frame seen
+    on that channel after the ``setup`` frames (sent first, by the test)."""
     channel = f"doctor-{uuid.uuid4().hex}"
     ebus = can.Bus(interface="virtual", channel=channel)
-    emu = Emulator(paper_config(), ebus, profile=profile)
+    emu = Emulator(cfg or paper_config(), ebus, profile=profile)
     emu.start(0)
     stop = threading.Event()
     thread = threading.Thread(target=emu.serve, kwargs={"stop": stop}, daemon=True)
@@ -134,3 +138,43 @@ def test_a_stopped_drive_is_named_as_such(capsys: pytest.CaptureFixture[str]) ->
     assert_read_only(seen, silent=1)
     assert "  - node 1 (motor): in NMT stopped (its heartbeat says so), where it answers no SDO" in out
     assert "bring-up would fail (1 problem):" in out
+
+
+def test_doctor_checks_the_accelerometer_like_a_drive(capsys: pytest.CaptureFixture[str]) -> None:
+    """Identity, the objects its TPDO maps, the TPDO1 plan (drivers.pdo, as bring-up), heartbeat; nothing written."""
+    with emulated(DriveProfile.PROJECT, cfg=load_config(ACCEL)) as (channel, emu, seen):
+        assert emu.sensor is not None
+        before = (copy.deepcopy(emu.sensor.values), emu.sensor.nmt)
+        code = doctor(channel, config=ACCEL)
+        after = (copy.deepcopy(emu.sensor.values), emu.sensor.nmt)
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert after == before
+    assert_read_only(seen)
+    assert any(m.arbitration_id == 0x603 for m in seen)  # it was asked
+    sensor = out[out.index("sensor accelerometer, node 3"):]
+    for line in ("device type (0x1000)     0x00020194", "product code (0x1018:2)  0x00000404",
+                 "AI value (0x9130:1)      0 counts = 0 m/s^2", "AI status (0x6150:1)     0x00 (valid)",
+                 "heartbeat (0x1017)       0 (none)", "TPDO1 (0x1800)           ai_process_value on 0x183, "
+                 "event-driven (0xFF)", "RPDO1 (0x1400)           absent",
+                 "would map TPDO1 = ai_process_value + ai_status on 0x183, every SYNC (was ai_process_value on 0x183, "
+                 "event-driven (0xFF))", "would write 0x1017 = 100 ms", "would send NMT start\n"):
+        assert line in sensor, line
+    assert "bus load of the configured cycle: 620 bits/cycle x 1000 Hz" in out  # the sensor's TPDO counted
+    assert "bring-up would succeed" in out
+
+
+def test_doctor_names_a_wrong_or_missing_accelerometer(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = ACCEL.read_text(encoding="utf-8")
+    wrong, missing = tmp_path / "wrong.yaml", tmp_path / "missing.yaml"
+    wrong.write_text(text.replace("    node_id: 3\n", "    node_id: 3\n    product_code: 0x00000999\n"), encoding="utf-8")
+    missing.write_text(text.replace("    node_id: 3\n", "    node_id: 5\n"), encoding="utf-8")
+    assert "0x00000999" in wrong.read_text() and "node_id: 5" in missing.read_text()
+    with emulated(DriveProfile.PROJECT, cfg=load_config(ACCEL)) as (channel, _emu, seen):
+        codes = doctor(channel, config=wrong), doctor(channel, config=missing)
+    out = capsys.readouterr().out
+    assert codes == (1, 1), out
+    assert_read_only(seen, silent=5)
+    assert ("  - node 3: product code 0x1018:02 is 0x00000404, configured 0x00000999 (sensors.accelerometer: is this "
+            "the accelerometer?)") in out
+    assert "  - node 5 (accelerometer): no SDO answer" in out

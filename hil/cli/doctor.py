@@ -1,9 +1,10 @@
 """``hil doctor --config FILE [-i -c -b --port] [--scan]``: a read-only check of a rig before its first run.
 
 It opens the bus and, by SDO uploads only (no NMT command, no SYNC, no PDO, no SDO download: it changes nothing),
-reads each configured drive (:mod:`drivers.doctor`); prints a table per drive, the bus load of the configured
-cycle and the plan bring-up would carry out. Exit 0 when bring-up would succeed, 1 with the list of problems,
-2 for bad input. ``--scan`` also lists every node ID 1–127 that answers an SDO read of 0x1000.
+reads each configured drive and the accelerometer, if there is one (:mod:`drivers.doctor`); prints a table per
+node, the bus load of the configured cycle and the plan bring-up would carry out. Exit 0 when bring-up would
+succeed, 1 with the list of problems, 2 for bad input. ``--scan`` also lists every node ID 1–127 that answers an SDO
+read of 0x1000.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from drivers.monitor import Monitor, Port
 from drivers.od import comm_index
 from drivers.pdo import label
 from drivers.sdo_client import SdoClient
+from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
 from drivers.units import seconds_to_ns
 from hil.cli.busopts import add_bus_options, bus_from_args
 from hil.cli.exitcodes import FAULT, OK
@@ -43,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     b = cfg.bus
     if b.interface == "udp_multicast" and not b.port:
         raise ConfigError("--port: udp_multicast needs the port the rig (sim-plant) is on (bus.port is 0)")
-    load = budget(cfg.loop.rate, b.bitrate, cfg.drives.pdo)  # before any bus I/O: bad numbers are bad input
+    sensor_tpdos = (SENSOR_TPDO1_FORMAT.size,) if cfg.sensors.accelerometer is not None else ()
+    load = budget(cfg.loop.rate, b.bitrate, cfg.drives.pdo, sensor_tpdos)  # before any bus I/O: bad input
     bus = open_bus(b, b.port if b.interface == "udp_multicast" else None)
     try:
         reports, found = _inspect(cfg, bus, args.scan)
@@ -72,20 +75,25 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _inspect(cfg: Config, bus: can.BusABC, scan: bool) -> tuple[list[doctor.NodeReport], list[int] | None]:
-    d = cfg.drives
+    d, acc = cfg.drives, cfg.sensors.accelerometer
     port = Port(bus, time.monotonic_ns, None)
-    monitor = Monitor((d.motor.node_id, d.load.node_id), seconds_to_ns(d.heartbeat_timeout))
+    nodes = (d.motor.node_id, d.load.node_id, *(() if acc is None else (acc.node_id,)))
+    monitor = Monitor(nodes, seconds_to_ns(d.heartbeat_timeout))
     found = doctor.scan(port, monitor.dispatch) if scan else None
     reports = []
     for role, drive in (("motor", d.motor), ("load", d.load)):
         sdo = SdoClient(port, drive.node_id, d.sdo_timeout, monitor.dispatch)
         reports.append(doctor.inspect(sdo, monitor, drive, role, d, cfg.encoder.resolution, cfg.loop.rate))
+    if acc is not None:
+        reports.append(doctor.inspect_sensor(SdoClient(port, acc.node_id, d.sdo_timeout, monitor.dispatch), monitor,
+                                             acc, d))
     doctor.listen(port, monitor, reports)
     for r in reports:
         if r.answered:
             r.plan.insert(0, "would send NMT enter pre-operational" if monitor.watch[r.node].heard else
                           "would send NMT reset communication (no boot-up or heartbeat heard), then pre-operational")
-            r.plan.append("would send NMT start, then shutdown -> switch on -> enable operation by SDO"
+            r.plan.append("would send NMT start" if r.role == "accelerometer" else
+                          "would send NMT start, then shutdown -> switch on -> enable operation by SDO"
                           + (" (after a fault reset)" if r.in_fault else ""))
     return reports, found
 
@@ -95,7 +103,7 @@ def _row(name: str, value: str) -> None:
 
 
 def _print_node(r: doctor.NodeReport) -> None:
-    print(f"drive {r.role}, node {r.node}")
+    print(f"{'sensor' if r.role == 'accelerometer' else 'drive'} {r.role}, node {r.node}")
     if not r.answered:
         _row("SDO", "no answer")
         return
