@@ -126,6 +126,8 @@ class AccelerometerNode:
                 return self.boot(now_ns, communication_only=command is NmtCommand.RESET_COMMUNICATION)
             self.nmt = {NmtCommand.START: NmtState.OPERATIONAL, NmtCommand.STOP: NmtState.STOPPED,
                         NmtCommand.ENTER_PRE_OPERATIONAL: NmtState.PRE_OPERATIONAL}[command]
+            if self.nmt is NmtState.OPERATIONAL:
+                self.pdos.runtime()  # the PDO view built now, not on the first SYNC's reply path (~20 µs)
             return []
         if arbitration_id == FunctionCode.SDO_RX + self.node and self.nmt in (NmtState.PRE_OPERATIONAL,
                                                                                NmtState.OPERATIONAL):
