@@ -34,6 +34,7 @@ loop:
   tpdo_deadline: 500 us
   cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
   rt_priority: 0                 # SCHED_FIFO of the loop (0: normal); needs wait: sleep_spin (RT throttling stalls spin)
+  cpu_latency: 0 us              # PM QoS wake-up latency of the CPUs during a wall-clock run (none: not asked; needs root)
 
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
