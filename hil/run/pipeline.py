@@ -155,7 +155,7 @@ class EstimationPipeline:
         """:meth:`estimate` on the accelerometer (module docstring)."""
         assert self._sensor is not None
         y, abar = self._sensor.at(counts_a, h)
-        if gap & Gap.LOAD:
+        if gap and gap & Gap.LOAD:  # (no IntFlag arithmetic on a cycle without a gap)
             self._enc_gap.append(h)
             self.encoder_acc = math.nan
         elif self._enc_gap:
@@ -169,7 +169,7 @@ class EstimationPipeline:
             for o in self._obs:
                 o.reset(x0)
             return theta_m, theta_l, y, tau, [Estimate(theta_l, 0.0, theta_m, 0.0)] * len(self._obs)
-        if gap & Gap.MOTOR:
+        if gap and gap & Gap.MOTOR:
             return theta_m, theta_l, y, tau, [o.predict(abar, tau, h, h) for o in self._obs]
         return theta_m, theta_l, y, tau, [o.step_at(theta_m, abar, tau, h, h) for o in self._obs]
 
