@@ -175,6 +175,8 @@ class CycleCollector:
                         a.got = False
                         a.late = True
                         self.late += 1
+                if self.sensor is not None and self.sensor.drop_before(stamp):
+                    self.late += 1
             return
         if kind == _HEARTBEAT:
             mon.on_heartbeat(node, data, t)
@@ -184,7 +186,7 @@ class CycleCollector:
             return
         if kind == _SENSOR:
             assert self.sensor is not None
-            why = self.sensor.accept(data, t, open_window)
+            why = self.sensor.accept(data, t, self._in_window(stamp) if self.sync_echo else open_window, stamp)
             if why == "dlc":
                 mon.wrong_dlc += 1
             elif why == "late":
@@ -247,7 +249,7 @@ class CycleCollector:
             remaining = deadline - clock()
             if remaining <= 0:
                 break
-            if motor.got and load.got:  # both answers in and no echo yet: look at the queue, do not wait for it
+            if motor.got and load.got and (sensor is None or sensor.got):  # all in, no echo yet: look, do not wait
                 remaining = 0
             got = port.recv(remaining * 1e-9)
             if got is None:
@@ -258,12 +260,14 @@ class CycleCollector:
         if self.sync_echo:
             # what is already queued may have arrived in time (the bus stamp says so) while this process was not
             # running: one look at the queue, without waiting
-            while not (motor.got and load.got) and (got := port.recv(0.0)) is not None:
+            while not (motor.got and load.got and (sensor is None or sensor.got)) and (got := port.recv(0.0)) is not None:
                 self._handle(got[0].arbitration_id, got[0].data, got[1], True, got[0].timestamp)
             self.echo_lost += math.isnan(self._wire)
         for ax in (motor, load):
             if ax.got:
                 ax.take()
+        if sensor is not None:
+            sensor.take()
         self.cycle += 1
         self.missing += (not motor.got) + (not load.got) + (sensor is not None and not sensor.valid)
         if supervise:

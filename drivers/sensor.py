@@ -84,36 +84,57 @@ class SensorSample:
 class SensorReceiver:
     """Receive state of the accelerometer's TPDO1 within one cycle (see :mod:`drivers.cycle` for the flags)."""
 
-    __slots__ = ("counts", "duplicate", "got", "late", "node", "overloads", "rx_ns", "status", "tpdo_id", "valid")
+    __slots__ = ("_t", "counts", "data", "duplicate", "got", "late", "node", "overloads", "rx_ns", "stamp", "status",
+                 "tpdo_id", "valid")
 
     def __init__(self, node: int) -> None:
         self.node = node
         self.tpdo_id = cob_id(FunctionCode.TPDO1, node)
-        self.counts = self.rx_ns = 0
+        self.counts = self.rx_ns = self._t = 0
         self.status = AiStatus.NOT_VALID
         self.got = self.valid = self.late = self.duplicate = False  # got: answered this SYNC (valid or not)
+        self.data = b""  # this cycle's TPDO, decoded once the window is closed (:meth:`take`)
+        self.stamp = 0.0  # its bus timestamp [s]
         self.overloads = 0  # samples the range clipped, since bring-up
 
-    def accept(self, data: bytes | bytearray, t_ns: int, open_window: bool) -> str:
-        """Take one TPDO1 frame: '' if used, else 'late', 'duplicate' or 'dlc' (to be counted by the caller)."""
+    def accept(self, data: bytes | bytearray, t_ns: int, in_window: bool, stamp: float) -> str:
+        """Take one TPDO1 frame (``in_window``: it belongs to this cycle's SYNC, :mod:`drivers.cycle` decides):
+        '' if used, else 'late', 'duplicate' or 'dlc' (to be counted by the caller)."""
         if len(data) != SENSOR_TPDO1_FORMAT.size:
             return "dlc"
-        if not open_window:
+        if not in_window:
             self.late = True
             return "late"
         if self.got:
             self.duplicate = True
             return "duplicate"
-        counts, status = SENSOR_TPDO1_FORMAT.unpack(data)
         self.got = True
+        self.data = bytes(data)
+        self.stamp = stamp
+        self._t = t_ns
+        return ""
+
+    def drop_before(self, stamp: float) -> bool:
+        """The SYNC's echo, stamped ``stamp``, came after the TPDO taken: that was an earlier SYNC's (late)."""
+        if self.got and self.stamp < stamp:
+            self.got = False
+            self.late = True
+            return True
+        return False
+
+    def take(self) -> None:
+        """The window is closed: decode the TPDO accepted for this cycle (a not-valid one counts as missing)."""
+        self.valid = False
+        if not self.got:
+            return
+        counts, status = SENSOR_TPDO1_FORMAT.unpack(self.data)
         self.status = AiStatus(status & 0x07)
         self.valid = not self.status & AiStatus.NOT_VALID
         if self.valid:
             self.counts = counts
-            self.rx_ns = t_ns
+            self.rx_ns = self._t
             if self.status & (AiStatus.POSITIVE_OVERLOAD | AiStatus.NEGATIVE_OVERLOAD):
                 self.overloads += 1
-        return ""
 
     def sample(self) -> SensorSample:
         return SensorSample(self.counts, self.status, self.rx_ns, not self.valid, self.late, self.duplicate)
