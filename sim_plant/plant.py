@@ -170,9 +170,11 @@ class Plant:
         self._p = params
         self._tol = tolerance
         self._c, self._fk, self._pk = kernel_constants(params, tolerance)
-        # Load (or compile) the kernel now, not in the first advance: that first call costs ~0.4 s, a SYNC's worth
-        # of lateness in wall-clock mode. The result is discarded.
+        # Load (or compile) the kernels now, not in the first SYNC: the first advance costs ~0.4 s, the first
+        # right-hand side (the truth log's ω̇l) 3 ms — the first SYNCs' answers then came too late and a wall-clock
+        # run ended in TPDO_LOST at cycle 0. The results are discarded.
         rodas4.advance_period(self._c, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0)
+        rodas4.rhs(self._c, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._x: State = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
         self._tf = sensor_time_constant
         self._y = 0.0  # the sensor's low-pass of ω̇l [rad/s²]: at rest from the start
