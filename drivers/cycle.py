@@ -53,7 +53,7 @@ from drivers.codec import (
 from drivers.errors import DriveFault
 from drivers.monitor import Monitor, Port
 from drivers.pdo import CyclicLayout, cyclic_layout
-from drivers.sensor import SensorReceiver, SensorSample
+from drivers.sensor import Reception, SensorReceiver, SensorSample
 from drivers.settings import PdoConfig
 from drivers.units import CountUnwrapper
 
@@ -186,12 +186,12 @@ class CycleCollector:
             return
         if kind == _SENSOR:
             assert self.sensor is not None
-            why = self.sensor.accept(data, t, self._in_window(stamp) if self.sync_echo else open_window, stamp)
-            if why == "dlc":
+            got = self.sensor.accept(data, t, self._in_window(stamp) if self.sync_echo else open_window, stamp)
+            if got is Reception.WRONG_DLC:
                 mon.wrong_dlc += 1
-            elif why == "late":
+            elif got is Reception.LATE:
                 self.late += 1
-            elif why == "duplicate":
+            elif got is Reception.DUPLICATE:
                 self.duplicate += 1
             return
         assert ax is not None

@@ -16,6 +16,7 @@ In the cyclic phase the sensor's TPDO1 is collected in the same window as the dr
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from drivers import pdo
@@ -81,6 +82,15 @@ class SensorSample:
     duplicate: bool
 
 
+class Reception(enum.IntEnum):
+    """What became of one TPDO1 frame of the sensor (:meth:`SensorReceiver.accept`)."""
+
+    TAKEN = 0
+    LATE = 1
+    DUPLICATE = 2
+    WRONG_DLC = 3
+
+
 class SensorReceiver:
     """Receive state of the accelerometer's TPDO1 within one cycle (see :mod:`drivers.cycle` for the flags)."""
 
@@ -97,22 +107,22 @@ class SensorReceiver:
         self.stamp = 0.0  # its bus timestamp [s]
         self.overloads = 0  # samples the range clipped, since bring-up
 
-    def accept(self, data: bytes | bytearray, t_ns: int, in_window: bool, stamp: float) -> str:
-        """Take one TPDO1 frame (``in_window``: it belongs to this cycle's SYNC, :mod:`drivers.cycle` decides):
-        '' if used, else 'late', 'duplicate' or 'dlc' (to be counted by the caller)."""
+    def accept(self, data: bytes | bytearray, t_ns: int, in_window: bool, stamp: float) -> Reception:
+        """Take one TPDO1 frame (``in_window``: it belongs to this cycle's SYNC, :mod:`drivers.cycle` decides);
+        anything but TAKEN is for the caller to count."""
         if len(data) != SENSOR_TPDO1_FORMAT.size:
-            return "dlc"
+            return Reception.WRONG_DLC
         if not in_window:
             self.late = True
-            return "late"
+            return Reception.LATE
         if self.got:
             self.duplicate = True
-            return "duplicate"
+            return Reception.DUPLICATE
         self.got = True
         self.data = bytes(data)
         self.stamp = stamp
         self._t = t_ns
-        return ""
+        return Reception.TAKEN
 
     def drop_before(self, stamp: float) -> bool:
         """The SYNC's echo, stamped ``stamp``, came after the TPDO taken: that was an earlier SYNC's (late)."""
