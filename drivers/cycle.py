@@ -166,9 +166,10 @@ class CycleCollector:
             return
         kind, ax, node = route
         if kind == _ECHO:  # the master is the only SYNC producer: this is its own SYNC, back from the bus
-            # this cycle's: the first one in the window stamped after the master handed the SYNC over (an echo of an
-            # earlier SYNC can still be queued: python-can's recv(0) ends the drain at the first filtered frame)
-            if open_window and math.isnan(self._wire) and stamp >= self._sent_rt - ECHO_SLACK:
+            # this cycle's: the first one stamped after the master handed the SYNC over (an echo of an earlier SYNC
+            # can still be queued: python-can's recv(0) ends the drain at the first filtered frame), however late it
+            # is read — the stamp decides, as for the answers
+            if math.isnan(self._wire) and stamp >= self._sent_rt - ECHO_SLACK:
                 self._wire = stamp
                 for a in (self.motor, self.load):  # taken before the echo: stamped before it, an earlier SYNC's
                     if a.got and a.stamp < stamp:

@@ -110,3 +110,13 @@ def test_a_lost_echo_neither_loses_the_answers_nor_waits_out_the_window() -> Non
     assert (s2.motor.counts, s2.load.counts, s2.late_count) == (12, 23, 0) and math.isfinite(s2.sync_wire)
     assert col.echo_lost == 1
     assert elapsed < 1.0, elapsed
+
+
+def test_an_echo_read_after_the_deadline_still_sets_the_wire_time_and_drops_an_older_answer() -> None:
+    """The master was kept from running while it read the echo (3 ms): the echo is read after the deadline; its
+    stamp still makes it this SYNC's, and the answer stamped before it is late (the rule that also asked for the echo
+    to be read inside the window failed this once in a loaded suite: the old answer was taken)."""
+    (s,), _, _ = collect([[tpdo(2, 2e-6, 20), Answer(ECHO, 6e-6, hold=3e-3), tpdo(1, 1e-4, 12), tpdo(2, 1.2e-4, 23)]],
+                         5e-4)
+    assert math.isfinite(s.sync_wire)
+    assert (s.load.counts, s.load.late, s.motor.counts, s.late_count) == (23, True, 12, 1)
