@@ -51,6 +51,7 @@ DIMENSIONS: dict[str, Exponents] = {
     "cycles": (0, 0, 0, 0, 0, 1, 0),
     "length": (0, 1, 0, 0, 0, 0, 0),  # an accelerometer's radius
     "linear_acceleration": (0, 1, -2, 0, 0, 0, 0),  # a tangential accelerometer's m/s^2
+    "data size": (0, 0, 0, 0, 0, 0, 1),  # in bits (SI value); a byte is 8 of them
 }
 _NAMES = {e: n for n, e in DIMENSIONS.items()}
 
@@ -67,6 +68,7 @@ UNITS: dict[str, tuple[Exponents, float]] = {
     "m": (_dim(m=1), 1.0),
     "s": (_dim(s=1), 1.0),
     "min": (_dim(s=1), 60.0),
+    "h": (_dim(s=1), 3600.0),
     "N": (_dim(kg=1, m=1, s=-2), 1.0),
     "Hz": (_dim(s=-1), 1.0),
     "rad": (_RAD, 1.0),
@@ -77,6 +79,10 @@ UNITS: dict[str, tuple[Exponents, float]] = {
     "rev": (_RAD, TWO_PI),
     "rpm": (_dim(rad=1, s=-1), TWO_PI / 60.0),
     "bit": (_dim(bit=1), 1.0),
+    "B": (_dim(bit=1), 8.0),  # byte; kB, MB, GB by the SI prefixes, KiB … by the binary ones below
+    "KiB": (_dim(bit=1), 8.0 * 1024),
+    "MiB": (_dim(bit=1), 8.0 * 1024**2),
+    "GiB": (_dim(bit=1), 8.0 * 1024**3),
     "count": (_dim(count=1), 1.0),
     "counts": (_dim(count=1), 1.0),
     "cycle": (_dim(cycle=1), 1.0),
@@ -85,8 +91,8 @@ UNITS: dict[str, tuple[Exponents, float]] = {
     "‰": (_dim(), 1e-3),
     "1": (_dim(), 1.0),
 }
-_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "c": 1e-2, "k": 1e3, "M": 1e6}
-_PREFIXABLE = frozenset({"g", "m", "s", "N", "Hz", "rad", "bit"})
+_PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "c": 1e-2, "k": 1e3, "M": 1e6, "G": 1e9}
+_PREFIXABLE = frozenset({"g", "m", "s", "N", "Hz", "rad", "bit", "B"})
 _TOKEN = re.compile(r"(?P<sym>[A-Za-zµ°‰]+|1)|(?P<op>[*·/()])|\^(?P<pow>[-+]?\d+)")
 
 
@@ -435,3 +441,8 @@ class AccelScale:
     def sensor_to_counts(self, value: float) -> int:
         """A value in the sensor's unit → the nearest count (not clamped)."""
         return round(value / self.scale)
+
+
+def bits_to_bytes(bits: float) -> float:
+    """A data size in bits (the SI value of ``"64 MB"``: the bit is the base dimension) → bytes."""
+    return bits / 8.0

@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-log", type=Path, help="write the true plant state at every SYNC to this MCAP file")
     p.add_argument("--clock-offset-ns", type=int, metavar="NS",
                    help="the run's clock, epoch minus monotonic ns, for the truth log's log_time (default: now's)")
+    p.add_argument("--truth-split", type=int, default=0, metavar="CYCLES",
+                   help="write the truth log in parts of this many SYNCs (NAME-0001.truth.mcap, …; hil run's log.split)")
+    p.add_argument("--run-id", default="", help="the run's id, written into every part of a split truth log")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop_tpdo:node=1,fraction=0.1 (repeatable)")
     return p
@@ -65,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--port: udp_multicast needs a port of its own for every run (none given, bus.port is 0)")
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate: must be > 0 Hz, got {args.rate}")
+    if args.truth_split < 0:
+        raise ConfigError(f"--truth-split: must be >= 0, got {args.truth_split}")
     faults = parse_faults(args.fault)
     if args.truth_log is not None and not args.truth_log.parent.is_dir():
         raise ConfigError(f"--truth-log: directory {str(args.truth_log.parent)!r} does not exist")
@@ -79,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             emu = Emulator(cfg, bus, mode=args.mode, truth_log=args.truth_log, faults=faults, rate=args.rate,
-                           clock_offset_ns=args.clock_offset_ns)
+                           clock_offset_ns=args.clock_offset_ns, truth_split=args.truth_split, run_id=args.run_id)
         except LogError as exc:
             raise ConfigError(str(exc)) from None
         with emu:

@@ -103,12 +103,14 @@ class Emulator:
         SYNC plus this. Default: a clock started now (``hil run`` passes its own, so that both logs share one).
     truth_sink : TruthSink, optional
         Takes the truth records instead of a file (``hil study`` runs the emulator in process and scores from memory).
+    truth_split : int
+        SYNCs per part of a split truth log (0: one file); ``run_id`` goes into every part.
     """
 
     def __init__(self, cfg: Config, bus: can.BusABC, *, mode: EmulatorMode | None = None,
                  truth_log: Path | None = None, faults: Sequence[FaultSpec] = (), rate: float | None = None,
                  profile: DriveProfile | None = None, clock_offset_ns: int | None = None,
-                 truth_sink: TruthSink | None = None) -> None:
+                 truth_sink: TruthSink | None = None, truth_split: int = 0, run_id: str = "") -> None:
         self.cfg = cfg
         self.bus = bus
         self.mode = cfg.emulator.mode if mode is None else mode
@@ -172,7 +174,8 @@ class Emulator:
         offset = RunClock.start().offset_ns if clock_offset_ns is None else clock_offset_ns
         if truth_log is not None and truth_sink is not None:
             raise ConfigError("emulator: a truth log file or a truth sink, not both")
-        self.truth: TruthSink | None = TruthLog(truth_log, offset) if truth_log is not None else truth_sink
+        self.truth: TruthSink | None = (TruthLog(truth_log, offset, split_cycles=truth_split, run_id=run_id)
+                                        if truth_log is not None else truth_sink)
 
     def __enter__(self) -> Self:
         return self

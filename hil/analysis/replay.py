@@ -35,7 +35,8 @@ from hil.analysis.scoring import Scores
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
 from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks, open_truth
 from hil.log.errors import BadLogError, LogError
-from hil.log.read import RunLogReader, event_kind
+from hil.log.parts import Reader, open_run
+from hil.log.read import event_kind
 from hil.log.runlog import LOG_FORMAT
 from hil.log.schemas import META_LOG, OBSERVER_SUFFIXES, TOPIC_CYCLE, TOPIC_EVENTS, EventKind
 from hil.run.accelerometer import describe_source, make_sensor_input
@@ -142,13 +143,15 @@ def _bad(path: Path, why: str) -> BadLogError:
     return BadLogError(f"{path}: {why}")
 
 
-def open_log(path: Path) -> tuple[RunLogReader, RecordedRun]:
-    """Open and check a run log; every problem is a one-line :class:`BadLogError` naming the file."""
+def open_log(path: Path) -> tuple[Reader, RecordedRun]:
+    """Open and check a run log — a file, or a split run's parts named by one of them, their directory or a glob
+    (:func:`hil.log.parts.open_run`); every problem is a one-line :class:`BadLogError` naming the file."""
     path = Path(path)
     if path.is_file() and path.stat().st_size == 0:
         raise _bad(path, "empty file (not an MCAP log)")
     try:
-        reader = RunLogReader(path)
+        reader = open_run(path)
+        path = reader.path
         topics = reader.topics()
         meta = reader.metadata()
     except BadLogError:
@@ -181,7 +184,12 @@ def open_log(path: Path) -> tuple[RunLogReader, RecordedRun]:
     observers = tuple(o for o in log_meta.get("observers", "").split(",") if o)
     summary = meta.get("summary")
     complete = reader.complete and summary is not None
-    expected = int(summary["cycles"]) if summary and "cycles" in summary else round(cfg.loop.duration * cfg.loop.rate)
+    if summary and "cycles" in summary:
+        expected = int(summary["cycles"])
+    elif math.isfinite(cfg.loop.duration):
+        expected = round(cfg.loop.duration * cfg.loop.rate)
+    else:  # an unbounded run cut short: what its files can hold (≥ 300 bytes a cycle)
+        expected = sum(p.stat().st_size for p in getattr(reader, "paths", (reader.path,))) // 300
     return reader, RecordedRun(cfg, observers, cfg.observer.gain, fields, cfg_meta.get("overrides", "{}"), complete,
                                expected)
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from hil.log.columns_read import CYCLES, Columns, TruthByCycle, batches, column_blocks
-from hil.log.read import RunLogReader
+from hil.log.parts import Reader
 from hil.run.metrics import ErrorStats
 from hil.run.pipeline import Gap
 
@@ -67,8 +67,8 @@ class Scores:
         return out
 
 
-def score_log(reader: RunLogReader, observers: Sequence[str], settle: float,
-              truth: RunLogReader | None = None, batch: int = 2000) -> Scores:
+def score_log(reader: Reader, observers: Sequence[str], settle: float,
+              truth: Reader | None = None, batch: int = 2000) -> Scores:
     """The errors of the estimates logged online (fields ``<observer>_theta_l``) after ``settle`` seconds, read
     through the column reader, the truth aligned by SYNC index (:class:`hil.log.columns_read.TruthByCycle`)."""
     aligner = TruthByCycle(truth) if truth is not None else None

@@ -1,4 +1,10 @@
-"""The results summary printed at the end of ``hil run`` (and written by ``--summary-json``)."""
+"""The results summary printed at the end of ``hil run`` (and written by ``--summary-json``).
+
+Built from the run's running accumulators (:class:`hil.run.loop.LoopStats`: counts, timing histograms, errors
+against the encoder), so its cost does not grow with the run. Only the errors against the true link angle need
+the logs — the truth is the emulator's, the estimates the loop's: they are streamed block by block through both
+(constant memory), part after part for a split run (:mod:`hil.log.parts`).
+"""
 
 from __future__ import annotations
 
@@ -15,10 +21,10 @@ from hil.analysis.scoring import SETTLE, score_log
 from hil.config import Config
 from hil.log.columns_read import open_truth
 from hil.log.errors import LogError
-from hil.log.read import RunLogReader
+from hil.log.parts import open_run
+from hil.log.split import existing_parts, part_path
 from hil.run.accelerometer import describe_source
 from hil.run.loop import LoopStats, StopReason
-from hil.run.metrics import percentiles_us
 
 ErrorTable = dict[str, dict[str, dict[str, float]]]  # "vs_load_encoder" / "vs_true_link_angle" → observer → figures
 
@@ -44,6 +50,7 @@ class RunSummary:
     drive_lines: tuple[str, ...] = ()  # the same, one line each
     warnings: tuple[str, ...] = ()  # what bring-up worked around (e.g. an optional object a drive lacks)
     acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
+    log_parts: tuple[Path, ...] = ()  # a split log's files (``log`` is the first)
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -55,6 +62,8 @@ class RunSummary:
             "drives": list(self.drives), "warnings": list(self.warnings),
             "acceleration": self.acceleration,
         }
+        if self.log_parts:
+            out["log_parts"] = [str(p) for p in self.log_parts]
         if self.log_error is not None:
             out["log_error"] = self.log_error
         elif self.log is not None:
@@ -64,30 +73,32 @@ class RunSummary:
 
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
               reason: StopReason, message: str, drives: Sequence[DriveIdentity] = (),
-              warnings: Sequence[str] = ()) -> RunSummary:
-    """The summary; the errors from the run log through the column reader (the loop's own running errors against
-    the encoder with ``--no-log``), against the truth log too when it exists. ``drives`` and ``warnings``: what
-    bring-up read and worked around."""
-    late, compute = stats.arrays()
+              warnings: Sequence[str] = (), *, split: bool = False) -> RunSummary:
+    """The summary from the run's accumulators (timing histograms, errors against the encoder); against the truth
+    log too when it exists (``split``: the logs are in parts named after ``log_path`` and ``truth_path``).
+    ``drives`` and ``warnings``: what bring-up read and worked around."""
     per_rad = counts_per_rad(cfg.encoder.resolution)
+    parts = tuple(existing_parts(log_path)) if split and log_path is not None else ()
+    log = parts[0] if parts else log_path
     head = (reason.name, message, stats.cycles, stats.missed, stats.held_over, cfg.loop.rate, budget.load,
-            percentiles_us(late), percentiles_us(compute), log_path)
+            stats.lateness.percentiles_us(), stats.compute.percentiles_us(), log)
     roles = {cfg.drives.motor.node_id: "motor", cfg.drives.load.node_id: "load"}
     bringup: dict[str, Any] = {
         "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
         "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
         "acceleration": describe_source(cfg),
         "warnings": tuple(warnings)}
-    if log_path is None:
-        return RunSummary(*head, {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}},
-                          **bringup)
-    truth_ok = truth_path is not None and truth_path.exists()
+    errors: ErrorTable = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
+    truth = part_path(truth_path, 1) if split and truth_path is not None else truth_path
+    if log is None or truth is None or not truth.exists() or not log.exists():
+        return RunSummary(*head, errors, log_parts=parts, **bringup)
     try:
-        truth = open_truth(truth_path) if truth_ok and truth_path else None
-        scores = score_log(RunLogReader(log_path), cfg.observer.run, SETTLE, truth)
+        scores = score_log(open_run(log), cfg.observer.run, SETTLE, open_truth(truth))
     except LogError as exc:
-        return RunSummary(*head, {}, log_error=str(exc), **bringup)
-    return RunSummary(*head, scores.table(per_rad), truth_log=truth_path if truth_ok else None, **bringup)
+        return RunSummary(*head, errors, log_error=str(exc), log_parts=parts, **bringup)
+    if any(e.n for e in scores.vs_truth.values()):
+        errors["vs_true_link_angle"] = {n: e.as_dict(per_rad) for n, e in scores.vs_truth.items()}
+    return RunSummary(*head, errors, truth_log=truth, log_parts=parts, **bringup)
 
 
 RIGID_NOTE = ("rigid/this: the rigid baseline's RMSE (theta_l taken as theta_m) over this observer's; above 1 the "
@@ -95,9 +106,10 @@ RIGID_NOTE = ("rigid/this: the rigid baseline's RMSE (theta_l taken as theta_m) 
 
 
 def _us(q: dict[str, float], period_us: float) -> str:
-    """p50/p99/max in µs; a value above the period is flagged (that cycle took longer than the loop allows)."""
-    out = "  ".join(f"{k} {q[k]:.1f} us" for k in ("p50", "p99", "max"))
-    over = [k for k in ("p50", "p99", "max") if q[k] > period_us]
+    """p50/p99/p99.9/max in µs; a value above the period is flagged (that cycle took longer than the loop allows)."""
+    keys = ("p50", "p99", "p999", "max")
+    out = "  ".join(f"{k if k != 'p999' else 'p99.9'} {q[k]:.1f} us" for k in keys)
+    over = [k for k in keys if q[k] > period_us]
     return out + (f"  ** {', '.join(over)} above the period ({period_us:.0f} us) **" if over else "")
 
 
@@ -111,7 +123,7 @@ def print_summary(s: RunSummary) -> None:
     if s.cycles == 0:
         print("wake lateness  no samples (no cycle ran)\ncompute time   no samples (no cycle ran)")
     else:
-        print(f"wake lateness  p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
+        print(f"wake lateness  {_us(lat, math.inf)}")
         print(f"compute time   {_us(comp, period_us)}")
     print(f"link acceleration y2: {s.acceleration}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
@@ -139,4 +151,5 @@ def print_summary(s: RunSummary) -> None:
     if s.log_error is not None:
         print(f"log: {s.log_error}")
     if s.log is not None:
-        print(f"log: {s.log}" + (f"  truth: {s.truth_log}" if s.truth_log else ""))
+        log = f"{s.log} … {s.log_parts[-1].name} ({len(s.log_parts)} parts)" if len(s.log_parts) > 1 else str(s.log)
+        print(f"log: {log}" + (f"  truth: {s.truth_log}" if s.truth_log else ""))

@@ -24,6 +24,7 @@ EXIT_CODES = {
     StopReason.BUS_ERROR: FAULT,
     StopReason.LOG_ERROR: FAULT,
     StopReason.DRIVE_LOST: FAULT,
+    StopReason.DISK_FULL: FAULT,
 }
 
 

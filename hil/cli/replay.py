@@ -22,7 +22,9 @@ from observer.errors import ConfigError
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="re-run the observers over a run log; report.json, report.md and plots")
-    p.add_argument("log", type=Path, help="the run log (MCAP) written by hil run")
+    p.add_argument("log", type=Path,
+                   help="the run log (MCAP) written by hil run; of a split run: its first part, its directory or a "
+                        "glob (quoted) — the parts are replayed as one run")
     p.add_argument("--config", type=Path, help="replay with this configuration instead of the recorded one")
     p.add_argument("--observers", help="comma-separated observers to replay (default: the configuration's)")
     p.add_argument("--gain", action="append", default=None, metavar="NAME=L1,L2,L3,L4",
@@ -67,17 +69,19 @@ def parse_observers(text: str | None) -> tuple[str, ...] | None:
 def run(args: argparse.Namespace) -> int:
     gains = parse_gains(args.gain)
     names = parse_observers(args.observers)
-    _reader, rec = open_log(args.log)  # a bad log fails here, before anything is written
+    reader, rec = open_log(args.log)  # a bad log fails here, before anything is written
+    first = reader.path  # the log, or the first part of a split run
+    run_name = getattr(reader, "run", first)
     cfg = None
     if args.config is not None:
         cfg = apply_recorded_overrides(load_config(args.config), rec.config_overrides, args.log)
         check_config(cfg, rec)
     truth = args.truth
-    if truth is None and truth_path_for(args.log).exists():
-        truth = truth_path_for(args.log)
+    if truth is None and truth_path_for(first).exists():
+        truth = truth_path_for(first)
     if truth is not None:
         open_truth(truth)  # a bad truth log fails here too
-    out = args.out if args.out is not None else args.log.with_name(args.log.stem + ".replay")
+    out = args.out if args.out is not None else run_name.with_name(run_name.stem + ".replay")
     out.mkdir(parents=True, exist_ok=True)
     if not rec.complete:
         print(f"hil replay: {args.log}: the log ends early (no footer / no summary: the run crashed); "

@@ -1,8 +1,8 @@
 """``hil run``: the command line of a run — arguments, the emulator, the summary and the exit code.
 
 The session itself (bring-up, loop, safe shutdown) is :func:`hil.run.session.run_session`. Order matters: the
-bus budget is checked before any bus I/O; the bus is opened before the log file is created (so a missing
-interface leaves nothing behind).
+bus budget and the disk space are checked before any bus I/O; the bus is opened before the log file is created
+(so a missing interface leaves nothing behind).
 """
 
 from __future__ import annotations
@@ -10,9 +10,11 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import socket
 import sys
+import uuid
 from collections.abc import Mapping
 from contextlib import ExitStack
 from pathlib import Path
@@ -30,11 +32,13 @@ from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, load_config, with_overrides
 from hil.config.faults import FaultSpec, parse_faults
+from hil.log import space
 from hil.log.candump import export_candump
 from hil.log.errors import LogError
 from hil.log.live import DEFAULT_PORT, DEFAULT_RATE, LiveOptions
 from hil.log.live import HOST as LIVE_HOST
 from hil.log.runlog import config_metadata
+from hil.log.split import existing_parts, part_path
 from hil.log.truthsync import align_truth
 from hil.run.emulate import EmulatorProcess, free_udp_port
 from hil.run.loop import StopReason
@@ -55,10 +59,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the HIL loop on the rig or on the emulated rig")
     p.add_argument("--config", required=True, type=Path, help="YAML configuration")
     p.add_argument("--emulate", action="store_true", help="start the emulated rig (sim-plant) on a private bus")
-    p.add_argument("--duration", type=float, help="seconds to run (default: loop.duration)")
+    p.add_argument("--duration", type=float,
+                   help="seconds to run, or inf: until Ctrl-C / SIGTERM (default: loop.duration)")
     p.add_argument("--rate", type=float, help="loop rate in Hz (default: loop.rate)")
     p.add_argument("--log", type=Path, help="MCAP log path (default: runs/<timestamp>.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing log")
+    p.add_argument("--split", metavar="SIZE|TIME",
+                   help="write the logs in parts NAME-0001.mcap, … of this time or size, e.g. '10 min', '500 MB', "
+                        "none (default: log.split)")
     p.add_argument("--no-log", action="store_true", help="no MCAP log (to measure what logging costs the loop)")
     p.add_argument("--candump", type=Path, metavar="PATH",
                    help="also write the run's frames as a candump log (python-can .log format) after the run")
@@ -100,7 +108,8 @@ def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
     mode = args.mode
     if not args.emulate and cfg.bus.interface is BusInterface.SOCKETCAN:  # a real rig runs on its deadlines
         mode = EmulatorMode.WALL_CLOCK
-    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=mode, faults=extra), extra
+    return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=mode, faults=extra,
+                          split=args.split), extra
 
 
 def _check_real_bus(cfg: Config, args: argparse.Namespace) -> None:
@@ -116,19 +125,40 @@ def _check_real_bus(cfg: Config, args: argparse.Namespace) -> None:
         raise ConfigError("refusing to move a real rig without confirmation: no terminal (give --yes)")
 
 
-def _log_path(args: argparse.Namespace) -> Path:
+def _log_path(args: argparse.Namespace, split: bool) -> Path:
     if args.log is not None:
         path = Path(args.log)
     else:
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         path = Path("runs") / f"{stamp}.mcap"
         path.parent.mkdir(exist_ok=True)
-    if path.exists() and not args.overwrite:
-        raise ConfigError(f"--log: {path} exists (use --overwrite to replace it)")
+    for f in _files_of(path, split):
+        if f.exists() and not args.overwrite:
+            raise ConfigError(f"--log: {f} exists (use --overwrite to replace it)")
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise ConfigError(f"--log: cannot write into {parent}")
     return path
+
+
+def _files_of(log: Path, split: bool) -> list[Path]:
+    """The files a run named ``log`` writes that may exist already (with a split: every part of an earlier run)."""
+    truth = truth_path_for(log)
+    if not split:
+        return [log, truth]
+    return [*existing_parts(log), *existing_parts(truth)]
+
+
+def _check_disk(cfg: Config, log_path: Path | None, truth: bool, candump: Path | None) -> None:
+    """Refuse a run whose logs cannot fit (ConfigError: one line, both figures); warn when tight; for an unbounded
+    run say how long the disk lasts."""
+    verdicts = space.check(space.targets(cfg, log_path, truth, candump), cfg.loop.duration, cfg.log.min_free)
+    for v in verdicts:
+        if not v.fits:
+            raise ConfigError(f"disk: {v.line()}")
+    for v in verdicts:
+        if math.isinf(v.need) or v.tight:
+            print(f"hil run: disk{'' if math.isinf(v.need) else ' (tight)'}: {v.line()}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,12 +168,14 @@ def run(args: argparse.Namespace) -> int:
     if args.no_log and args.candump:
         raise ConfigError("--candump: needs the run log (not with --no-log)")
     live = _live(args, cfg)
-    log_path = None if args.no_log else _log_path(args)
+    n_split = space.split_cycles(cfg)
+    log_path = None if args.no_log else _log_path(args, n_split > 0)
     truth_path = truth_path_for(log_path) if args.emulate and log_path is not None else None
-    if truth_path is not None and truth_path.exists():
-        if not args.overwrite:
-            raise ConfigError(f"--log: {truth_path} exists (use --overwrite to replace it)")
-        truth_path.unlink()
+    _check_disk(cfg, log_path, truth_path is not None, args.candump)
+    if log_path is not None and args.overwrite:  # only once the run is known to fit: a refusal changes nothing
+        for f in _files_of(log_path, n_split > 0)[0 if n_split else 1:]:  # (an unsplit log is overwritten in place)
+            f.unlink(missing_ok=True)
+    run_id = uuid.uuid4().hex
     from observer.design import DesignMethod, design  # cvxpy: seconds to import, only once the input is valid
 
     try:
@@ -166,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
                      **cert_meta},
         "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
                 "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
-                "truth_log": truth_path.name if truth_path else ""},
+                "truth_log": truth_path.name if truth_path else "", "run_id": run_id, "split_cycles": str(n_split)},
     }
     clock = RunClock.start()  # one clock for the run log, the truth log and the candump export
     with SignalGuard() as guard, CpuLatencyRequest(None if lockstep else cfg.loop.cpu_latency) as qos:
@@ -176,25 +208,28 @@ def run(args: argparse.Namespace) -> int:
         metadata["run"]["cpu_latency_us"] = "not held" if held is None else repr(round(held * 1e6))
         try:
             result = _run_with_emulator(args, cfg, extra_faults, log_path, truth_path, metadata, guard, lockstep,
-                                        helper_cpus, clock, live)
+                                        helper_cpus, clock, live, run_id)
         except StopRequested as exc:  # a signal while the emulator was starting: nothing was brought up
             print(f"hil run: {exc} during set-up; nothing was started", file=sys.stderr)
             return EXIT_CODES[signal_reason(exc.signum) or StopReason.SIGINT]
-    if log_path is not None and truth_path is not None and truth_path.exists() and not result.log_error:
-        try:
-            align_truth(log_path, truth_path)
-        except LogError as exc:  # the emulator's own file stays: on the run's clock, only not moved to the cycles
-            print(f"hil run: truth log: {exc}", file=sys.stderr)
+    if log_path is not None and truth_path is not None and not result.log_error:
+        pairs = (zip(existing_parts(log_path), existing_parts(truth_path), strict=False) if n_split
+                 else [(log_path, truth_path)] if truth_path.exists() else [])
+        for run_part, truth_part in pairs:  # part by part: the same cycles in both (hil.log.split)
+            try:
+                align_truth(run_part, truth_part)
+            except LogError as exc:  # the emulator's own file stays: on the run's clock, only not moved to the cycles
+                print(f"hil run: truth log: {exc}", file=sys.stderr)
     reason, message = result.reason, result.message
     if result.log_error:
         if reason is StopReason.COMPLETED:
             reason, message = StopReason.LOG_ERROR, result.log_error
         print(f"hil run: log: {result.log_error}", file=sys.stderr)
     summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message, result.identities,
-                        result.warnings)
+                        result.warnings, split=n_split > 0)
     print_summary(summary)
     if args.candump is not None and log_path is not None:
-        n = export_candump(log_path, args.candump)
+        n = export_candump(log_path if n_split == 0 else part_path(log_path, 1), args.candump)
         print(f"candump trace: {args.candump} ({n} frames)")
     if args.summary_json is not None:
         args.summary_json.write_text(json.dumps(summary.as_json(), indent=1, default=str), encoding="utf-8")
@@ -223,7 +258,7 @@ def _live(args: argparse.Namespace, cfg: Config) -> LiveOptions | None:
 def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tuple[FaultSpec, ...],
                        log_path: Path | None, truth_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
                        guard: SignalGuard, lockstep: bool, helper_cpus: frozenset[int] | None, clock: RunClock,
-                       live: LiveOptions | None) -> SessionResult:
+                       live: LiveOptions | None, run_id: str) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
     with ExitStack() as stack:
         port = cfg.bus.port
@@ -233,7 +268,8 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
             emulator = stack.enter_context(EmulatorProcess(args.config, port, cfg.emulator.mode, cfg.loop.rate,
                                                            truth_path, extra_faults,
                                                            cancelled=lambda: guard.received, cpus=helper_cpus,
-                                                           channel=cfg.bus.channel, clock=clock))
+                                                           channel=cfg.bus.channel, clock=clock,
+                                                           truth_split=space.split_cycles(cfg), run_id=run_id))
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
                        master_can_ids(cfg.drives, cfg.sensors.accelerometer), sync_echo=True)
         stack.callback(bus.shutdown)
@@ -245,7 +281,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                              tpdo_deadline=LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline,
                              overwrite=args.overwrite, peer_exit=None if emulator is None else emulator.exit_code,
                              progress=_progress(cfg.loop.duration), announce=_announce, helper_cpus=helper_cpus,
-                             sync_echo=True, clock=clock, live=live)
+                             sync_echo=True, clock=clock, live=live, run_id=run_id)
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result
@@ -270,8 +306,10 @@ def _announce(phase: str) -> None:
 
 
 def _progress(duration: float):  # type: ignore[no-untyped-def]
+    total = " s (until Ctrl-C)" if math.isinf(duration) else f" / {duration:.1f} s"
+
     def show(t: float, cycles: int, missed: int) -> None:
-        sys.stderr.write(f"\rhil run: {t:6.1f} / {duration:.1f} s  cycles {cycles}  missed {missed}")
+        sys.stderr.write(f"\rhil run: {t:6.1f}{total}  cycles {cycles}  missed {missed}")
         sys.stderr.flush()
 
     return show

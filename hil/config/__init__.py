@@ -3,7 +3,7 @@
 Imports ``drivers`` and ``observer`` only (no other ``hil`` package): the emulator shares it with the service.
 """
 
-from hil.config.loader import INTERFACES, load_config, parse_config, with_bus, with_overrides
+from hil.config.loader import INTERFACES, load_config, parse_config, parse_split, with_bus, with_overrides
 from hil.config.model import (
     OBSERVER_NAMES,
     AccelFilter,
@@ -13,6 +13,7 @@ from hil.config.model import (
     EmulatorConfig,
     EmulatorMode,
     EncoderConfig,
+    LogConfig,
     LoopConfig,
     ObserverConfig,
     SafetyConfig,
@@ -31,6 +32,7 @@ __all__ = [
     "EmulatorConfig",
     "EmulatorMode",
     "EncoderConfig",
+    "LogConfig",
     "LoopConfig",
     "ObserverConfig",
     "SafetyConfig",
@@ -39,6 +41,7 @@ __all__ = [
     "WaitStrategy",
     "load_config",
     "parse_config",
+    "parse_split",
     "with_bus",
     "with_overrides",
 ]

@@ -7,6 +7,7 @@ The one configuration loader of the project; ``sim_plant`` imports it too, so it
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ import yaml
 
 from drivers.od import DriveProfile
 from drivers.settings import BusConfig, BusInterface, DriveConfig, DrivesConfig
-from drivers.units import PERMILLE_SPAN, parse_quantity
+from drivers.units import PERMILLE_SPAN, bits_to_bytes, parse_quantity
 from hil.config.faults import FaultSpec, parse_fault
 from hil.config.model import (
     OBSERVER_NAMES,
@@ -25,6 +26,7 @@ from hil.config.model import (
     EmulatorConfig,
     EmulatorMode,
     EncoderConfig,
+    LogConfig,
     LoopConfig,
     ObserverConfig,
     SafetyConfig,
@@ -142,7 +144,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     s = top.section("loop")
     loop = LoopConfig(
         rate=s.quantity("rate", "frequency", positive=True),
-        duration=s.quantity("duration", "time", "10 s", positive=True),
+        duration=_duration(s),
         wait=s.choice("wait", WaitStrategy, "sleep_spin"),
         spin_margin=s.quantity("spin_margin", "time", "200 us", nonneg=True),
         tpdo_deadline=s.quantity("tpdo_deadline", "time", positive=True),
@@ -222,8 +224,16 @@ def parse_config(data: object, source: str = "<config>") -> Config:
                               drive_profile=s.choice("drive_profile", DriveProfile, "project"),
                               rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99))
     s.done()
+
+    s = top.section("log", {})
+    try:
+        split_time, split_size = parse_split(s.raw("split", "none"))
+    except ValueError as exc:
+        s.fail(s.key("split"), str(exc))
+    log = LogConfig(split_time, split_size, bits_to_bytes(s.quantity("min_free", "data size", "64 MB", nonneg=True)))
+    s.done()
     top.done()
-    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator, sensors)
+    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator, sensors, log)
 
 
 def with_bus(cfg: Config, *, interface: str | None = None, channel: str | None = None,
@@ -274,6 +284,29 @@ def _cpu_latency(s: Section) -> float | None:
     if latency > 2e-3:
         s.fail(s.key("cpu_latency"), f"{value} is longer than the idle states it would rule out (<= 2 ms, or none)")
     return latency
+
+
+def _duration(s: Section) -> float:
+    """``loop.duration``: a time, or ``inf`` (until SIGINT/SIGTERM)."""
+    value = s.raw("duration", "10 s")
+    if value == math.inf or (isinstance(value, str) and value.strip().lower() in ("inf", ".inf")):
+        return math.inf
+    return s.quantity("duration", "time", positive=True)
+
+
+def parse_split(value: object) -> tuple[float, float]:
+    """``log.split`` / ``--split``: ``none``, a time (``"10 min"``) or a size (``"500 MB"``) → (s, bytes).
+
+    Raises ValueError with a short reason.
+    """
+    if value is None or value is False or (isinstance(value, str) and value.strip().lower() in ("none", "off")):
+        return 0.0, 0.0
+    si, dim = parse_quantity(value)
+    if dim not in ("time", "data size"):
+        raise ValueError(f"expected a time such as '10 min' or a size such as '500 MB', got {value!r}")
+    if not si > 0:
+        raise ValueError(f"must be > 0, got {value!r}")
+    return (si, 0.0) if dim == "time" else (0.0, bits_to_bytes(si))
 
 
 def _cpu(s: Section) -> dict[str, Any]:
@@ -329,8 +362,12 @@ def load_config(path: str | Path) -> Config:
 
 
 def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | None = None,
-                   mode: EmulatorMode | None = None, faults: tuple[FaultSpec, ...] = ()) -> Config:
-    """The configuration with command-line overrides applied (``hil run``; replay applies the recorded ones)."""
+                   mode: EmulatorMode | None = None, faults: tuple[FaultSpec, ...] = (),
+                   split: str | None = None) -> Config:
+    """The configuration with command-line overrides applied (``hil run``; replay applies the recorded ones).
+
+    ``duration`` may be ``math.inf``; ``split`` is ``--split`` (see :func:`parse_split`).
+    """
     loop = cfg.loop
     if rate is not None:
         if not rate > 0:
@@ -348,4 +385,11 @@ def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | 
         emulator = dataclasses.replace(emulator, mode=mode)
     if faults:
         emulator = dataclasses.replace(emulator, faults=emulator.faults + tuple(faults))
-    return dataclasses.replace(cfg, loop=loop, emulator=emulator)
+    log = cfg.log
+    if split is not None:
+        try:
+            split_time, split_size = parse_split(split)
+        except ValueError as exc:
+            raise ConfigError(f"--split: {exc}") from None
+        log = dataclasses.replace(log, split_time=split_time, split_size=split_size)
+    return dataclasses.replace(cfg, loop=loop, emulator=emulator, log=log)

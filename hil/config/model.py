@@ -76,7 +76,7 @@ class ObserverConfig:
 @dataclass(frozen=True, slots=True)
 class LoopConfig:
     rate: float  # Hz
-    duration: float  # s
+    duration: float  # s; math.inf: until SIGINT/SIGTERM
     wait: WaitStrategy
     spin_margin: float  # s, SLEEP_SPIN sleeps until deadline − margin, then spins
     tpdo_deadline: float  # s after SYNC by which both TPDOs must be in
@@ -136,6 +136,15 @@ class EmulatorConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LogConfig:
+    """``log:`` — how the run's logs are cut into parts and how much of their disk is kept free."""
+
+    split_time: float = 0.0  # s of run per part (0: not by time)
+    split_size: float = 0.0  # bytes of run log per part (0: not by size), turned into cycles by hil.log.space
+    min_free: float = 64e6  # bytes the run-log writer keeps free on its filesystem (below: the run stops)
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     source: str
     plant: PlantParams
@@ -148,3 +157,4 @@ class Config:
     drives: DrivesConfig
     emulator: EmulatorConfig
     sensors: SensorsConfig = NO_SENSORS
+    log: LogConfig = LogConfig()

@@ -18,7 +18,8 @@ import re
 from pathlib import Path
 
 from hil.log.errors import LogError
-from hil.log.read import FrameRow, RunLogReader
+from hil.log.parts import open_run
+from hil.log.read import FrameRow
 from hil.log.schemas import META_LOG
 
 EMULATED = "emulated"
@@ -50,7 +51,7 @@ def export_candump(log: Path, out: Path, channel: str | None = None) -> int:
     A log of format 1 or 2 has no clock offset: it is taken from the first received frame (bus timestamp minus
     receive time), and the whole trace is stamped with it, in the same order.
     """
-    reader = RunLogReader(log)
+    reader = open_run(log)  # every part of a split run
     meta = reader.metadata().get(META_LOG, {})
     channel = channel or meta.get("can_channel") or EMULATED
     frames = sorted(reader.frames(), key=lambda r: r.t_ns)  # already in order; sorted() makes it a guarantee

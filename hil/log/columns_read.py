@@ -23,7 +23,8 @@ import numpy as np
 
 from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
 from hil.log.errors import BadLogError, LogError
-from hil.log.read import ReadMode, RunLogReader
+from hil.log.parts import Reader, open_run
+from hil.log.read import ReadMode
 from hil.log.schemas import INTEGER_FIELDS, TOPIC_CYCLE
 from hil.log.truth import TOPIC as TRUTH_TOPIC
 from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS_TOPIC
@@ -46,7 +47,7 @@ CYCLES = Stream(TOPIC_CYCLE, TOPIC_COLUMNS, t_ns=True)
 TRUTH = Stream(TRUTH_TOPIC, TRUTH_COLUMNS_TOPIC, t_ns=False)
 
 
-def column_blocks(reader: RunLogReader, stream: Stream, fields: Sequence[str], *, batch: int = BLOCK,
+def column_blocks(reader: Reader, stream: Stream, fields: Sequence[str], *, batch: int = BLOCK,
                   side: MutableMapping[str, list[bytes]] | None = None) -> Iterator[Columns]:
     """Every record of ``stream`` as column blocks (``fields`` → array, plus ``t_ns`` for a stream that has it), in
     one pass that also collects the raw payloads of the ``side`` topics present in the log (e.g. /hil/events).
@@ -125,10 +126,11 @@ def batches(blocks: Iterator[Columns], rows: int) -> Iterator[Columns]:
         yield parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def open_truth(path: Path) -> RunLogReader:
-    """Open and check the emulator's truth log (a :class:`BadLogError` naming it otherwise)."""
+def open_truth(path: Path) -> Reader:
+    """Open and check the emulator's truth log — all its parts when it is split (:mod:`hil.log.parts`) — (a
+    :class:`BadLogError` naming it otherwise)."""
     try:
-        reader = RunLogReader(path)
+        reader = open_run(path)
         if TRUTH_TOPIC not in reader.topics():
             raise BadLogError(f"truth log {path}: no topic {TRUTH_TOPIC}")
     except BadLogError:
@@ -148,7 +150,7 @@ class TruthByCycle:
 
     __slots__ = ("_base", "_done", "_it", "_theta", "matched")
 
-    def __init__(self, reader: RunLogReader, batch: int = 4096) -> None:
+    def __init__(self, reader: Reader, batch: int = 4096) -> None:
         self._it = column_blocks(reader, TRUTH, ("theta_l",), batch=batch)
         self._base = 0  # SYNC index of self._theta[0]
         self._theta = np.empty(0)

@@ -6,7 +6,9 @@ on its own GIL. Records (``hil.log.wire``) gather in a buffer; :meth:`RecordPipe
 non-blocking pipe of up to 1 MiB in one ``write``. What the pipe cannot take waits in the buffer (up to the pipe's
 size again, a record possibly split: the child reassembles the byte stream); beyond that a new record is refused
 and counted. The child answers on its stdout with one line: ``ok`` once its file is open, ``error <message>``
-(then it exits, and the next hand-over fails with that message), ``done <JSON>`` after CLOSE.
+(then it exits, and the next hand-over fails with that message), ``done <JSON>`` after CLOSE; in between it may
+say ``low <message>`` (its disk is nearly full: :attr:`RecordPipe.notice`, read without blocking every
+``_NOTICE_EVERY`` hand-overs).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from hil.timing import place
 PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
 _F_SETPIPE_SZ = 1031
 _START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI machine starts Python slowly)
+_NOTICE_EVERY = 128  # hand-overs between two looks at the writer's status pipe (≈ 0.1 s at 1 kHz, ≈ 1 µs a look)
 
 
 class RecordPipe:
@@ -57,6 +60,9 @@ class RecordPipe:
         self.error: LogError | None = None
         self.closed = False
         self.done: dict[str, Any] = {}  # the child's "done" report, after close()
+        self.notice = ""  # the child's "low …" message, once it has said one
+        self._out = bytearray()  # what the child wrote on its stdout that is not a whole line yet
+        self._handovers = 0
         self._proc = self._start(module, header, cpus)
 
     def add(self, rec: bytes, reserved: bool = False) -> bool:
@@ -69,6 +75,9 @@ class RecordPipe:
 
     def handover(self) -> None:
         """One non-blocking write of the buffer; on a broken pipe :attr:`error` gets the writer's message."""
+        self._handovers += 1
+        if self._handovers % _NOTICE_EVERY == 0 and not self.notice:
+            self._poll_notice()
         if self.error is not None or not self.buf:
             return
         stdin = self._proc.stdin
@@ -121,12 +130,43 @@ class RecordPipe:
             return LogError(status[6:])
         return LogError(f"{self.path}: the log writer ended unexpectedly" + ("" if code is None else f" (code {code})"))
 
-    def _status_line(self) -> str:
+    def _poll_notice(self) -> None:
+        """Read what the child has said so far without blocking; keep a ``low`` line in :attr:`notice`."""
         out = self._proc.stdout
-        if out is None:
+        if out is None or out.closed:
+            return
+        try:
+            data = os.read(out.fileno(), 4096)
+        except (BlockingIOError, OSError, ValueError):
+            return
+        self._out += data
+        while b"\n" in self._out:
+            line, _, rest = bytes(self._out).partition(b"\n")
+            if not line.startswith(b"low "):
+                return  # an "error"/"done" line: left for _status_line
+            self._out[:] = rest
+            self.notice = self.notice or line[4:].decode("utf-8", "replace").strip()
+
+    def _status_line(self) -> str:
+        """The child's next status line other than ``low`` (blocking; "" once its stdout has closed)."""
+        out = self._proc.stdout
+        if out is None or out.closed:
             return ""
         try:
-            return out.readline().decode("utf-8", "replace").strip()
+            os.set_blocking(out.fileno(), True)
+            while True:
+                while b"\n" not in self._out:
+                    data = os.read(out.fileno(), 4096)
+                    if not data:
+                        rest_of, self._out[:] = bytes(self._out), b""
+                        return rest_of.decode("utf-8", "replace").strip()
+                    self._out += data
+                raw, _, rest = bytes(self._out).partition(b"\n")
+                self._out[:] = rest
+                line = raw.decode("utf-8", "replace").strip()
+                if not line.startswith("low "):
+                    return line
+                self.notice = self.notice or line[4:]
         except (OSError, ValueError):
             return ""
 
@@ -155,5 +195,6 @@ class RecordPipe:
         with contextlib.suppress(OSError):
             fcntl.fcntl(fd, _F_SETPIPE_SZ, self.limit)
         os.set_blocking(fd, False)
+        os.set_blocking(proc.stdout.fileno(), False)  # status lines are read with os.read from here on
         return proc
 

@@ -15,6 +15,9 @@ run), so the run log, the truth log and the candump export share one time axis t
 
 A write error in the writer process (disk full …) ends it; the next hand-over fails, :attr:`RunLog.failed` is
 set to the writer's message (the loop checks it each cycle) and :meth:`close` raises it; the run never crashes.
+Before that, the writer watches the free space of its filesystem: below ``min_free`` it says so and
+:attr:`RunLog.disk_low` is set (the loop then stops through the safe stop while the log can still be finished).
+With ``split_cycles`` the writer process cuts the log into parts (:mod:`hil.log.split`); the loop never does.
 """
 
 from __future__ import annotations
@@ -106,13 +109,20 @@ class RunLog:
         Replace an existing file.
     cpus : set of int, optional
         CPUs for the writer process (``hil.timing.pin_loop``: not the loop's).
+    split_cycles : int
+        Cycles per part (0: one file): ``path`` names the run, the files are ``hil.log.split.part_path(path, i)``.
+    run_id : str
+        Written into every part (``split`` metadata) so that parts of different runs are never joined.
+    min_free : int
+        Bytes the writer keeps free on its filesystem (0: no watch); see :attr:`disk_low`.
     """
 
     def __init__(self, path: Path, observers: Sequence[str], metadata: Mapping[str, Mapping[str, str]], *,
                  extra_fields: Sequence[str] = (), clock: RunClock | None = None, t0_ns: int | None = None,
                  can_channel: str = "", frames: Sequence[FrameSpec] = (), live: LiveOptions | None = None,
                  chunk_size: int = 64 * 1024, flush_interval: float = 0.5, queue_size: int = 65536,
-                 overwrite: bool = False, cpus: frozenset[int] | None = None) -> None:
+                 overwrite: bool = False, cpus: frozenset[int] | None = None, split_cycles: int = 0,
+                 run_id: str = "", min_free: int = 0) -> None:
         self.path = Path(path)
         if chunk_size < 1024 or queue_size < 1 or not flush_interval > 0:
             raise LogError(f"{self.path}: need chunk_size >= 1024, queue_size >= 1, flush_interval > 0")
@@ -138,7 +148,8 @@ class RunLog:
                   "live": None if live is None else live.to_dict(), "chunk_size": int(chunk_size),
                   "flush_interval": float(flush_interval), "queue_size": int(queue_size),
                   "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
-                  "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta}}
+                  "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta},
+                  "split": {"cycles": int(split_cycles), "run_id": str(run_id)}, "min_free": int(min_free)}
         self._pipe = RecordPipe("hil.log.writer", header, 256 * int(queue_size), _EVENT_RESERVE, cpus)
 
     # ---------------------------------------------------------------- producer side (the loop thread)
@@ -156,6 +167,11 @@ class RunLog:
     def failed(self) -> LogError | None:
         """The writer's error (truthy) once writing has failed, else None: check it each cycle."""
         return self._pipe.error
+
+    @property
+    def disk_low(self) -> str:
+        """The writer's message once free space fell below ``min_free`` (the run should stop), else ""."""
+        return self._pipe.notice
 
     @property
     def queued(self) -> int:
@@ -308,6 +324,7 @@ class NullLog:
 
     failed: LogError | None = None
     error: LogError | None = None
+    disk_low = ""
     dropped = 0
 
     def cycle(self, t_ns: int, head: Sequence[float], estimates: Sequence[Any], late_ns: int, compute_ns: int,

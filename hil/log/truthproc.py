@@ -5,7 +5,8 @@ of ``hil.log.columns.BLOCK`` per message as base64 columns (``hil.log.columns``)
 run log's (:func:`hil.log.writer.serve`: header, ``ok``/``error``/``done`` status lines,
 SCHED_IDLE, signals ignored); the file is described in :mod:`hil.log.truth`. Chunks close at ``chunk_size`` or
 when their oldest record is ``flush_interval`` old, so a crash loses at most that; if the emulator dies, the file
-is finished with what it had handed over.
+is finished with what it had handed over. With ``split`` in the header the log is written in parts cut at the
+same cycles as the run log's (:mod:`hil.log.split`).
 """
 
 from __future__ import annotations
@@ -26,12 +27,13 @@ from hil.log.writer import Chunks, run_writer
 
 
 class TruthFile:
-    """The MCAP file of one truth log (see :class:`hil.log.writer.RecordFile`)."""
+    """The MCAP file of one truth log (see :class:`hil.log.writer.RecordFile`); ``carry``: the previous part of a
+    split log, whose counts this part continues."""
 
-    def __init__(self, header: dict[str, Any]) -> None:
+    def __init__(self, header: dict[str, Any], carry: TruthFile | None = None) -> None:
         self.path = Path(header["path"])
         self.offset_ns = int(header["clock_offset_ns"])
-        self.written = {"records": 0, "columns": 0}
+        self.written: dict[str, int] = carry.written if carry is not None else {"records": 0, "columns": 0}
         try:
             self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
         except OSError as exc:
@@ -45,13 +47,16 @@ class TruthFile:
         schema = self._writer.register_schema("plant_truth_columns", "jsonschema", columns_schema(
             FIELDS, DESCRIPTIONS, "plant_truth_columns", TOPIC))
         self._columns_channel = self._writer.register_channel(TOPIC_COLUMNS, "json", schema)
+        for name, record in header.get("metadata", {}).items():
+            self._writer.add_metadata(name, dict(record))
         self._columns = ColumnBuffer(FIELDS)
         self._last_ns = 0
-        self._chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"])
+        self._chunks: Chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"],
+                                      None if carry is None else carry._chunks.closes)
 
     @property
     def chunk_closes(self) -> list[int]:
-        return self._chunks.closes
+        return list(self._chunks.closes)
 
     def add(self, kind: Kind, payload: bytes) -> None:
         if kind is not Kind.TRUTH:
@@ -78,6 +83,13 @@ class TruthFile:
     def seconds_to_flush(self) -> float | None:
         return self._chunks.seconds_to_flush()
 
+    def end_part(self, next_path: Path) -> None:
+        """Finish this file as one part of a split log (its columns, the index)."""
+        if self._columns.rows:
+            self._write_columns()
+        self._writer.finish()
+        self._fh.close()
+
     def finish(self, producer: dict[str, int] | None) -> None:
         if self._columns.rows:
             self._write_columns()
@@ -88,4 +100,6 @@ class TruthFile:
 
 
 if __name__ == "__main__":
-    sys.exit(run_writer(TruthFile))
+    from hil.log.split import record_index, splitting
+
+    sys.exit(run_writer(lambda header: splitting(header, TruthFile, record_index())))

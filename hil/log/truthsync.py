@@ -13,7 +13,9 @@ master sent it; it cannot know the estimates. Once the emulator has finished its
 - the data, order and number of the truth messages do not change (replay aligns by SYNC index: its scores against
   the truth stay bit-identical), nor do the ``/plant/truth_columns`` blocks (each at its last record's new time).
 
-The file is replaced in one ``os.replace``; on any error the emulator's file stays as it was.
+The file is replaced in one ``os.replace``; on any error the emulator's file stays as it was. A split run is
+aligned part by part (truth part p against run-log part p: the same cycles, :mod:`hil.log.split`), so the memory
+this takes is bounded by a part.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from hil.log.columns import TOPIC_COLUMNS, decode_columns
 from hil.log.errors import LogError
 from hil.log.read import RunLogReader
 from hil.log.schemas import META_LOG, err_fields, object_schema
+from hil.log.split import META_SPLIT
 from hil.log.truth import TOPIC
 from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS
 
@@ -63,8 +66,9 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
         raise LogError(f"{run_log}: a log of format 1 or 2 has no clock offset to align a truth log to")
     observers = tuple(o for o in reader.metadata()[META_LOG].get("observers", "").split(",") if o)
     cyc, t_ns, est = _cycles(reader, observers)
-    row = np.full(int(cyc.max()) + 1 if cyc.size else 0, -1, dtype=np.int64)
-    row[cyc] = np.arange(cyc.size)
+    base = int(cyc.min()) if cyc.size else 0  # a part of a split log starts at its first cycle
+    row = np.full(int(cyc.max()) + 1 - base if cyc.size else 0, -1, dtype=np.int64)
+    row[cyc - base] = np.arange(cyc.size)
     names = err_fields(observers)
     err_schema = object_schema("plant_observer_err", {
         "cycle": {"type": "integer", "description": "cycle index k = SYNC index of the truth record"},
@@ -83,7 +87,8 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
             ids: dict[int, int] = {}
             sid = writer.register_schema("plant_observer_err", "jsonschema", err_schema)
             err_channel = writer.register_channel(TOPIC_ERR, "json", sid)
-            index = 0  # SYNC index of the next /plant/truth record
+            split = {m.name: m for m in mcap.iter_metadata()}.get(META_SPLIT)
+            index = int(split.metadata["first_cycle"]) if split is not None else 0  # SYNC index of the next record
             last_time = 0  # log_time of the last /plant/truth record written
             for schema, channel, msg in mcap.iter_messages(log_time_order=False):
                 if channel.id not in ids:
@@ -92,7 +97,7 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
                                                               dict(channel.metadata))
                 log_time = msg.log_time
                 if channel.topic == TOPIC:
-                    r = int(row[index]) if index < row.size else -1
+                    r = int(row[index - base]) if 0 <= index - base < row.size else -1
                     if r >= 0:
                         log_time = int(t_ns[r]) + offset
                         true_l = float(json.loads(msg.data)["theta_l"])

@@ -26,6 +26,7 @@ loop's, does that work.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import math
@@ -62,6 +63,7 @@ from hil.log.schemas import (
     decoded_schema,
     event_doc,
 )
+from hil.log.space import DiskWatch
 from hil.log.wire import Kind
 
 # The "format" of the "log" metadata record; bump it when the layout of a log changes. 2: /hil/columns;
@@ -78,17 +80,20 @@ def source_name(filename: str) -> str:
     return filename.removeprefix(_ROOT)
 _MESSAGE_OVERHEAD = 31  # bytes of an MCAP Message record besides its data (opcode, length, header fields)
 _LEN = struct.Struct("<I")
+_CLOSES_KEPT = 4096
 
 
 class Chunks:
     """Chunk closing for a writer process's MCAP file: when the chunk holds ``chunk_size`` uncompressed bytes or its
     oldest message is ``flush_interval`` [s] old; the file is flushed to the OS right then (the crash bound)."""
 
-    def __init__(self, writer: Writer, chunk_size: int, flush_interval: float) -> None:
+    def __init__(self, writer: Writer, chunk_size: int, flush_interval: float,
+                 closes: collections.deque[int] | None = None) -> None:
         self._writer = writer
         self.chunk_size = int(chunk_size)
         self.flush_interval_ns = float(flush_interval) * 1e9
-        self.closes: list[int] = []  # ns each chunk close took
+        # ns each chunk close took: the last _CLOSES_KEPT (a run of hours closes ~10^5 chunks an hour)
+        self.closes: collections.deque[int] = collections.deque(maxlen=_CLOSES_KEPT) if closes is None else closes
         self._pending = 0  # uncompressed bytes in the chunk in progress
         self._t0 = 0  # monotonic ns of its first message
 
@@ -115,15 +120,20 @@ class Chunks:
 
 
 class LogFile:
-    """The MCAP file of one run log: opened with its metadata, fed decoded records, finished."""
+    """The MCAP file of one run log: opened with its metadata, fed decoded records, finished.
 
-    def __init__(self, header: dict[str, Any]) -> None:
+    ``carry``: the previous part of a split log (:mod:`hil.log.split`), whose counts (and message sequence
+    numbers) this part continues.
+    """
+
+    def __init__(self, header: dict[str, Any], carry: LogFile | None = None) -> None:
         self.path = Path(header["path"])
         self.fields: tuple[str, ...] = tuple(header["fields"])
         self.observers: tuple[str, ...] = tuple(header["observers"])
         self.t0_ns = int(header["t0_ns"])
         self.offset_ns = int(header["clock_offset_ns"])
-        self.written = {"cycles": 0, "frames": 0, "events": 0, "columns": 0, "decoded": 0}
+        self.written: dict[str, int] = (carry.written if carry is not None
+                                        else {"cycles": 0, "frames": 0, "events": 0, "columns": 0, "decoded": 0})
         self._layout = logwire.cycle_struct(self.fields)
         self._columns = ColumnBuffer(self.fields)
         i_enc = self.fields.index("theta_l")
@@ -131,20 +141,24 @@ class LogFile:
         self._frames = tuple(FrameSpec.from_dict(d) for d in header["frames"])
         self._decoder = FrameDecoder(self._frames)
         self._last_cycle_ns = 0
-        self._last_ns = 0  # latest t_ns of any record: nothing this process writes itself is stamped before it
+        # latest t_ns of any record: nothing this process writes itself is stamped before it
+        self._last_ns: int = 0 if carry is None else carry._last_ns
         live = header.get("live")  # first: a port in use fails before the file exists
-        self._live = None if live is None else LiveView(live, self.fields, self.observers, self._frames)
+        # the live view outlives the parts of a split log (one server for the run)
+        self._live: LiveView | None = carry._live if carry is not None else (
+            None if live is None else LiveView(live, self.fields, self.observers, self._frames))
         try:
             self._fh, self._writer, self._channels = self._open(header)
         except LogError:
             if self._live is not None:
                 self._live.close()
             raise
-        self._chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"])
+        self._chunks: Chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"],
+                                      None if carry is None else carry._chunks.closes)
 
     @property
     def chunk_closes(self) -> list[int]:
-        return self._chunks.closes
+        return list(self._chunks.closes)
 
     def _open(self, header: dict[str, Any]) -> tuple[IO[bytes], Writer, dict[str, int]]:
         path = self.path
@@ -233,6 +247,14 @@ class LogFile:
     def seconds_to_flush(self) -> float | None:
         return self._chunks.seconds_to_flush()
 
+    def end_part(self, next_path: Path) -> None:
+        """Finish this file as one part of a split log: its columns, an event naming the next part, the index."""
+        if self._columns.rows:
+            self._write_columns()
+        self._own_event(self._last_ns, EventKind.STATE, f"log continues in {next_path.name}")
+        self._writer.finish()
+        self._fh.close()
+
     def finish(self, producer: dict[str, int] | None) -> None:
         """The last block of columns, the summary event (and, after a CLOSE, the summary record), the index."""
         if self._columns.rows:
@@ -301,10 +323,13 @@ def _read_exactly(fd: int, n: int) -> bytes:
 
 
 class RecordFile(Protocol):
-    """What :func:`serve` writes to: :class:`LogFile` here, ``hil.log.truthproc.TruthFile`` for the emulator."""
+    """What :func:`serve` writes to: :class:`LogFile` here, ``hil.log.truthproc.TruthFile`` for the emulator (or
+    ``hil.log.split.SplitFile`` over parts of either)."""
 
-    path: Path
-    written: dict[str, int]
+    @property
+    def path(self) -> Path: ...
+    @property
+    def written(self) -> dict[str, int]: ...
 
     @property
     def chunk_closes(self) -> list[int]: ...
@@ -316,7 +341,11 @@ class RecordFile(Protocol):
 
 
 def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
-    """Read the header and the records from ``fd`` and write them with ``open_file(header)``; the exit code."""
+    """Read the header and the records from ``fd`` and write them with ``open_file(header)``; the exit code.
+
+    With ``min_free`` in the header, the free space of the file's filesystem is watched: below it, one ``low``
+    status line tells the producer to stop (the file goes on being written and is finished as usual).
+    """
     try:
         header = json.loads(_read_exactly(fd, _LEN.unpack(_read_exactly(fd, _LEN.size))[0]))
     except (EOFError, ValueError):
@@ -327,6 +356,7 @@ def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
         _status(f"error {exc}")
         return 1
     _status("ok")
+    watch = DiskWatch(Path(header["path"]), float(header.get("min_free", 0)))
     buf = bytearray()
     producer: dict[str, int] | None = None
     head = logwire.HEAD
@@ -353,6 +383,8 @@ def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
                     break
                 log.add(Kind(kind), payload)
             del buf[:pos]
+            if low := watch.low():
+                _status("low " + low)
         log.finish(producer)
     except OSError as exc:
         _status(f"error {log.path}: write failed: {exc.strerror or exc}")
@@ -380,4 +412,6 @@ def run_writer(open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_writer(LogFile))
+    from hil.log.split import cycle_index, splitting
+
+    sys.exit(run_writer(lambda header: splitting(header, LogFile, cycle_index(header["fields"]))))

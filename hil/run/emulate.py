@@ -57,7 +57,8 @@ class EmulatorProcess:
     def __init__(self, config: Path, port: int, mode: EmulatorMode, rate: float, truth_log: Path | None,
                  faults: tuple[FaultSpec, ...] = (), ready_timeout: float = 20.0,
                  cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None,
-                 channel: str | None = None, clock: RunClock | None = None) -> None:
+                 channel: str | None = None, clock: RunClock | None = None,
+                 truth_split: int = 0, run_id: str = "") -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--interface", "udp_multicast",
                "--port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
@@ -67,6 +68,8 @@ class EmulatorProcess:
             cmd += ["--clock-offset-ns", str(clock.offset_ns)]  # one clock for the run log and the truth log
         if truth_log is not None:
             cmd += ["--truth-log", str(truth_log)]
+            if truth_split > 0:  # parts cut at the run log's cycles (hil.log.split)
+                cmd += ["--truth-split", str(truth_split), "--run-id", run_id]
         for f in faults:  # those of the config file the child reads itself
             cmd += ["--fault", f.text]
         self.truth_log = truth_log

@@ -13,13 +13,12 @@ difference of two wire times — exactly Δt in lockstep. A missing or late TPDO
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
-
-import numpy as np
 
 from drivers.cycle import AxisSample
 from drivers.master import CycleSample, Master
@@ -28,11 +27,11 @@ from hil.config import Config
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.run.accelerometer import make_sensor_input
 from hil.run.controller import Pid
-from hil.run.metrics import ErrorStats
+from hil.run.metrics import ErrorStats, LatencyHistogram
 from hil.run.pipeline import EstimationPipeline, Gap, make_lowpass
 from hil.run.trajectory import Trajectory
 from hil.timing import wait_until
-from observer.discrete import Observer
+from observer.discrete import Estimate, Observer
 from observer.errors import HilError
 
 S = TypeVar("S", AxisSample, SensorSample)
@@ -50,8 +49,7 @@ class StopReason(enum.IntEnum):
     BUS_ERROR = 6
     LOG_ERROR = 7
     DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
-
-
+    DISK_FULL = 9  # the log's filesystem fell below log.min_free: stopped while the log can still be finished
 
 
 class SafeStop(HilError):
@@ -64,7 +62,10 @@ class SafeStop(HilError):
 
 @dataclass
 class LoopStats:
-    """Per-cycle timing (ns) and estimation error statistics of one run."""
+    """Running accumulators of one run: counts, timing histograms (ns), errors against the encoder.
+
+    Fixed size: nothing here grows with the number of cycles (the summary at the end is built from it).
+    """
 
     cycles: int = 0
     missed: int = 0
@@ -73,12 +74,19 @@ class LoopStats:
     duplicate: int = 0
     wrong_dlc: int = 0
     unknown: int = 0  # frames from nodes that are not ours
-    late_ns: list[int] = field(default_factory=list)
-    compute_ns: list[int] = field(default_factory=list)
-    vs_encoder: dict[str, ErrorStats] = field(default_factory=dict)
+    lateness: LatencyHistogram = field(default_factory=LatencyHistogram)  # wake lateness [ns]
+    compute: LatencyHistogram = field(default_factory=LatencyHistogram)  # compute time [ns]
+    vs_encoder: dict[str, ErrorStats] = field(default_factory=dict)  # in the order of the loop's estimates
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(self.late_ns, dtype=np.int64), np.asarray(self.compute_ns, dtype=np.int64)
+    def record(self, late_ns: int, compute_ns: int, estimates: Sequence[Estimate] | None, theta_l: float) -> None:
+        """One cycle's bookkeeping (all of it, in the loop): timing, and with ``estimates`` (the cycle is scored)
+        each observer's error θ̂l − θl against the load encoder."""
+        self.lateness.record(late_ns)
+        self.compute.record(compute_ns)
+        self.cycles += 1
+        if estimates is not None:
+            for e, st in zip(estimates, self.vs_encoder.values(), strict=True):
+                st.add(e.theta_l - theta_l)
 
 
 # The /hil/cycle fields the loop adds to the run log's (RunLog extra_fields), in this order.
@@ -116,7 +124,7 @@ class SampleClock:
 
 
 class HilLoop:
-    """Runs the cycle at ``cfg.loop.rate`` until ``duration`` or a safe stop.
+    """Runs the cycle at ``cfg.loop.rate`` until ``duration`` (``inf``: until a signal) or a safe stop.
 
     Parameters
     ----------
@@ -154,10 +162,13 @@ class HilLoop:
         self.stats = LoopStats(vs_encoder={name: ErrorStats() for name, _ in observers})
 
     def run(self, duration: float) -> StopReason:
-        """Run ``duration`` seconds of cycles. Raises :class:`SafeStop` (or a DriveError) on a fault."""
+        """Run ``duration`` seconds of cycles (``math.inf``: until SIGINT/SIGTERM or a fault).
+
+        Raises :class:`SafeStop` (or a DriveError) on a fault.
+        """
         cfg = self.cfg
         period_ns = round(1e9 * self.dt)
-        n_cycles = round(duration * cfg.loop.rate)
+        cycles = itertools.count() if math.isinf(duration) else range(round(duration * cfg.loop.rate))
         wait = cfg.loop.wait
         margin_ns = round(cfg.loop.spin_margin * 1e9)
         holdover_ns = round(cfg.safety.tpdo_holdover * 1e9)
@@ -167,7 +178,7 @@ class HilLoop:
         pipeline = EstimationPipeline([o for _, o in self.observers], sm, self.master.scale_load, self.dt,
                                       make_lowpass(cfg), make_sensor_input(cfg))
         stats = self.stats
-        vs_enc = [stats.vs_encoder[n] for n in names]
+        stats.vs_encoder = {n: stats.vs_encoder[n] for n in names}  # the order of the estimates
         settle_k = round(self.settle * cfg.loop.rate)
         hold_m, hold_l = _AxisHoldOver("motor", holdover_ns), _AxisHoldOver("load", holdover_ns)
         # the accelerometer (y₂ or not, its TPDO is supervised like a drive's once it is on the bus)
@@ -179,7 +190,8 @@ class HilLoop:
         progress_every = max(1, round(cfg.loop.rate))
         clock = time.monotonic_ns
         t0 = clock() + period_ns
-        for k in range(n_cycles):
+        record = stats.record
+        for k in cycles:
             deadline = t0 + k * period_ns
             woke = clock() if self.lockstep else wait_until(deadline, wait, margin_ns)
             late = 0 if self.lockstep else woke - deadline
@@ -193,6 +205,8 @@ class HilLoop:
                 return reason
             if self.log.failed:
                 raise SafeStop(StopReason.LOG_ERROR, f"log writer failed: {self.log.failed}")
+            if self.log.disk_low:
+                raise SafeStop(StopReason.DISK_FULL, self.log.disk_low)
 
             sample: CycleSample = self.master.sync_collect()
             got = clock()  # compute time runs from here: waiting for the drives is not computation
@@ -249,12 +263,8 @@ class HilLoop:
             pipeline.commanded(tau_sent)
 
             compute = clock() - got
-            stats.late_ns.append(late)
-            stats.compute_ns.append(compute)
-            stats.cycles += 1
-            if k >= settle_k and not sample.load.missing:  # a held-over load position is no encoder sample
-                for e, st in zip(estimates, vs_enc, strict=True):
-                    st.add(e.theta_l - theta_l)
+            # a held-over load position is no encoder sample: not scored
+            record(late, compute, estimates if k >= settle_k and not sample.load.missing else None, theta_l)
             wire_late = sample.sync_wire_ns - (woke if self.lockstep else deadline)
             log_cycle(sample.sync_time_ns, (k, t, m.position, ld.position, theta_m, theta_l, acc_l, ref, tau_sent,
                                             sm.permille_to_torque(m.torque_permille)), estimates, late, compute,

@@ -24,6 +24,7 @@ from hil.log.candump import channel_name
 from hil.log.errors import LogError
 from hil.log.live import LiveOptions
 from hil.log.runlog import EventKind, NullLog, RunLog
+from hil.log.space import split_cycles
 from hil.run.accelerometer import SENSOR_FIELDS, make_sensor_input
 from hil.run.controller import Pid, make_load_torque
 from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
@@ -58,7 +59,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 progress: Callable[[float, int, int], None] | None = None,
                 announce: Callable[[str], None] | None = None,
                 helper_cpus: frozenset[int] | None = None, sync_echo: bool = False, clock: RunClock | None = None,
-                live: LiveOptions | None = None, log: RunLog | NullLog | None = None) -> SessionResult:
+                live: LiveOptions | None = None, log: RunLog | NullLog | None = None, run_id: str = "") -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
@@ -68,6 +69,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     timestamp is the SYNC's wire time, the sample instant of the estimation. ``clock`` is the run's (default: started
     now); ``live`` serves the run from the log's writer process.
     ``log`` replaces the run log at ``log_path`` (``hil study`` keeps the cycle records in memory).
+    With ``log.split`` the log writer cuts the run log into parts named after ``log_path``
+    (:mod:`hil.log.split`), each carrying ``run_id``.
     """
     dt = 1.0 / cfg.loop.rate
     clock = RunClock.start() if clock is None else clock
@@ -78,7 +81,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                            extra_fields=(*TIMING_FIELDS, *(SENSOR_FIELDS if make_sensor_input(cfg) else ())),
                            can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
                            frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
-                           overwrite=overwrite, cpus=helper_cpus))
+                           overwrite=overwrite, cpus=helper_cpus, split_cycles=split_cycles(cfg), run_id=run_id,
+                           min_free=round(cfg.log.min_free)))
 
     def sink(r: FrameRecord) -> None:
         # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
