@@ -4,6 +4,7 @@ whole per-cycle stats path of :class:`hil.run.loop.HilLoop` across 100,000 cycle
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 import tracemalloc
 
@@ -24,7 +25,7 @@ def test_every_bin_holds_exactly_the_values_between_its_edges() -> None:
     edges = [H.bin_edges_us(i) for i in range(H.OVERFLOW + 1)]
     assert edges[0] == (0.0, 1.0) and edges[H.LINEAR - 1] == (2047.0, 2048.0)
     assert edges[H.OVERFLOW] == (131072.0, math.inf)
-    for (lo, hi), (lo2, _hi2) in zip(edges, edges[1:], strict=False):
+    for (lo, hi), (lo2, _hi2) in itertools.pairwise(edges):
         assert hi == lo2 and hi > lo  # contiguous, no gap, no overlap
         assert (hi - lo) / lo <= 1 / 1024 if lo >= H.LINEAR else hi - lo == 1.0
     for i in (0, 1, 2047, 2048, 3071, 3072, 5000, H.OVERFLOW - 1, H.OVERFLOW):

@@ -21,15 +21,17 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # the writer processes import this module for DiskWatch alone
     from hil.config import Config
 
-# Bytes per cycle (measured: README "Long runs"): run log = base + per observer; truth log; candump line per frame.
-RUN_LOG_BASE = 400.0
-RUN_LOG_PER_OBSERVER = 56.0
+# Bytes per cycle, measured over 10 s lockstep runs of configs/paper.yaml with 1, 2 and 4 observers (420, 491, 624
+# bytes a cycle): run log = base + per observer; truth log; candump line per frame.
+RUN_LOG_BASE = 352.0
+RUN_LOG_PER_OBSERVER = 68.0
 TRUTH_LOG = 132.0
-CANDUMP_PER_FRAME = 44.0
+CANDUMP_PER_FRAME = 42.0
 FRAMES_PER_CYCLE = 5  # SYNC, two TPDO1, two RPDO1
 MARGIN = 1.25  # the estimate must fit this many times over (besides log.min_free) …
 TIGHT = 2.0  # … and a warning when it does not fit this many times over
 WATCH_INTERVAL = 0.5  # s between two looks of the writer at the free space
+UNBOUNDED_AT_LEAST = 10.0  # s of logs an unbounded run must find room for (else it is refused)
 
 
 def run_log_bytes_per_cycle(cfg: Config) -> float:
@@ -82,7 +84,7 @@ class Verdict:
     @property
     def fits(self) -> bool:
         if math.isinf(self.need):
-            return self.free > self.min_free + self.rate * 60.0  # at least a minute of logs
+            return self.free > self.min_free + self.rate * UNBOUNDED_AT_LEAST
         return self.need * MARGIN + self.min_free <= self.free
 
     @property
@@ -136,7 +138,9 @@ def mb(n: float) -> str:
 def duration(s: float) -> str:
     if math.isinf(s):
         return "for ever"
-    return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min" if s >= 60 else f"{s:.0f} s"
+    if s >= 3600:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
 
 
 class DiskWatch:
