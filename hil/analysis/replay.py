@@ -184,12 +184,9 @@ def open_log(path: Path) -> tuple[Reader, RecordedRun]:
     observers = tuple(o for o in log_meta.get("observers", "").split(",") if o)
     summary = meta.get("summary")
     complete = reader.complete and summary is not None
-    if summary and "cycles" in summary:
-        expected = int(summary["cycles"])
-    elif math.isfinite(cfg.loop.duration):
-        expected = round(cfg.loop.duration * cfg.loop.rate)
-    else:  # an unbounded run cut short: what its files can hold (≥ 300 bytes a cycle)
-        expected = sum(p.stat().st_size for p in getattr(reader, "paths", (reader.path,))) // 300
+    expected = (int(summary["cycles"]) if summary and "cycles" in summary else round(cfg.loop.duration * cfg.loop.rate)
+                if math.isfinite(cfg.loop.duration)  # else an unbounded run cut short: ≥ 300 B a cycle in its files
+                else sum(p.stat().st_size for p in getattr(reader, "paths", (reader.path,))) // 300)
     return reader, RecordedRun(cfg, observers, cfg.observer.gain, fields, cfg_meta.get("overrides", "{}"), complete,
                                expected)
 
