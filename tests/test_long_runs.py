@@ -14,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,6 +28,7 @@ from hil.cli.run import _check_disk
 from hil.config import load_config, parse_config, with_overrides
 from hil.log import space
 from hil.log.read import ReadMode, RunLogReader
+from hil.log.runlog import RunLog
 from hil.log.truth import TOPIC as TRUTH_TOPIC
 from hil.run.loop import StopReason
 from observer.errors import ConfigError
@@ -64,7 +66,7 @@ def test_duration_inf_and_the_log_keys() -> None:
 @pytest.mark.parametrize(("section", "message"), [
     ({"log": {"split": "5 rad"}}, "log.split: expected a time such as '10 min' or a size such as '500 MB', got '5 rad'"),
     ({"log": {"split": "0 s"}}, "log.split: must be > 0, got '0 s'"),
-    ({"log": {"min_free": "3 s"}}, "log.min_free: unit of '3 s' is a time, expected a bytes"),
+    ({"log": {"min_free": "3 s"}}, "log.min_free: unit of '3 s' is a time, expected a data size"),
     ({"log": {"spilt": "1 min"}}, "log.spilt: unknown key (did you mean 'split'?)"),
     ({"loop": {"duration": "forever"}}, "loop.duration: expected '<number> <unit>', got 'forever'"),
 ])
@@ -140,6 +142,25 @@ def test_tight_and_unbounded_runs_are_told_how_it_stands(tmp_path: Path, capsys:
         with pytest.raises(ConfigError, match="disk: run log in"):  # not even 10 s of an unbounded run
             _check_disk(with_overrides(parse_config(_doc(log={"min_free": "62 MB"})), duration=math.inf),
                         fs / "run.mcap", False, None)
+
+
+def test_the_writer_says_when_free_space_is_low_and_still_finishes_the_log(tmp_path: Path) -> None:
+    """RunLog with a min_free beyond any disk: the writer process says ``low`` once; the producer sees it without
+    blocking (RunLog.disk_low) and the log is still written to the end and closed."""
+    log = RunLog(tmp_path / "low.mcap", ("rigid",), {}, min_free=10**18)
+    est = [(0.0, 0.0, 0.0, 0.0)]
+    deadline = time.monotonic() + 30
+    k = 0
+    while not log.disk_low and time.monotonic() < deadline:
+        log.cycle(k, (k, k * 1e-3, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+        k += 1
+        time.sleep(0.0005)
+    assert log.disk_low.startswith(f"{tmp_path}: ") and "below log.min_free 1000000000.00 GB" in log.disk_low
+    for j in range(k, k + 500):  # the log goes on being written after the warning
+        log.cycle(j, (j, j * 1e-3, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+    log.close()
+    r = RunLogReader(tmp_path / "low.mcap", ReadMode.INDEXED)
+    assert r.summary()["cycles"] == k + 500  # type: ignore[index]
 
 
 def test_the_writer_stops_the_run_before_the_disk_is_full(tmp_path: Path) -> None:

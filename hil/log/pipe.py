@@ -181,7 +181,13 @@ class RecordPipe:
             proc.stdin.write(struct.pack("<I", len(data)) + data)
             proc.stdin.flush()
         ready, _w, _x = select.select([proc.stdout], [], [], _START_TIMEOUT)
-        line = proc.stdout.readline().decode("utf-8", "replace").strip() if ready else ""
+        raw = b""
+        while ready and not raw.endswith(b"\n"):  # byte by byte: what follows the line stays for os.read later
+            byte = os.read(proc.stdout.fileno(), 1)
+            if not byte:
+                break
+            raw += byte
+        line = raw.decode("utf-8", "replace").strip()
         if line != "ok":
             with contextlib.suppress(OSError):
                 proc.stdin.close()
