@@ -149,8 +149,23 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     (base / "one").mkdir()
     (base / "split").mkdir()
     _hil_run(base / "one" / "run.mcap")
-    _hil_run(base / "split" / "run.mcap", "--split", "0.8 s")
+    stale = [base / "split" / "run-0004.mcap", base / "split" / "run-0007.truth.mcap"]  # of an earlier, longer run
+    for f in stale:
+        f.write_bytes(b"old")
+    _hil_run(base / "split" / "run.mcap", "--split", "0.8 s", "--overwrite")
+    assert not any(f.exists() for f in stale)  # --overwrite replaced the earlier run's parts, all of them
     return base / "one" / "run.mcap", base / "split" / "run.mcap"
+
+
+def test_an_earlier_runs_parts_are_not_overwritten_unasked(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "run-0002.truth.mcap").write_bytes(b"old")
+    code = main(["run", "--config", str(ROOT / "configs/paper.yaml"), "--emulate", "--split", "1 min",
+                 "--log", str(tmp_path / "run.mcap")])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == (f"hil run: --log: {tmp_path / 'run-0002.truth.mcap'} exists "
+                                               "(use --overwrite to replace it)")
+    assert [p.name for p in tmp_path.iterdir()] == ["run-0002.truth.mcap"]
 
 
 _TIMING = ("late_us", "compute_us", "t_ns")  # wall-clock measurements: differ between any two runs

@@ -132,7 +132,7 @@ def _log_path(args: argparse.Namespace, split: bool) -> Path:
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         path = Path("runs") / f"{stamp}.mcap"
         path.parent.mkdir(exist_ok=True)
-    for f in _files_of(path, split):
+    for f in _files_of(path, split, args.emulate):
         if f.exists() and not args.overwrite:
             raise ConfigError(f"--log: {f} exists (use --overwrite to replace it)")
     parent = path.parent if str(path.parent) else Path(".")
@@ -141,12 +141,13 @@ def _log_path(args: argparse.Namespace, split: bool) -> Path:
     return path
 
 
-def _files_of(log: Path, split: bool) -> list[Path]:
-    """The files a run named ``log`` writes that may exist already (with a split: every part of an earlier run)."""
-    truth = truth_path_for(log)
+def _files_of(log: Path, split: bool, emulate: bool) -> list[Path]:
+    """The files a run named ``log`` writes that may exist already (with a split: every part of an earlier run);
+    the truth log's only with the emulator."""
+    truth = [truth_path_for(log)] if emulate else []
     if not split:
-        return [log, truth]
-    return [*existing_parts(log), *existing_parts(truth)]
+        return [log, *truth]
+    return [*existing_parts(log), *(p for t in truth for p in existing_parts(t))]
 
 
 def _check_disk(cfg: Config, log_path: Path | None, truth: bool, candump: Path | None) -> None:
@@ -173,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     truth_path = truth_path_for(log_path) if args.emulate and log_path is not None else None
     _check_disk(cfg, log_path, truth_path is not None, args.candump)
     if log_path is not None and args.overwrite:  # only once the run is known to fit: a refusal changes nothing
-        for f in _files_of(log_path, n_split > 0)[0 if n_split else 1:]:  # (an unsplit log is overwritten in place)
+        for f in _files_of(log_path, n_split > 0, args.emulate)[0 if n_split else 1:]:  # (an unsplit log: in place)
             f.unlink(missing_ok=True)
     run_id = uuid.uuid4().hex
     from observer.design import DesignMethod, design  # cvxpy: seconds to import, only once the input is valid
