@@ -26,7 +26,7 @@ from hil.log.read import ReadMode, RunLogReader
 from hil.log.schemas import cycle_fields
 from hil.log.split import cycle_index, existing_parts, part_path, record_index, splitting
 from hil.log.truth import TOPIC as TRUTH_TOPIC
-from hil.log.truthproc import TruthFile
+from hil.log.truthproc import TAIL, TruthFile
 from hil.log.wire import Kind
 from hil.log.writer import LogFile
 
@@ -113,21 +113,24 @@ def test_parts_read_back_as_the_unsplit_log(tmp_path: Path, n: int) -> None:
     assert whole.metadata()["summary"]["cycles"] == str(n)
 
 
-def test_truth_parts_split_at_the_same_cycles(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("n", "counts"), [(620, [250, 250, 120]), (504, [250, 254])])
+def test_truth_parts_split_at_the_same_cycles(tmp_path: Path, n: int, counts: list[int]) -> None:
+    """Record i is SYNC i: parts of 250; the few SYNCs after a run that ended on a cut (here 500 cycles and the 4
+    SYNCs of the shutdown) stay in the last part, as the run log's last frames do."""
     head = logwire.HEAD.size
-    recs = [logwire.make_truth(k * 10**6, 5 + k, (k * 1e-3, 1.0 * k, 2.0, 3.0, 4.0, 0.5, 0.0))[head:] for k in range(620)]
+    recs = [logwire.make_truth(k * 10**6, 5 + k, (k * 1e-3, 1.0 * k, 2.0, 3.0, 4.0, 0.5, 0.0))[head:] for k in range(n)]
     header = {"path": str(tmp_path / "run.truth.mcap"), "chunk_size": 8192, "flush_interval": 100.0,
               "metadata": {}, "split": {"cycles": 250, "run_id": "r-1"}}
-    f = splitting(header, TruthFile, record_index())
+    f = splitting(header, TruthFile, record_index(), lazy=TAIL)
     for r in recs:
         f.add(Kind.TRUTH, r)
     f.finish({"records": 0})
     parts = existing_parts(tmp_path / "run.truth.mcap")
-    assert [p.name for p in parts] == ["run-0001.truth.mcap", "run-0002.truth.mcap", "run-0003.truth.mcap"]
-    counts = [RunLogReader(p, ReadMode.INDEXED).statistics().message_counts[TRUTH_TOPIC] for p in parts]
-    assert counts == [250, 250, 120]
+    assert [p.name for p in parts] == [f"run-{i:04d}.truth.mcap" for i in range(1, len(counts) + 1)]
+    assert [RunLogReader(p, ReadMode.INDEXED).statistics().message_counts[TRUTH_TOPIC] for p in parts] == counts
+    assert [RunLogReader(p).metadata()["split"]["first_cycle"] for p in parts] == [str(250 * i) for i in range(len(counts))]
     whole = open_run(tmp_path / "run-0002.truth.mcap")  # any part names the run
-    assert [r["theta_l"] for _t, r in whole.messages(TRUTH_TOPIC)] == [1.0 * k for k in range(620)]
+    assert [r["theta_l"] for _t, r in whole.messages(TRUTH_TOPIC)] == [1.0 * k for k in range(n)]
 
 
 # ---- end to end ------------------------------------------------------------------------------------------------

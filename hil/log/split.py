@@ -4,7 +4,9 @@ Part ``p`` (1-based) holds cycles ``[(p−1)·N, p·N)`` for ``N`` cycles per pa
 cut by its writer process at the cycle records, the truth log by its writer at the SYNC records (truth record i is
 SYNC i, and cycle k is SYNC k), so both split at the same cycles without talking to each other — and never in the
 control loop. The frames and events that follow the last cycle of a part belong to the next cycle: they are held
-until it comes (then written into the new part) or until the run ends (then into the last part).
+until it comes (then written into the new part) or until the run ends (then into the last part). Likewise the
+truth writer holds the first records of a part (``lazy``) so that the SYNCs after the loop's last cycle — the
+shutdown's, a watchdog expiry's — stay in the last part: both logs have the same number of parts.
 
 Every part is a complete, indexed MCAP file with all the run's metadata records (those the run adds on the way
 too, from the part they come in on), plus a ``split`` record
@@ -102,18 +104,24 @@ class SplitFile:
         ``cycles`` and ``run_id``, ``metadata`` the records every part gets.
     open_part : callable(header, previous part or None)
     index : callable(kind, payload) → cycle or None
+    lazy : int
+        Records of the next part held before it is started: those that come after the last cycle of a run stay in
+        its last part (the truth log: the SYNCs of the shutdown and of a watchdog expiry).
     """
 
-    def __init__(self, header: dict[str, Any], open_part: OpenPart, index: Index) -> None:
+    def __init__(self, header: dict[str, Any], open_part: OpenPart, index: Index, lazy: int = 0) -> None:
         self._header = header
         self._base = Path(header["path"])
         self.cycles = int(header["split"]["cycles"])
+        self._lazy = min(lazy, self.cycles - 1)  # the held records then never span two parts
         self._open_part = open_part
         self._index = index
         self.sequence = 1
         self._part = 1  # nominal part of the file being written: cycles [(part−1)·N, part·N)
         self._pending = False  # the last cycle of the part has been written
         self._held: list[tuple[Kind, bytes]] = []
+        self._waiting = 0  # records of the next part among the held ones
+        self._next_part = 0  # the part of the first of them
         self._file = open_part(self._part_header(), None)
 
     @property
@@ -151,7 +159,14 @@ class SplitFile:
             return
         part = i // self.cycles + 1
         if part > self._part:
-            self._roll(part)
+            self._held.append((kind, payload))
+            self._waiting += 1
+            if self._waiting == 1:
+                self._next_part = part
+            if self._waiting > self._lazy:
+                self._roll(self._next_part)
+                self._release()
+            return
         self._release()
         self._file.add(kind, payload)
         self._pending = (i + 1) // self.cycles + 1 > self._part
@@ -166,6 +181,7 @@ class SplitFile:
 
     def _release(self) -> None:
         held, self._held = self._held, []
+        self._waiting = 0
         for kind, payload in held:
             self._file.add(kind, payload)
 
@@ -181,9 +197,9 @@ class SplitFile:
         self._file.finish(producer)
 
 
-def splitting(header: dict[str, Any], open_part: OpenPart, index: Index) -> PartFile | SplitFile:
+def splitting(header: dict[str, Any], open_part: OpenPart, index: Index, lazy: int = 0) -> PartFile | SplitFile:
     """The writer's file for ``header``: one file, or consecutive parts when ``header["split"]["cycles"]`` > 0."""
     split = header.get("split") or {}
     if int(split.get("cycles", 0)) <= 0:
         return open_part(header, None)
-    return SplitFile(header, open_part, index)
+    return SplitFile(header, open_part, index, lazy)

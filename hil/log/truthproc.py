@@ -25,6 +25,8 @@ from hil.log.truth import DESCRIPTIONS, FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
 from hil.log.wire import Kind
 from hil.log.writer import Chunks, run_writer
 
+TAIL = 64  # records of a new part held before it starts (hil.log.split.SplitFile's ``lazy``)
+
 
 class TruthFile:
     """The MCAP file of one truth log (see :class:`hil.log.writer.RecordFile`); ``carry``: the previous part of a
@@ -102,4 +104,5 @@ class TruthFile:
 if __name__ == "__main__":
     from hil.log.split import record_index, splitting
 
-    sys.exit(run_writer(lambda header: splitting(header, TruthFile, record_index())))
+    # SYNCs after the loop's last cycle (4 of the shutdown, watchdog_cycles + 1 of an expiry) stay in the last part
+    sys.exit(run_writer(lambda header: splitting(header, TruthFile, record_index(), lazy=TAIL)))
