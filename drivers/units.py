@@ -179,7 +179,7 @@ SI_UNITS: dict[str, str] = {
     "damping": "N*m*s/rad", "integral_gain": "N*m/(rad*s)", "angle": "rad", "speed": "rad/s",
     "acceleration": "rad/s^2", "inverse_speed": "s/rad", "time": "s", "frequency": "1/s", "frequency^2": "1/s^2",
     "bitrate": "bit/s", "counts": "counts", "resolution": "counts/rad", "cycles": "cycles",
-    "length": "m", "linear_acceleration": "m/s^2",
+    "length": "m", "linear_acceleration": "m/s^2", "data size": "bit",
 }
 
 

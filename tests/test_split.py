@@ -55,6 +55,8 @@ def _records(n: int, shutdown_frames: int = 7) -> list[tuple[Kind, bytes]]:
                                                        bytes([k % 256] * 8), j % 2 == 1)[head:]))
         if k % 250 == 7:
             out.append((Kind.EVENT, logwire.make_event(t + 9, logwire.EventKind.FAULT, f"event {k}")[head:]))
+        if k == 100:  # a record the run adds on the way (as bring-up does with the drives' identities)
+            out.append((Kind.METADATA, logwire.make_metadata("drives", {"motor": "id 1"})[head:]))
         values = [k, k * 1e-3, int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)),
                   *(float(v) for v in rng.normal(size=len(FIELDS) - 4))]
         out.append((Kind.CYCLE, logwire.make_cycle(layout, t + 10, values)[head:]))
@@ -66,12 +68,13 @@ def _records(n: int, shutdown_frames: int = 7) -> list[tuple[Kind, bytes]]:
 
 def _write(path: Path, records: list[tuple[Kind, bytes]], cycles_per_part: int) -> None:
     header = {"path": str(path), "overwrite": False, "observers": list(OBSERVERS), "fields": list(FIELDS),
-              "t0_ns": 10**9, "chunk_size": 8192, "flush_interval": 100.0, "queue_size": 1, "library": "test",
+              "t0_ns": 10**9, "clock_offset_ns": 0, "can_channel": "emulated", "frames": [],
+              "chunk_size": 8192, "flush_interval": 100.0, "queue_size": 1, "library": "test",
               "metadata": {"config": {"yaml": "x: 1"}}, "split": {"cycles": cycles_per_part, "run_id": "r-1"}}
     f = splitting(header, LogFile, cycle_index(FIELDS))
     for kind, payload in records:
         f.add(kind, payload)
-    f.finish({"cycles": 0, "frames": 0, "events": 0})
+    f.finish({"cycles": 0, "frames": 0, "events": 0, "t_ns": 10**9 + 10**9})
 
 
 def _columns(reader: RunLogReader | PartsReader) -> dict[str, np.ndarray]:
@@ -91,6 +94,7 @@ def test_parts_read_back_as_the_unsplit_log(tmp_path: Path, n: int) -> None:
         r = RunLogReader(p, ReadMode.INDEXED)
         meta = r.metadata()
         assert meta["config"] == {"yaml": "x: 1"} and meta["log"]["fields"] == ",".join(FIELDS)
+        assert meta["drives"] == {"motor": "id 1"}  # in the part it came in, and in every later one
         assert meta["split"] == {"sequence": str(i), "run_id": "r-1", "cycles_per_part": "250",
                                  "first_cycle": str(250 * (i - 1)), "run": "run.mcap"}
         assert ("summary" in meta) == (i == len(parts))
@@ -118,8 +122,9 @@ def test_truth_parts_split_at_the_same_cycles(tmp_path: Path, n: int, counts: li
     """Record i is SYNC i: parts of 250; the few SYNCs after a run that ended on a cut (here 500 cycles and the 4
     SYNCs of the shutdown) stay in the last part, as the run log's last frames do."""
     head = logwire.HEAD.size
-    recs = [logwire.make_truth(k * 10**6, 5 + k, (k * 1e-3, 1.0 * k, 2.0, 3.0, 4.0, 0.5, 0.0))[head:] for k in range(n)]
-    header = {"path": str(tmp_path / "run.truth.mcap"), "chunk_size": 8192, "flush_interval": 100.0,
+    recs = [logwire.make_truth(k * 10**6, 5 + k, (k * 1e-3, 1.0 * k, 2.0, 3.0, 4.0, 0.5, 0.0, 0.0))[head:]
+            for k in range(n)]
+    header = {"path": str(tmp_path / "run.truth.mcap"), "clock_offset_ns": 0, "chunk_size": 8192, "flush_interval": 100.0,
               "metadata": {}, "split": {"cycles": 250, "run_id": "r-1"}}
     f = splitting(header, TruthFile, record_index(), lazy=TAIL)
     for r in recs:
@@ -171,7 +176,7 @@ def test_an_earlier_runs_parts_are_not_overwritten_unasked(tmp_path: Path,
     assert [p.name for p in tmp_path.iterdir()] == ["run-0002.truth.mcap"]
 
 
-_TIMING = ("late_us", "compute_us", "t_ns")  # wall-clock measurements: differ between any two runs
+_TIMING = ("late_us", "compute_us", "t_ns", "sync_wire", "wire_late_us")  # clock readings: differ between any two runs
 
 
 def _logged(reader: Any) -> list[dict[str, Any]]:
@@ -189,6 +194,8 @@ def test_a_split_run_logs_what_the_unsplit_run_logs(runs: tuple[Path, Path]) -> 
     assert counts == [800, 800, 600]
     tcounts = [RunLogReader(p, ReadMode.INDEXED).statistics().message_counts[TRUTH_TOPIC] for p in truth_parts]
     assert tcounts[:2] == [800, 800]  # the last also holds the SYNCs of the shutdown
+    # hil run put each truth part on its run-log part's cycles (hil.log.truthsync), part by part
+    assert [RunLogReader(p).metadata()["aligned"]["records_aligned"] for p in truth_parts] == ["800", "800", "600"]
     ids = {RunLogReader(p).metadata()["split"]["run_id"] for p in (*parts, *truth_parts)}
     assert len(ids) == 1
     assert _logged(open_run(parts[0])) == _logged(RunLogReader(one))

@@ -32,7 +32,7 @@ def test_a_window_without_samples_reads_no_samples(capsys: pytest.CaptureFixture
 def test_compute_above_the_period_is_flagged_and_rigid_this_explained(capsys: pytest.CaptureFixture[str]) -> None:
     print_summary(_summary(2000, 1500.0))
     out = capsys.readouterr().out
-    assert "compute time   p50 90.0 us  p99 250.0 us  max 1500.0 us  ** max above the period (1000 us) **" in out
+    assert "compute time   p50 90.0 us  p99 250.0 us  p99.9 300.0 us  max 1500.0 us  ** max above the period (1000 us) **" in out
     assert "rigid/this 2.50" in out and "rigid/this 0.08" in out
     assert out.count(RIGID_NOTE) == 1
 

@@ -20,7 +20,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Metadata
 from mcap.stream_reader import StreamReader
 
-from hil.log.errors import BadLogError
+from hil.log.errors import BadLogError, LogError
 from hil.log.read import EventRow, FrameRow, LogStats, ReadMode, RunLogReader
 from hil.log.schemas import META_SUMMARY
 from hil.log.split import META_SPLIT, SUFFIXES, existing_parts, part_path
@@ -62,8 +62,8 @@ class PartsReader:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """The first part's records; ``summary`` from the last part (only a closed run has one)."""
-        if self._first_meta is None:
-            self._first_meta = head_metadata(self.paths[0])
+        if self._first_meta is None:  # (its index: also the records the run added on the way)
+            self._first_meta = {k: v for k, v in RunLogReader(self.paths[0]).metadata().items() if k != META_SUMMARY}
         out = dict(self._first_meta)
         last = RunLogReader(self.paths[-1]).metadata().get(META_SUMMARY)
         if last is not None:
@@ -134,7 +134,16 @@ def head_metadata(path: Path) -> dict[str, dict[str, str]]:
 
 
 def _split_record(path: Path) -> dict[str, str] | None:
-    return head_metadata(path).get(META_SPLIT)
+    """The ``split`` record: at the head where the writers put it, else (a file rewritten by another tool) from the
+    index of a complete file."""
+    split = head_metadata(path).get(META_SPLIT)
+    if split is None:
+        try:
+            reader = RunLogReader(path)
+            split = reader.metadata().get(META_SPLIT) if reader.complete else None
+        except LogError:
+            return None
+    return split
 
 
 def _run_of(path: Path, split: dict[str, str]) -> Path:

@@ -84,6 +84,8 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
             header = mcap.get_header()
             writer = Writer(dst, chunk_size=1 << 20, compression=CompressionType.ZSTD)
             writer.start(profile=header.profile, library=header.library)
+            for meta in mcap.iter_metadata():  # first, as the emulator wrote them: a reader finds them at the head
+                writer.add_metadata(meta.name, dict(meta.metadata))
             ids: dict[int, int] = {}
             sid = writer.register_schema("plant_observer_err", "jsonschema", err_schema)
             err_channel = writer.register_channel(TOPIC_ERR, "json", sid)
@@ -109,8 +111,6 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
                 elif channel.topic == TRUTH_COLUMNS:
                     log_time = last_time
                 writer.add_message(ids[channel.id], log_time, msg.data, msg.publish_time, msg.sequence)
-            for meta in mcap.iter_metadata():
-                writer.add_metadata(meta.name, dict(meta.metadata))
             writer.add_metadata("aligned", {"run_log": run_log.name, "records_aligned": str(aligned),
                                             "clock_offset_ns": str(offset), "topic_err": TOPIC_ERR})
             writer.finish()
