@@ -115,7 +115,8 @@ def test_a_run_that_cannot_fit_is_refused_before_anything_starts(tmp_path: Path,
         err = capsys.readouterr().err.strip()
         assert code == 2
         assert "\n" not in err and err.startswith(f"hil run: disk: run log + truth log in {fs}: the run writes about ")
-        need = 60 * 1000 * (space.RUN_LOG_BASE + 4 * space.RUN_LOG_PER_OBSERVER + space.TRUTH_LOG)
+        cfg = load_config(PAPER)
+        need = 60 * 1000 * (space.run_log_bytes_per_cycle(cfg) + 2 * space.truth_log_bytes_per_cycle(cfg))  # + its copy
         assert f"about {need / 1e6:.1f} MB, 2.1 MB free" in err  # both figures
         assert not list(fs.iterdir())  # nothing written
         # with a candump trace on the same filesystem its estimate is added
@@ -128,8 +129,9 @@ def test_tight_and_unbounded_runs_are_told_how_it_stands(tmp_path: Path, capsys:
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     with small_fs(tmp_path, "64m", monkeypatch) as (fs, _real):
         cfg = parse_config(_doc(log={"min_free": "1 MB"}))
-        rate = space.run_log_bytes_per_cycle(cfg) * 1000 + space.TRUTH_LOG * 1000  # bytes/s at 1 kHz
-        tight = with_overrides(cfg, duration=40e6 / rate)  # 40 MB + 1 MB: fits 1.25x, not 2x, into 67 MB
+        rate = (space.run_log_bytes_per_cycle(cfg) + space.truth_log_bytes_per_cycle(cfg)) * 1000  # bytes/s at 1 kHz
+        truth = space.truth_log_bytes_per_cycle(cfg) * 1000
+        tight = with_overrides(cfg, duration=40e6 / (rate + truth))  # 40 MB + 1 MB: fits 1.25x, not 2x, into 67 MB
         _check_disk(tight, fs / "run.mcap", True, None)
         err = capsys.readouterr().err
         assert err.startswith("hil run: disk (tight): run log + truth log in") and "the run writes about 40.0 MB" in err
@@ -164,9 +166,9 @@ def test_the_writer_says_when_free_space_is_low_and_still_finishes_the_log(tmp_p
 
 
 def test_the_writer_stops_the_run_before_the_disk_is_full(tmp_path: Path) -> None:
-    """An unbounded run on a 12 MiB filesystem keeping 4 MB free: the writer's watch ends it through the safe stop
+    """An unbounded run on a 16 MiB filesystem keeping 4 MB free: the writer's watch ends it through the safe stop
     (DISK_FULL, exit 1) with a complete log — footer, index, summary record — and a complete truth log."""
-    with small_fs(tmp_path, "12m", None) as (fs, _real):
+    with small_fs(tmp_path, "16m", None) as (fs, _real):
         config = tmp_path / "min_free.yaml"
         # (a heartbeat timeout for a loaded machine: with 6 engineers' runs on 2 cores even main's 8 s lockstep
         # runs stopped with DRIVE_LOST after silences of 0.4-1 s)

@@ -4,7 +4,8 @@ Rates are bytes per cycle measured on ``configs/paper.yaml`` at 1 kHz in lockste
 run log (zstd MCAP: /hil/cycle JSON, /hil/columns, five frames a cycle, events) grows with the number of
 observers, the truth log does not, and the candump export (text) is one line per frame. Compression depends on the
 signals, so the check keeps a margin (:data:`MARGIN`) and the writer process watches the real free space
-(:class:`DiskWatch`) as it goes.
+(:class:`DiskWatch`) as it goes. After the run ``hil run`` rewrites the truth log onto the run log's cycles
+(``hil.log.truthsync``): a copy of it (of its largest part, when split) is needed for a moment besides.
 """
 
 from __future__ import annotations
@@ -21,13 +22,15 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # the writer processes import this module for DiskWatch alone
     from hil.config import Config
 
-# Bytes per cycle, measured over 10 s lockstep runs of configs/paper.yaml with 1, 2 and 4 observers (420, 491, 624
-# bytes a cycle): run log = base + per observer; truth log; candump line per frame.
-RUN_LOG_BASE = 352.0
-RUN_LOG_PER_OBSERVER = 68.0
-TRUTH_LOG = 132.0
-CANDUMP_PER_FRAME = 42.0
-FRAMES_PER_CYCLE = 5  # SYNC, two TPDO1, two RPDO1
+# Bytes per cycle, measured over 10 s lockstep runs of configs/paper.yaml (log format 3) with 1, 2 and 4 observers:
+# run log 569, 657, 800 B a cycle; truth log (with hil run's /plant/observer_err) 184, 197, 225; candump 45.5 B a
+# frame, 5.1 frames a cycle (SYNC, two TPDO1, two RPDO1, heartbeats). Least squares: base + per observer.
+RUN_LOG_BASE = 497.0
+RUN_LOG_PER_OBSERVER = 76.0
+TRUTH_LOG_BASE = 170.0
+TRUTH_LOG_PER_OBSERVER = 14.0
+CANDUMP_PER_FRAME = 45.5
+FRAMES_PER_CYCLE = 5.1
 MARGIN = 1.25  # the estimate must fit this many times over (besides log.min_free) …
 TIGHT = 2.0  # … and a warning when it does not fit this many times over
 WATCH_INTERVAL = 0.5  # s between two looks of the writer at the free space
@@ -37,6 +40,11 @@ UNBOUNDED_AT_LEAST = 10.0  # s of logs an unbounded run must find room for (else
 def run_log_bytes_per_cycle(cfg: Config) -> float:
     """Estimated run-log bytes per cycle (compressed, indexes included)."""
     return RUN_LOG_BASE + RUN_LOG_PER_OBSERVER * len(cfg.observer.run)
+
+
+def truth_log_bytes_per_cycle(cfg: Config) -> float:
+    """Estimated truth-log bytes per cycle (the emulator's records and, after the run, the observers' errors)."""
+    return TRUTH_LOG_BASE + TRUTH_LOG_PER_OBSERVER * len(cfg.observer.run)
 
 
 def split_cycles(cfg: Config) -> int:
@@ -51,11 +59,12 @@ def split_cycles(cfg: Config) -> int:
 
 @dataclass(frozen=True, slots=True)
 class Target:
-    """A file the run writes: where, what, and how many bytes per second of run."""
+    """A file the run writes: where, what, how many bytes per second of run, and bytes needed for a while besides."""
 
     path: Path
     what: str
     rate: float  # bytes per second of run
+    transient: float = 0.0  # bytes (the copy hil.log.truthsync writes of a truth log, or of one part, after the run)
 
 
 def targets(cfg: Config, log: Path | None, truth: bool, candump: Path | None) -> list[Target]:
@@ -64,7 +73,10 @@ def targets(cfg: Config, log: Path | None, truth: bool, candump: Path | None) ->
     if log is not None:
         out.append(Target(log, "run log", run_log_bytes_per_cycle(cfg) * cfg.loop.rate))
         if truth:
-            out.append(Target(log, "truth log", TRUTH_LOG * cfg.loop.rate))
+            rate = truth_log_bytes_per_cycle(cfg) * cfg.loop.rate
+            n = split_cycles(cfg)
+            part = n / cfg.loop.rate if n else cfg.loop.duration  # the largest file aligned at the end
+            out.append(Target(log, "truth log", rate, rate * part if math.isfinite(part) else 0.0))
     if candump is not None:
         out.append(Target(candump, "candump", CANDUMP_PER_FRAME * FRAMES_PER_CYCLE * cfg.loop.rate))
     return out
@@ -77,14 +89,15 @@ class Verdict:
     directory: Path
     what: str  # "run log + truth log"
     rate: float  # bytes/s
-    need: float  # bytes (inf for an unbounded run)
+    need: float  # bytes (inf for an unbounded run), transient ones included
     free: float  # bytes
     min_free: float  # bytes kept free (log.min_free)
+    transient: float = 0.0  # bytes of need that are freed again after the run
 
     @property
     def fits(self) -> bool:
         if math.isinf(self.need):
-            return self.free > self.min_free + self.rate * UNBOUNDED_AT_LEAST
+            return self.free > self.min_free + self.transient + self.rate * UNBOUNDED_AT_LEAST
         return self.need * MARGIN + self.min_free <= self.free
 
     @property
@@ -94,7 +107,7 @@ class Verdict:
     @property
     def lasts(self) -> float:
         """Seconds of run until the free space reaches ``min_free``."""
-        return max(0.0, self.free - self.min_free) / self.rate if self.rate > 0 else math.inf
+        return max(0.0, self.free - self.min_free - self.transient) / self.rate if self.rate > 0 else math.inf
 
     def line(self) -> str:
         """One line with both figures."""
@@ -118,9 +131,10 @@ def check(targets_: Sequence[Target], seconds: float, min_free: float) -> list[V
     out = []
     for dev, ts in groups.items():
         rate = sum(t.rate for t in ts)
-        need = math.inf if math.isinf(seconds) else rate * seconds
+        transient = sum(t.transient for t in ts)
+        need = math.inf if math.isinf(seconds) else rate * seconds + transient
         out.append(Verdict(dirs[dev], " + ".join(t.what for t in ts), rate, need,
-                           float(shutil.disk_usage(dirs[dev]).free), min_free))
+                           float(shutil.disk_usage(dirs[dev]).free), min_free, transient))
     return out
 
 
