@@ -15,9 +15,9 @@ the largest window maxima in the second half of the run to those of the first ha
 log bytes per second of run.
 
 A loaded machine stalls processes for up to a second, which the stock configuration rightly treats as a lost drive
-(heartbeat timeout 350 ms) or lost TPDOs (hold-over 3 cycles). The soak is about memory and trends, not about
-those safety limits, so unless ``--stock`` is given it runs a copy of the configuration with a 5 s heartbeat timeout
-and a hold-over of 1000 cycles (printed at the start).
+(heartbeat timeout 350 ms) or lost TPDOs (hold-over 5 ms). The soak is about memory and trends, not about those
+safety limits, so unless ``--stock`` is given it runs a copy of the configuration with a 5 s heartbeat timeout and
+a hold-over of 1 s (printed at the start).
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def _log_bytes(directory: Path) -> int:
     return total
 
 
-TOLERANT = (("heartbeat_timeout: 350 ms", "heartbeat_timeout: 5 s"), ("tpdo_holdover: 3 cycles", "tpdo_holdover: 1000 cycles"))
+TOLERANT = (("heartbeat_timeout", "5 s"), ("tpdo_holdover", "1 s"))  # key → value in the soak's copy
 
 
 def config(directory: Path, stock: bool) -> Path:
@@ -118,9 +118,9 @@ def config(directory: Path, stock: bool) -> Path:
     if stock:
         return paper
     text = paper.read_text()
-    for old, new in TOLERANT:
-        assert old in text, old
-        text = text.replace(old, new)
+    for key, value in TOLERANT:
+        text, n = re.subn(rf"^(\s*{key}:\s*)\S+ \S+", rf"\g<1>{value}", text, count=1, flags=re.M)  # "<n> <unit>"
+        assert n == 1, key
     out = directory / "soak.yaml"
     out.write_text(text)
     return out
@@ -238,7 +238,7 @@ def main() -> None:
     load = os.getloadavg()
     print(f"bench/soak.py: configs/paper.yaml at 1 kHz, split {args.split}, {os.cpu_count()} CPUs, "
           f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}"
-          + ("" if args.stock else "; " + ", ".join(new for _old, new in TOLERANT) + " (not --stock)"))
+          + ("" if args.stock else "; " + ", ".join(f"{k}: {v}" for k, v in TOLERANT) + " (not --stock)"))
     with tempfile.TemporaryDirectory() as tmp:
         base = args.keep or Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
