@@ -262,7 +262,8 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
         link.shutdown()
     wall = time.perf_counter() - t0
     s = score_blocks(cycles.blocks(), cfg.observer.run, SETTLE, truth.theta_l())
+    # against the encoder: the loop's own running errors, as hil run's summary (bit for bit the same figure)
     return LockstepResult(result.reason, result.message, result.stats.cycles,
-                          {n: s.vs_encoder[n].rmse for n in cfg.observer.run},
+                          {n: result.stats.vs_encoder[n].rmse for n in cfg.observer.run},
                           {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall, result.stats.held_over,
                           result.stats.late, result.warnings)
