@@ -23,15 +23,18 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.records import Channel, DataEnd, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from hil.log.columns import TOPIC_COLUMNS, decode_columns
+from hil.log.columns_read import CYCLES, column_blocks
 from hil.log.errors import LogError
+from hil.log.parts import head_metadata
 from hil.log.read import RunLogReader
 from hil.log.schemas import META_LOG, err_fields, object_schema
 from hil.log.split import META_SPLIT
@@ -41,34 +44,47 @@ from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS
 TOPIC_ERR = "/plant/observer_err"
 
 
-def _cycles(reader: RunLogReader, observers: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(cycle, t_ns, θl estimates (n, observers)) of every cycle of the run log, in order."""
-    est = [f"{o}_theta_l" for o in observers]
-    if reader.complete and TOPIC_COLUMNS in reader.topics():
-        blocks = [decode_columns(d, ("cycle", *est)) for d in reader.message_data(TOPIC_COLUMNS)]
-        if blocks:
-            cyc = np.concatenate([b["cycle"] for b in blocks])
-            t_ns = np.concatenate([b["t_ns"] for b in blocks])
-            return cyc, t_ns, np.stack([np.concatenate([b[f] for b in blocks]) for f in est], axis=1)
-    docs = list(reader.cycles())
-    return (np.array([d["cycle"] for d in docs], dtype=np.int64), np.array([d["t_ns"] for d in docs], dtype=np.int64),
-            np.array([[d[f] for f in est] for d in docs], dtype=np.float64).reshape(len(docs), len(est)))
+class _Cycles:
+    """The run log's cycles (cycle, t_ns, θ̂l of every observer), streamed block by block as the truth records ask
+    for increasing SYNC indexes: constant memory, whatever the length of the run."""
+
+    def __init__(self, reader: RunLogReader, observers: tuple[str, ...]) -> None:
+        self._est = [f"{o}_theta_l" for o in observers]
+        self._blocks = column_blocks(reader, CYCLES, ("cycle", *self._est))
+        self._block: dict[str, np.ndarray] | None = None
+        self._at = 0
+
+    def find(self, cycle: int) -> tuple[int, list[float]] | None:
+        """(t_ns, estimates) of ``cycle``; None if the run log has no such cycle (asked in increasing order)."""
+        while True:
+            b = self._block
+            if b is not None:
+                cyc = b["cycle"]
+                while self._at < cyc.shape[0] and cyc[self._at] < cycle:
+                    self._at += 1
+                if self._at < cyc.shape[0]:
+                    if cyc[self._at] != cycle:
+                        return None
+                    return int(b["t_ns"][self._at]), [float(b[f][self._at]) for f in self._est]
+            self._block = next(self._blocks, None)
+            self._at = 0
+            if self._block is None:
+                return None
 
 
 def align_truth(run_log: Path, truth_log: Path) -> int:
     """Rewrite ``truth_log`` onto ``run_log``'s cycles (see the module); returns the number of records aligned.
 
-    Raises :class:`LogError` (naming the file) when either log cannot be read or the new file cannot be written.
+    Both files are streamed (the truth log record by record, the run log's cycles block by block): the memory this
+    takes does not grow with the run. Raises :class:`LogError` (naming the file) when either log cannot be read or
+    the new file cannot be written.
     """
     reader = RunLogReader(run_log)
     offset = reader.clock_offset_ns()
     if offset is None:
         raise LogError(f"{run_log}: a log of format 1 or 2 has no clock offset to align a truth log to")
     observers = tuple(o for o in reader.metadata()[META_LOG].get("observers", "").split(",") if o)
-    cyc, t_ns, est = _cycles(reader, observers)
-    base = int(cyc.min()) if cyc.size else 0  # a part of a split log starts at its first cycle
-    row = np.full(int(cyc.max()) + 1 - base if cyc.size else 0, -1, dtype=np.int64)
-    row[cyc - base] = np.arange(cyc.size)
+    cycles = _Cycles(reader, observers)
     names = err_fields(observers)
     err_schema = object_schema("plant_observer_err", {
         "cycle": {"type": "integer", "description": "cycle index k = SYNC index of the truth record"},
@@ -78,44 +94,69 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
         "the observers' link-angle errors against the emulator's true link angle, at the cycle's log_time")
     tmp = truth_log.with_name(truth_log.name + ".part")
     aligned = 0
+    head = head_metadata(truth_log)  # as the emulator wrote them, first: a reader finds them at the head
+    split = head.get(META_SPLIT)
     try:
         with open(truth_log, "rb") as src, open(tmp, "wb") as dst:
-            mcap = make_reader(src)
-            header = mcap.get_header()
+            records = StreamReader(src).records
+            header = next(records)
+            if not isinstance(header, Header):
+                raise McapError(f"starts with {type(header).__name__}, not a header")
             writer = Writer(dst, chunk_size=1 << 20, compression=CompressionType.ZSTD)
             writer.start(profile=header.profile, library=header.library)
-            for meta in mcap.iter_metadata():  # first, as the emulator wrote them: a reader finds them at the head
-                writer.add_metadata(meta.name, dict(meta.metadata))
+            for name, record in head.items():
+                writer.add_metadata(name, record)
+            later: list[Metadata] = []  # metadata the emulator wrote at the end (e.g. dropped records)
             ids: dict[int, int] = {}
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, Channel] = {}
             sid = writer.register_schema("plant_observer_err", "jsonschema", err_schema)
             err_channel = writer.register_channel(TOPIC_ERR, "json", sid)
-            split = {m.name: m for m in mcap.iter_metadata()}.get(META_SPLIT)
-            index = int(split.metadata["first_cycle"]) if split is not None else 0  # SYNC index of the next record
+            index = int(split["first_cycle"]) if split is not None else 0  # SYNC index of the next truth record
             last_time = 0  # log_time of the last /plant/truth record written
-            for schema, channel, msg in mcap.iter_messages(log_time_order=False):
+            for rec in records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                    continue
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                    continue
+                if isinstance(rec, Metadata):
+                    if rec.name not in head:
+                        later.append(rec)
+                    continue
+                if isinstance(rec, DataEnd):
+                    break  # the summary section follows: the new file gets its own
+                if not isinstance(rec, Message):
+                    continue
+                channel = channels[rec.channel_id]
                 if channel.id not in ids:
+                    schema = schemas.get(channel.schema_id)
                     s_id = 0 if schema is None else writer.register_schema(schema.name, schema.encoding, schema.data)
                     ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, s_id,
                                                               dict(channel.metadata))
-                log_time = msg.log_time
+                log_time = rec.log_time
                 if channel.topic == TOPIC:
-                    r = int(row[index - base]) if 0 <= index - base < row.size else -1
-                    if r >= 0:
-                        log_time = int(t_ns[r]) + offset
-                        true_l = float(json.loads(msg.data)["theta_l"])
-                        doc = {"cycle": index, **{n: _finite(float(est[r, j]) - true_l) for j, n in enumerate(names)}}
+                    found = cycles.find(index)
+                    if found is not None:
+                        t_ns, est = found
+                        log_time = t_ns + offset
+                        true_l = float(json.loads(rec.data)["theta_l"])
+                        doc = {"cycle": index, **{n: _finite(e - true_l) for n, e in zip(names, est, strict=True)}}
                         writer.add_message(err_channel, log_time, json.dumps(doc).encode(), log_time, aligned)
                         aligned += 1
                     last_time = log_time
                     index += 1
                 elif channel.topic == TRUTH_COLUMNS:
                     log_time = last_time
-                writer.add_message(ids[channel.id], log_time, msg.data, msg.publish_time, msg.sequence)
+                writer.add_message(ids[channel.id], log_time, rec.data, rec.publish_time, rec.sequence)
+            for meta in later:
+                writer.add_metadata(meta.name, dict(meta.metadata))
             writer.add_metadata("aligned", {"run_log": run_log.name, "records_aligned": str(aligned),
                                             "clock_offset_ns": str(offset), "topic_err": TOPIC_ERR})
             writer.finish()
         os.replace(tmp, truth_log)
-    except (OSError, McapError, ValueError, KeyError) as exc:
+    except (OSError, McapError, ValueError, KeyError, EOFError, struct.error, StopIteration) as exc:  # LogError too
         tmp.unlink(missing_ok=True)
         raise LogError(f"{truth_log}: cannot align the truth log to {run_log.name}: {exc}") from None
     return aligned
