@@ -110,3 +110,12 @@ def test_a_lost_echo_neither_loses_the_answers_nor_waits_out_the_window() -> Non
     assert (s2.motor.counts, s2.load.counts, s2.late_count) == (12, 23, 0) and math.isfinite(s2.sync_wire)
     assert col.echo_lost == 1
     assert elapsed < 1.0, elapsed
+
+
+def test_an_answer_read_before_the_echo_but_stamped_after_it_is_taken() -> None:
+    """udp_multicast queued the motor's answer ahead of the master's own looped-back SYNC (seen once in 54,464
+    cycles of a lockstep soak on the previous rule, which took it as late: the loop waited 1 s for the motor and the
+    emulator's RPDO watchdog ended the run with DRIVE_FAULT 0x8250). Judged by its stamp, it is this cycle's."""
+    (s,), col, elapsed = collect([[tpdo(1, 3e-5, 11), Answer(ECHO, 5e-6), tpdo(2, 4e-5, 22)]], 1.0)
+    assert (s.motor.counts, s.load.counts, s.motor.late, s.motor.missing, s.late_count) == (11, 22, False, False, 0)
+    assert math.isfinite(s.sync_wire) and col.echo_lost == 0 and elapsed < 0.5
