@@ -175,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     _check_disk(cfg, log_path, truth_path is not None, args.candump)
     if log_path is not None and math.isinf(cfg.loop.duration) and n_split == 0:
         print("hil run: note: an unbounded run in one file — its writer keeps the file's chunk index in memory "
-              "(≈ 70 MB an hour, bench/soak.py); log.split (e.g. --split '10 min') bounds it", file=sys.stderr)
+              "(≈ 140 MB an hour, bench/soak.py); log.split (e.g. --split '10 min') bounds it", file=sys.stderr)
     if log_path is not None and args.overwrite:  # only once the run is known to fit: a refusal changes nothing
         for f in _files_of(log_path, n_split > 0, args.emulate)[0 if n_split else 1:]:  # (an unsplit log: in place)
             f.unlink(missing_ok=True)
