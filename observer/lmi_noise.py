@@ -39,6 +39,7 @@ from observer.lmi_structured import (
     _STRICT,
     CORRECTION_BOUND,
     DECAY_TARGETS,
+    _gain_of,
     _result,
     _scaled,
     _solve,
@@ -176,11 +177,7 @@ def design_structured_noise(p: PlantParams, *, rate: float = 1000.0) -> tuple[De
         if not status or pv.value is None or yv.value is None or gv.value is None:
             reasons.append(f"a = {frac * rate:.3g} 1/s: {solver} {prob.status}")
             continue
-        pt = np.asarray(pv.value, dtype=np.float64)
-        pt = 0.5 * (pt + pt.T)
-        lt = np.linalg.solve(pt, np.asarray(yv.value, dtype=np.float64))
-        g = (s.time_scale * t @ lt).reshape(4)
-        rho = float(np.linalg.norm(g * np.array([h, h * h, h, h * h])))
+        pt, g, rho = _gain_of(pv.value, yv.value, t, s.time_scale, h)
         cert = vertex_certificate(av, _to_scaled_gain(g, t, s.time_scale), ct, pt, s.time_scale)
         noise = _certified_bound(p, g, pt, float(gv.value), rate)
         if not cert.certified or not noise.certified:

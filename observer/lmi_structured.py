@@ -95,6 +95,17 @@ def _to_scaled_gain(gain: FloatArray, t: FloatArray, w0: float) -> FloatArray:
     return np.diag(1.0 / np.diag(t)) @ gain.reshape(4, 1) / w0
 
 
+def _gain_of(p_value: object, y_value: object, t: FloatArray, w0: float, h: float
+             ) -> tuple[FloatArray, FloatArray, float]:
+    r"""The design's answer in SI: (P symmetrised, L = w0·T·P⁻¹Y, ρ = ‖L ∘ (h, h², h, h²)‖) from the scaled
+    solution (P, Y) of the LMI (time scale w0, state scaling T)."""
+    pt = np.asarray(p_value, dtype=np.float64)
+    pt = 0.5 * (pt + pt.T)
+    lt = np.linalg.solve(pt, np.asarray(y_value, dtype=np.float64))
+    g = (w0 * t @ lt).reshape(4)
+    return pt, g, float(np.linalg.norm(g * np.array([h, h * h, h, h * h])))
+
+
 def _solve(prob: cp.Problem) -> tuple[str, str]:
     """CLARABEL, then SCS if CLARABEL returned no point. Returns (solver, status); status '' = no point."""
     for solver in SOLVERS:
@@ -206,11 +217,7 @@ def design_structured(p: PlantParams, *, rate: float = 1000.0, scaling: Scaling 
         if not status or pv.value is None or yv.value is None:
             reasons.append(f"a = {frac * rate:.3g} 1/s: {solver} {prob.status}")
             continue
-        pt = np.asarray(pv.value, dtype=np.float64)
-        pt = 0.5 * (pt + pt.T)
-        lt = np.linalg.solve(pt, np.asarray(yv.value, dtype=np.float64))
-        g = (s.time_scale * t @ lt).reshape(4)
-        rho = float(np.linalg.norm(g * np.array([h, h * h, h, h * h])))
+        pt, g, rho = _gain_of(pv.value, yv.value, t, s.time_scale, h)
         cert = vertex_certificate(av, _to_scaled_gain(g, t, s.time_scale), ct, pt, s.time_scale)
         if not cert.certified:
             reasons.append(f"a = {frac * rate:.3g} 1/s: {solver} {status}, float64 decay {cert.margin:.3g} 1/s")

@@ -18,6 +18,7 @@ import can
 
 from drivers.cycle import CycleCollector, CycleSample
 from drivers.monitor import Monitor, Port
+from drivers.sensor import SensorReceiver
 
 ECHO = 0x080
 
@@ -47,10 +48,15 @@ class ScriptedBus(can.BusABC):
             return
         t = time.time()
         for a in self.script.popleft():
-            data = b"" if a.cob == ECHO else (bytes.fromhex("37 02") + a.counts.to_bytes(4, "little", signed=True)
-                                              + bytes(2))
+            data = self.payload(a)
             self.queue.append((can.Message(arbitration_id=a.cob, data=data, is_extended_id=False,
                                            timestamp=t + a.stamp), a.hold))
+
+    def payload(self, a: Answer) -> bytes:
+        """The frame's data: the echo's none, a drive's TPDO1 statusword 0x0237, the counts, torque 0."""
+        if a.cob == ECHO:
+            return b""
+        return bytes.fromhex("37 02") + a.counts.to_bytes(4, "little", signed=True) + bytes(2)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self.queue:
@@ -61,10 +67,13 @@ class ScriptedBus(can.BusABC):
         return msg, True
 
 
-def collect(script: list[list[Answer]], deadline: float) -> tuple[list[CycleSample], CycleCollector, float]:
-    bus = ScriptedBus(script)
-    col = CycleCollector(Port(bus, time.monotonic_ns, None), Monitor((1, 2), 10**10), 1, 2, round(deadline * 1e9),
-                         sync_echo=True)
+def collect(script: list[list[Answer]], deadline: float, bus: ScriptedBus | None = None,
+            sensor: SensorReceiver | None = None) -> tuple[list[CycleSample], CycleCollector, float]:
+    """Run one transaction per step of ``script`` (on ``bus``, by default a :class:`ScriptedBus` of it)."""
+    bus = ScriptedBus(script) if bus is None else bus
+    nodes = (1, 2) if sensor is None else (1, 2, sensor.node)
+    col = CycleCollector(Port(bus, time.monotonic_ns, None), Monitor(nodes, 10**10), 1, 2, round(deadline * 1e9),
+                         sync_echo=True, sensor=sensor)
     t0 = time.monotonic()
     samples = [col.transaction(supervise=False) for _ in script]  # no heartbeats scripted
     elapsed = time.monotonic() - t0

@@ -5,56 +5,26 @@ still waits for the sensor's."""
 
 from __future__ import annotations
 
-import collections
-import time
-
-import can
-
 from drivers.cycle import CycleCollector, CycleSample
-from drivers.monitor import Monitor, Port
 from drivers.sensor import SensorReceiver
 from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
+from tests.test_sync_window import ECHO, Answer, ScriptedBus
+from tests.test_sync_window import collect as collect_drives
 
-ECHO = 0x080
-Answer = tuple[int, float, int, float]  # COB-ID, bus stamp after the send [s], counts, hold before the read [s]
-
-
-class ScriptedBus(can.BusABC):
-    """Answers the n-th SYNC with ``script[n]`` (drive TPDO1s 8 bytes, the sensor's 5), stamped on time.time."""
-
-    def __init__(self, script: list[list[Answer]]) -> None:
-        self.script = collections.deque(script)
-        self.queue: collections.deque[tuple[can.Message, float]] = collections.deque()
-        super().__init__(channel="scripted")
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.arbitration_id != ECHO:
-            return
-        t = time.time()
-        for cob, stamp, counts, hold in self.script.popleft():
-            data = (b"" if cob == ECHO else SENSOR_TPDO1_FORMAT.pack(counts, 0) if cob == 0x183
-                    else bytes.fromhex("37 02") + counts.to_bytes(4, "little", signed=True) + bytes(2))
-            self.queue.append((can.Message(arbitration_id=cob, data=data, is_extended_id=False, timestamp=t + stamp),
-                               hold))
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if not self.queue:
-            time.sleep(min(timeout or 0.0, 1e-3))
-            return None, True
-        msg, hold = self.queue.popleft()
-        time.sleep(hold)
-        return msg, True
+Step = tuple[int, float, int, float]  # COB-ID, bus stamp after the send [s], counts, hold before the read [s]
+SENSOR_COB = 0x183
 
 
-def collect(script: list[list[Answer]], deadline: float) -> tuple[list[CycleSample], CycleCollector, float]:
-    bus = ScriptedBus(script)
-    col = CycleCollector(Port(bus, time.monotonic_ns, None), Monitor((1, 2, 3), 10**10), 1, 2, round(deadline * 1e9),
-                         sync_echo=True, sensor=SensorReceiver(3))
-    t0 = time.monotonic()
-    samples = [col.transaction(supervise=False) for _ in script]
-    elapsed = time.monotonic() - t0
-    bus.shutdown()
-    return samples, col, elapsed
+class SensorScriptedBus(ScriptedBus):
+    """The drives' scripted bus (tests/test_sync_window.py), and the sensor's TPDO1 (5 bytes) on 0x183."""
+
+    def payload(self, a: Answer) -> bytes:
+        return SENSOR_TPDO1_FORMAT.pack(a.counts, 0) if a.cob == SENSOR_COB else super().payload(a)
+
+
+def collect(script: list[list[Step]], deadline: float) -> tuple[list[CycleSample], CycleCollector, float]:
+    steps = [[Answer(*a) for a in step] for step in script]
+    return collect_drives(steps, deadline, SensorScriptedBus(steps), SensorReceiver(3))
 
 
 def _sensor(s: CycleSample) -> tuple[int, bool, bool]:
