@@ -56,49 +56,19 @@ def step_constants(j_m: float, d: float, k1: float, f_v: float, gain: tuple[floa
 
 
 @njit(cache=True)
-def implicit_step(mode: int, k: FloatArray, tl0: float, v0: float, tm0: float, wm0: float, theta_m: float,
-                  acc_l: float, tau: float, h: float, h_mid: float, measured: bool
-                  ) -> tuple[float, float, float, float, float, int]:
-    r"""One step k−1 → k of length h; returns (θl, v, θm, ωm, ωl, Newton iterations), v the backward-difference
-    link velocity.
-
-    ``h_mid`` = (h_k + h_{k−1})/2 is the distance between the midpoints of the two intervals of the non-uniform
-    second difference, the weight of a_k in v (see :mod:`observer.discrete.implicit`); h_mid = h on uniform
-    instants. ``measured`` False: no θm_k (a gap) — the step predicts, without the correction.
-
-    Newton: the Jacobian at the initial guess, then reused (simplified Newton) unless |Δz| shrank by less than
-    10⁻³; it stops when |Δz|₁ ≤ tol = 10⁻¹²(1 + |ωm|) or, from the second iteration on, when the contraction rate
-    θ = |Δz|/|Δz_prev| < 1 bounds the remaining error, θ/(1 − θ)·|Δz| ≤ tol (Hairer & Wanner, as in RADAU5).
-    """
-    inv_j, d, k1, f_v = k[0], k[1], k[2], k[3]
-    fk = k[_FRICTION]
-    pk = k[_PHI]
+def motor_stages(mode: int, inv_j: float, d: float, k1: float, f_v: float, fk: FloatArray, pk: FloatArray, h: float,
+                 tm0: float, wm0: float, tl1: float, wl1: float, tl2: float, wl2: float, tau: float, z1: float,
+                 z2: float) -> tuple[float, float, int]:
+    """Radau IIA stage increments (z1, z2) of ωm over one step with the link at the stage instants (tl1, wl1) at
+    t + h/3 and (tl2, wl2) at t + h; simplified Newton from the guess (z1, z2), as in
+    :func:`observer.discrete.kernel.implicit_step`. Returns (z1, z2, iterations)."""
     s1 = _C1 * h
-    b11 = h * _A11
-    b12 = h * _A12
-    b21 = h * _A21
-    b22 = h * _A22
-    c11 = b11 * inv_j
-    c12 = b12 * inv_j
-    c21 = b21 * inv_j
-    c22 = b22 * inv_j
-    # 1. link side: exact inverse of the non-uniform second difference, and the parabola inside the interval
-    hb = h * acc_l  # the parabola's change of speed over [t_{k−1}, t_k]
-    ha = h_mid * acc_l  # the change of the backward-difference velocity (= hb on uniform instants)
-    v = v0 + ha
-    tl = tl0 + h * v
-    w_start = v - 0.5 * hb
-    tl1 = tl0 + s1 * (w_start + 0.5 * acc_l * s1)
-    wl1 = w_start + acc_l * s1
-    wl2 = v + 0.5 * hb
-    # 2. motor side: Radau IIA on the stage increments z1, z2 of ωm; with δ_j = θm_j − θl_j and G_j = J_m g_j
-    #    the residual is r = z − (hA/J_m) G, c_jm = h a_jm / J_m.
+    b11, b12, b21, b22 = h * _A11, h * _A12, h * _A21, h * _A22
+    c11, c12, c21, c22 = b11 * inv_j, b12 * inv_j, b21 * inv_j, b22 * inv_j
     e1 = tm0 - tl1 + s1 * wm0
-    e2 = tm0 - tl + h * wm0
-    u1 = d * (wl1 - wm0) + tau  # the parts of G_j that do not depend on z
+    e2 = tm0 - tl2 + h * wm0
+    u1 = d * (wl1 - wm0) + tau
     u2 = d * (wl2 - wm0) + tau
-    z1 = acc_l * s1  # initial guess: the motor accelerates with the link
-    z2 = hb
     tol = _NEWTON_RTOL * (1.0 + abs(wm0))
     i11 = i12 = i21 = i22 = 0.0
     jacobian = True
@@ -127,7 +97,6 @@ def implicit_step(mode: int, k: FloatArray, tl0: float, v0: float, tm0: float, w
         r1 = z1 - (c11 * g1 + c12 * g2)
         r2 = z2 - (c21 * g1 + c22 * g2)
         if jacobian:
-            # J = I + (hA/J_m) M, M_jm = (k1 + φ'_j) h a_jm + (D + ψ'_j) δ_jm; kept while Newton contracts fast
             jacobian = False
             p1 = k1 + df1
             p2 = k1 + df2
@@ -149,10 +118,47 @@ def implicit_step(mode: int, k: FloatArray, tl0: float, v0: float, tm0: float, w
         z1 -= dz1
         z2 -= dz2
         dz = abs(dz1) + abs(dz2)
-        if dz <= tol or (dz < last and dz * dz <= tol * (last - dz)):  # θ/(1−θ)·|Δz| ≤ tol
+        if dz <= tol or (dz < last and dz * dz <= tol * (last - dz)):
             break
-        jacobian = dz > _REFRESH_RATE * last > 0.0  # slow contraction (start-up): refresh the Jacobian
+        jacobian = dz > _REFRESH_RATE * last > 0.0
         last = dz
+    return z1, z2, it
+
+
+@njit(cache=True)
+def implicit_step(mode: int, k: FloatArray, tl0: float, v0: float, tm0: float, wm0: float, theta_m: float,
+                  acc_l: float, tau: float, h: float, h_mid: float, measured: bool
+                  ) -> tuple[float, float, float, float, float, int]:
+    r"""One step k−1 → k of length h; returns (θl, v, θm, ωm, ωl, Newton iterations), v the backward-difference
+    link velocity.
+
+    ``h_mid`` = (h_k + h_{k−1})/2 is the distance between the midpoints of the two intervals of the non-uniform
+    second difference, the weight of a_k in v (see :mod:`observer.discrete.implicit`); h_mid = h on uniform
+    instants. ``measured`` False: no θm_k (a gap) — the step predicts, without the correction.
+
+    Newton: the Jacobian at the initial guess, then reused (simplified Newton) unless |Δz| shrank by less than
+    10⁻³; it stops when |Δz|₁ ≤ tol = 10⁻¹²(1 + |ωm|) or, from the second iteration on, when the contraction rate
+    θ = |Δz|/|Δz_prev| < 1 bounds the remaining error, θ/(1 − θ)·|Δz| ≤ tol (Hairer & Wanner, as in RADAU5).
+    """
+    inv_j, d, k1, f_v = k[0], k[1], k[2], k[3]
+    fk = k[_FRICTION]
+    pk = k[_PHI]
+    s1 = _C1 * h
+    b21 = h * _A21
+    b22 = h * _A22
+    # 1. link side: exact inverse of the non-uniform second difference, and the parabola inside the interval
+    hb = h * acc_l  # the parabola's change of speed over [t_{k−1}, t_k]
+    ha = h_mid * acc_l  # the change of the backward-difference velocity (= hb on uniform instants)
+    v = v0 + ha
+    tl = tl0 + h * v
+    w_start = v - 0.5 * hb
+    tl1 = tl0 + s1 * (w_start + 0.5 * acc_l * s1)
+    wl1 = w_start + acc_l * s1
+    wl2 = v + 0.5 * hb
+    # 2. motor side: Radau IIA on the stage increments z1, z2 of ωm; with δ_j = θm_j − θl_j and G_j = J_m g_j
+    #    the residual is r = z − (hA/J_m) G, c_jm = h a_jm / J_m.
+    #    (motor_stages: simplified Newton from the guess that the motor accelerates with the link)
+    z1, z2, it = motor_stages(mode, inv_j, d, k1, f_v, fk, pk, h, tm0, wm0, tl1, wl1, tl, wl2, tau, acc_l * s1, hb)
     tm = tm0 + h * wm0 + b21 * z1 + b22 * z2
     if not measured:  # a gap: the prediction is the estimate
         return tl, v, tm, wm0 + z2, v + 0.5 * hb, it

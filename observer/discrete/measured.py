@@ -55,17 +55,14 @@ from observer import model
 from observer.discrete import _NONLINEARITY, make_observer
 from observer.discrete.base import Estimate, FloatArray, Observer
 from observer.discrete.implicit import Nonlinearity, _estimate
-from observer.discrete.kernel import FULL, LINEAR, NEWTON_MAX
+from observer.discrete.kernel import motor_stages
 from observer.errors import ConfigError
 from observer.kinds import ObserverKind
-from observer.model import friction_and_slope_c, phi_and_slope_c
 from observer.params import PlantParams
 
-# Radau IIA, 2 stages (as observer.discrete.kernel).
+# Radau IIA, 2 stages: the motor side is observer.discrete.kernel's (motor_stages).
 _C1 = 1.0 / 3.0
-_A11, _A12, _A21, _A22 = 5.0 / 12.0, -1.0 / 12.0, 3.0 / 4.0, 1.0 / 4.0
-_NEWTON_RTOL = 1e-12
-_REFRESH_RATE = 1e-3
+_A21, _A22 = 3.0 / 4.0, 1.0 / 4.0
 
 
 def inverse_noise_std(sigma: float, rho: float) -> float:
@@ -77,76 +74,6 @@ def inverse_noise_std(sigma: float, rho: float) -> float:
 def measured_constants(params: PlantParams, gain: Sequence[float]) -> FloatArray:
     """1/J_m, D, k1, f_v, L1..L4: what :func:`measured_step` reads besides friction and stiffness."""
     return np.array([1.0 / params.J_m, params.D, params.k1, params.f_v, *(float(g) for g in gain)], dtype=np.float64)
-
-
-@njit(cache=True)
-def motor_stages(mode: int, inv_j: float, d: float, k1: float, f_v: float, fk: FloatArray, pk: FloatArray, h: float,
-                 tm0: float, wm0: float, tl1: float, wl1: float, tl2: float, wl2: float, tau: float, z1: float,
-                 z2: float) -> tuple[float, float, int]:
-    """Radau IIA stage increments (z1, z2) of ωm over one step with the link at the stage instants (tl1, wl1) at
-    t + h/3 and (tl2, wl2) at t + h; simplified Newton from the guess (z1, z2), as in
-    :func:`observer.discrete.kernel.implicit_step`. Returns (z1, z2, iterations)."""
-    s1 = _C1 * h
-    b11, b12, b21, b22 = h * _A11, h * _A12, h * _A21, h * _A22
-    c11, c12, c21, c22 = b11 * inv_j, b12 * inv_j, b21 * inv_j, b22 * inv_j
-    e1 = tm0 - tl1 + s1 * wm0
-    e2 = tm0 - tl2 + h * wm0
-    u1 = d * (wl1 - wm0) + tau
-    u2 = d * (wl2 - wm0) + tau
-    tol = _NEWTON_RTOL * (1.0 + abs(wm0))
-    i11 = i12 = i21 = i22 = 0.0
-    jacobian = True
-    last = 0.0
-    it = 0
-    while it < NEWTON_MAX:
-        it += 1
-        dl1 = e1 + b11 * z1 + b12 * z2
-        dl2 = e2 + b21 * z1 + b22 * z2
-        if mode == FULL:
-            f1, df1 = phi_and_slope_c(pk, dl1)
-            f2, df2 = phi_and_slope_c(pk, dl2)
-            s_1, ds1 = friction_and_slope_c(fk, wm0 + z1)
-            s_2, ds2 = friction_and_slope_c(fk, wm0 + z2)
-        elif mode == LINEAR:
-            f1 = df1 = f2 = df2 = 0.0
-            s_1 = f_v * (wm0 + z1)
-            s_2 = f_v * (wm0 + z2)
-            ds1 = ds2 = f_v
-        else:
-            f1, df1 = phi_and_slope_c(pk, dl1)
-            f2, df2 = phi_and_slope_c(pk, dl2)
-            s_1 = ds1 = s_2 = ds2 = 0.0
-        g1 = u1 - d * z1 - k1 * dl1 - f1 - s_1
-        g2 = u2 - d * z2 - k1 * dl2 - f2 - s_2
-        r1 = z1 - (c11 * g1 + c12 * g2)
-        r2 = z2 - (c21 * g1 + c22 * g2)
-        if jacobian:
-            jacobian = False
-            p1 = k1 + df1
-            p2 = k1 + df2
-            m11 = p1 * b11 + d + ds1
-            m12 = p1 * b12
-            m21 = p2 * b21
-            m22 = p2 * b22 + d + ds2
-            j11 = 1.0 + (c11 * m11 + c12 * m21)
-            j12 = c11 * m12 + c12 * m22
-            j21 = c21 * m11 + c22 * m21
-            j22 = 1.0 + (c21 * m12 + c22 * m22)
-            idet = 1.0 / (j11 * j22 - j12 * j21)
-            i11 = j22 * idet
-            i12 = -j12 * idet
-            i21 = -j21 * idet
-            i22 = j11 * idet
-        dz1 = i11 * r1 + i12 * r2
-        dz2 = i21 * r1 + i22 * r2
-        z1 -= dz1
-        z2 -= dz2
-        dz = abs(dz1) + abs(dz2)
-        if dz <= tol or (dz < last and dz * dz <= tol * (last - dz)):
-            break
-        jacobian = dz > _REFRESH_RATE * last > 0.0
-        last = dz
-    return z1, z2, it
 
 
 @njit(cache=True)
