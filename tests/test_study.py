@@ -174,6 +174,23 @@ def test_a_case_over_python_can_virtual_is_the_same_run_as_over_the_in_process_l
     assert nominal.rmse_true["proposed"] != a.rmse_true["proposed"]  # the emulated friction did change
 
 
+def test_a_case_builds_no_frame_record(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A case keeps no /can/frames, so the master's port gets no sink: a record per frame was ~10 % of a case."""
+    import drivers.monitor
+
+    built: list[object] = []
+
+    class Counted(drivers.monitor.FrameRecord):
+        def __init__(self, *a: object) -> None:
+            built.append(a)
+
+    monkeypatch.setattr(drivers.monitor, "FrameRecord", Counted)
+    cfg = with_overrides(load_config(PAPER), duration=1.05, rate=500.0, mode=EmulatorMode.LOCKSTEP)
+    res = run_lockstep(cfg, cfg)
+    assert res.completed and res.cycles == 525
+    assert built == []
+
+
 def test_spearman_against_the_textbook_formula() -> None:
     # rho = 1 - 6 sum d^2 / (n (n^2 - 1)) with ranks d = (0, 1, -1, 0): 1 - 12/60
     assert spearman([1.0, 2.0, 3.0, 4.0], [1.0, 3.0, 2.0, 4.0]) == pytest.approx(0.8)

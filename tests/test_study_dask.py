@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -64,6 +65,27 @@ def local(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Row]]:
     assert study(tmp, "--out", str(tmp / "out"), "--workers", "2") == 0
     _, rows = read_results(tmp / "out" / RESULTS)
     return tmp / "out", rows
+
+
+def test_local_cluster_workers_without_dask_housekeeping() -> None:
+    """The workers of a study's LocalCluster run no statistical profiler and tick and monitor rarely (they took the
+    GIL from the case: 0.77-0.87x its plain speed); the client's own Dask configuration is left as it was."""
+    import dask.config
+    import distributed  # noqa: F401  (its defaults join Dask's configuration on import)
+
+    from hil.study.runner import QUIET_WORKERS, Cluster
+
+    def housekeeping(dask_worker: Any) -> tuple[bool, float, float]:
+        pc = dask_worker.periodic_callbacks
+        return "profile" in pc, pc["tick"].callback_time, pc["monitor"].callback_time
+
+    before = {k: dask.config.get(k) for k in QUIET_WORKERS}
+    with Cluster(None, 1) as cluster:
+        (profile, tick_ms, monitor_ms), = cluster.client.run(housekeeping).values()
+    assert not profile
+    assert tick_ms == 1000.0 and monitor_ms == 10000.0
+    assert {k: dask.config.get(k) for k in QUIET_WORKERS} == before
+    assert before["distributed.worker.profile.enabled"] is True  # Dask's default, untouched here
 
 
 def test_local_cluster_study_rows(local: tuple[Path, list[Row]]) -> None:

@@ -26,6 +26,17 @@ from observer.errors import ConfigError, HilError
 
 _LOOPBACK_ANY_PORT = "127.0.0.1:0"
 
+# A case holds its worker's CPU for its whole run, and a worker's own housekeeping takes the GIL from it: the
+# statistical profiler walks the case's stack every 10 ms, the event-loop health check runs every 20 ms and the
+# system monitor every 0.5 s. With them at Dask's defaults a case on a worker ran at 0.77-0.87x its speed in a plain
+# process (bench/study.py); with these it runs at its plain speed. Only the clusters a study starts get them.
+QUIET_WORKERS: dict[str, object] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1 s",
+    "distributed.admin.tick.limit": "1 h",  # a 1 s tick is no health check: do not report it as one
+    "distributed.admin.system-monitor.interval": "10 s",
+}
+
 
 class StudyError(HilError, RuntimeError):
     """The study could not run: no cluster, or no worker for its cases."""
@@ -41,6 +52,7 @@ class Cluster:
     ``workers`` single-threaded processes bound to 127.0.0.1, or on the cluster at ``scheduler``."""
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, timeout: float = 30.0) -> None:
+        import dask.config
         from distributed import Client, LocalCluster
 
         self._cluster: Any = None
@@ -53,10 +65,12 @@ class Cluster:
             if scheduler is None:
                 # Dask serves HTTP (health, metrics) on the scheduler and every worker even without a dashboard,
                 # the scheduler on port 8787 first: here on 127.0.0.1, a free port each.
-                self._cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                             processes=True, host="127.0.0.1", dashboard_address=_LOOPBACK_ANY_PORT,
-                                             worker_dashboard_address=_LOOPBACK_ANY_PORT,
-                                             silence_logs=logging.CRITICAL)  # a case's errors are in its row
+                with dask.config.set(QUIET_WORKERS):  # the nannies pass it on to the workers they spawn
+                    self._cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                                 processes=True, host="127.0.0.1",
+                                                 dashboard_address=_LOOPBACK_ANY_PORT,
+                                                 worker_dashboard_address=_LOOPBACK_ANY_PORT,
+                                                 silence_logs=logging.CRITICAL)  # a case's errors are in its row
                 self.client = Client(self._cluster, timeout=timeout)
             else:
                 self.client = Client(scheduler, timeout=timeout)
