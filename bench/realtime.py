@@ -10,14 +10,18 @@ a period late) and of held-over TPDOs (of 2 per cycle), the cycles with a gap, a
 proposed and the conventional observer against the load encoder (the paper's metric) and against the emulator's
 true link angle, each as a ratio to the lockstep run of the same trajectory, and conventional/proposed; and the
 proposed one against the truth on the cycles with both samples only (without the predictions across gaps). Then the
-complete runs out of N and the medians over the complete runs. The issue's targets (issue 17): N/N complete,
-proposed vs encoder within 10× of lockstep (≤ 2.5e-7 rad), conventional/proposed ≥ 10. The machine's load average
+complete runs out of N and the medians over the complete runs. Last, per run, where its time went: the master's
+largest lateness, the longest the emulator's drives were silent (no TPDO between two bus stamps) and the CPUs'
+steal time over the run (``/proc/stat``, 10 ms ticks; the hypervisor ran something else, see bench/stalls.py).
+The issue's targets (issue 17): N/N complete, proposed vs encoder within 10× of lockstep (≤ 2.5e-7 rad),
+conventional/proposed ≥ 10. The machine's load average
 is printed before and after: on a shared machine the figures are those of its load.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -31,6 +35,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # the repository, not bench/, first on the path (as bench/observer_step.py)
 
+from bench.stalls import steal_s  # noqa: E402
 from hil.log.errors import LogError  # noqa: E402
 from hil.log.read import RunLogReader  # noqa: E402
 from hil.log.truth import TOPIC as TRUTH_TOPIC  # noqa: E402
@@ -44,9 +49,12 @@ def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, A
     summary = log.with_suffix(".json")
     cmd = [sys.executable, "-m", "hil.cli", "run", "--config", str(config), "--emulate", f"--{mode}",
            "--duration", repr(duration), "--log", str(log), "--summary-json", str(summary)]
+    cpus = sorted(os.sched_getaffinity(0))
+    stolen0 = [steal_s(c) for c in cpus]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
-    out: dict[str, Any] = {"code": proc.returncode, "wall_s": time.perf_counter() - t0}
+    out: dict[str, Any] = {"code": proc.returncode, "wall_s": time.perf_counter() - t0,
+                           "stolen_s": [steal_s(c) - s0 for c, s0 in zip(cpus, stolen0, strict=True)]}
     if not summary.exists():
         out["error"] = proc.stderr.strip().splitlines()[-1:] or ["no summary"]
         return out
@@ -54,11 +62,18 @@ def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, A
     try:
         cycles = list(RunLogReader(log).cycles())
         out["gap_cycles"] = sum(1 for c in cycles if int(c.get("gap", 0)))
+        out["silent_s"] = longest_silence(RunLogReader(log))
         truth = [rec for _t, rec in RunLogReader(log.with_name(log.stem + ".truth.mcap")).messages(TRUTH_TOPIC)]
         out["sampled_vs_truth"] = sampled_vs_truth(cycles, truth)
     except (OSError, ValueError, KeyError, LogError):
         out["gap_cycles"] = -1
     return out
+
+
+def longest_silence(reader: RunLogReader) -> float:
+    """The longest interval [s] between two TPDOs received (bus stamps, any node) once the first one is in."""
+    stamps = [f.bus_timestamp for f in reader.frames() if f.rx and 0x180 <= f.id < 0x200]
+    return max((b - a for a, b in itertools.pairwise(stamps)), default=math.nan)
 
 
 def sampled_vs_truth(cycles: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float:
@@ -130,6 +145,10 @@ def main() -> None:
                   f"{f['sampled']:>21.3e}{f['sampled'] / ref['sampled']:>8.2f}")
         ok = [r for r in rows if r[0]]
         print(f"complete: {len(ok)}/{len(rows)}; load average now {os.getloadavg()[0]:.2f}")
+        print("where the time went, per run: " + "; ".join(
+            f"{i} {s.get('stop', '?')}: master late <= {s.get('late_us', {}).get('max', math.nan) / 1e3:.1f} ms, "
+            f"drives silent <= {1e3 * s.get('silent_s', math.nan):.1f} ms, stolen "
+            f"{'/'.join(f'{1e3 * x:.0f}' for x in s['stolen_s'])} ms" for i, (_d, s, _f) in enumerate(rows)))
         if ok:
             med = {k: median([r[2][k] for r in ok]) for k in ref}
             miss = median([r[1].get("missed", 0) / max(1, r[1]["cycles"]) for r in ok])
