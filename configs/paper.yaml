@@ -45,7 +45,7 @@ controller:                        # the paper's "pre-installed PID" on motor po
 
 safety:
   following_error: 0.5 rad
-  tpdo_holdover: 5 ms              # the longest an axis may go without a fresh TPDO (its gap bridged by the observers)
+  tpdo_holdover: 5 ms              # the longest an axis may go without a fresh TPDO, in whole periods (5 at 1 kHz)
 
 bus:                               # the emulator: a private multicast group, never off this machine (hop_limit=0)
   interface: udp_multicast

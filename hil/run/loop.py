@@ -7,7 +7,7 @@ Sample instants (:class:`SampleClock`): the drives sample when the SYNC is on th
 the SYNC's wire time (the bus timestamp of its echo, ``CycleSample.sync_wire``), not on the deadline: h_k is the
 difference of two wire times — exactly Δt in lockstep. A missing or late TPDO is a gap for the estimation
 (:class:`hil.run.pipeline.Gap`): the observers bridge it; the PID holds the axis' last position, for at most
-``safety.tpdo_holdover`` (a time), then a safe stop.
+``safety.tpdo_holdover`` (a time, checked in whole periods: :func:`tolerated_age_ns`), then a safe stop.
 """
 
 from __future__ import annotations
@@ -180,9 +180,11 @@ class HilLoop:
         stats = self.stats
         stats.vs_encoder = {n: stats.vs_encoder[n] for n in names}  # the order of the estimates
         settle_k = round(self.settle * cfg.loop.rate)
-        hold_m, hold_l = _AxisHoldOver("motor", holdover_ns), _AxisHoldOver("load", holdover_ns)
+        hold_m = _AxisHoldOver("motor", holdover_ns, period_ns)
+        hold_l = _AxisHoldOver("load", holdover_ns, period_ns)
         # the accelerometer (y₂ or not, its TPDO is supervised like a drive's once it is on the bus)
-        hold_a = _HoldOver[SensorSample]("accelerometer", holdover_ns) if self.master.sensor is not None else None
+        hold_a = (_HoldOver[SensorSample]("accelerometer", holdover_ns, period_ns) if self.master.sensor is not None
+                  else None)
         sensor_extra = make_sensor_input(cfg) is not None
         instants = SampleClock(self.dt, self.lockstep)
         log_cycle = self.log.cycle
@@ -284,15 +286,31 @@ class HilLoop:
         self.log.event(sample.sync_time_ns, EventKind.FAULT, f"cycle {k}: ignored {text}")
 
 
+def tolerated_age_ns(limit_ns: int, period_ns: int) -> int:
+    r"""The age [ns] of a held sample past which the run stops: the hold-over in whole periods of the loop, and
+    half a period for the jitter of the sample instants,
+
+    .. math:: a_{max} = \lfloor L / T \rfloor\,T + T/2 .
+
+    The age is counted on the real sample instants (a loop that is itself late counts its lateness), but the
+    check runs once a cycle, so a hold-over resolves to a count of missing cycles: 5 ms at 1 kHz lets 5 cycles in a
+    row go without a fresh TPDO and stops at the 6th. Compared with :math:`L` itself, 5 periods of 1 ms on
+    jittered instants (5.00 ± 0.05 ms) stopped a run or not by a few µs of SYNC jitter.
+    """
+    return (limit_ns // period_ns) * period_ns + period_ns // 2
+
+
 class _HoldOver(Generic[S]):
     """A missing TPDO is replaced by the node's last sample (for the log; the estimation sees a gap) while that
-    sample is at most ``limit_ns`` old; then a safe stop. The age counts the intervals h of the cycles since."""
+    sample is at most ``limit_ns`` old (in whole periods, :func:`tolerated_age_ns`); then a safe stop. The age
+    counts the intervals h of the cycles since."""
 
-    __slots__ = ("age_ns", "last", "limit_ns", "name")
+    __slots__ = ("age_ns", "last", "limit_ns", "name", "tolerated_ns")
 
-    def __init__(self, name: str, limit_ns: int) -> None:
+    def __init__(self, name: str, limit_ns: int, period_ns: int) -> None:
         self.name = name
         self.limit_ns = limit_ns
+        self.tolerated_ns = tolerated_age_ns(limit_ns, period_ns)
         self.age_ns = 0
         self.last: S | None = None
 
@@ -305,7 +323,7 @@ class _HoldOver(Generic[S]):
         """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
         self.age_ns += h_ns
         age, limit = f"{self.age_ns * 1e-6:.3g} ms", f"{self.limit_ns * 1e-6:.3g} ms"
-        if self.age_ns > self.limit_ns:
+        if self.age_ns > self.tolerated_ns:
             raise SafeStop(StopReason.TPDO_LOST, f"{self.name} TPDO missing for {age} (hold-over {limit})")
         if self.last is None:
             log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({age} of {limit})")
@@ -322,8 +340,8 @@ class _AxisHoldOver(_HoldOver[AxisSample]):
 
     __slots__ = ("velocity",)
 
-    def __init__(self, name: str, limit_ns: int) -> None:
-        super().__init__(name, limit_ns)
+    def __init__(self, name: str, limit_ns: int, period_ns: int) -> None:
+        super().__init__(name, limit_ns, period_ns)
         self.velocity = 0.0  # counts/ns between the last two samples
 
     def fresh(self, sample: AxisSample, h_ns: int) -> AxisSample:
