@@ -11,7 +11,7 @@ proposed and the conventional observer against the load encoder (the paper's met
 true link angle, each as a ratio to the lockstep run of the same trajectory, and conventional/proposed; and the
 proposed one against the truth on the cycles with both samples only (without the predictions across gaps). Then the
 complete runs out of N and the medians over the complete runs. Last, per run, where its time went: the master's
-largest lateness, the longest the emulator's drives were silent (no TPDO between two bus stamps) and the CPUs'
+largest lateness, the longest the master heard no TPDO (up to the last frame it sent) and the CPUs'
 steal time over the run (``/proc/stat``, 10 ms ticks; the hypervisor ran something else, see bench/stalls.py).
 The issue's targets (issue 17): N/N complete, proposed vs encoder within 10× of lockstep (≤ 2.5e-7 rad),
 conventional/proposed ≥ 10. The machine's load average
@@ -71,9 +71,13 @@ def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, A
 
 
 def longest_silence(reader: RunLogReader) -> float:
-    """The longest interval [s] between two TPDOs received (bus stamps, any node) once the first one is in."""
-    stamps = [f.bus_timestamp for f in reader.frames() if f.rx and 0x180 <= f.id < 0x200]
-    return max((b - a for a, b in itertools.pairwise(stamps)), default=math.nan)
+    """The longest time [s] the master heard no TPDO (its clock, from the first TPDO to the last frame it sent)."""
+    frames = list(reader.frames())
+    heard = [f.t for f in frames if f.rx and 0x180 <= f.id < 0x200]
+    if not heard:
+        return math.nan
+    end = max([f.t for f in frames if not f.rx], default=heard[-1])
+    return max((b - a for a, b in itertools.pairwise([*heard, max(end, heard[-1])])), default=math.nan)
 
 
 def sampled_vs_truth(cycles: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float:
