@@ -121,7 +121,7 @@ class ControllerConfig:
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
     following_error: float  # rad
-    tpdo_holdover: float  # s: the longest an axis may go without a fresh TPDO, in whole loop periods (held over)
+    tpdo_holdover: float  # s: the longest an axis may go without a fresh TPDO, in whole loop periods
 
 
 @dataclass(frozen=True, slots=True)

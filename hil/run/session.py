@@ -90,7 +90,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         if not (r.is_rx and r.arbitration_id == SYNC_ID):
             log.frame(r.t_ns, r, r.is_rx)
 
-    # A log that drops the frames (--no-log, a study's case) gets none: a record per frame is ~10 % of a lockstep run.
+    # A log that drops the frames (--no-log, a study's case) gets none: a record per frame is ~8 % of a lockstep run.
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
                     frame_sink=None if isinstance(log, NullLog) else sink, lockstep=lockstep, sync_echo=sync_echo,
                     sensor=cfg.sensors.accelerometer)
