@@ -7,6 +7,7 @@ import dataclasses
 import io
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -175,14 +176,15 @@ def test_a_case_over_python_can_virtual_is_the_same_run_as_over_the_in_process_l
 
 
 def test_a_case_builds_no_frame_record(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A case keeps no /can/frames, so the master's port gets no sink: a record per frame was ~10 % of a case."""
+    """A case keeps no /can/frames, so the master's port gets no sink: a record per frame was ~8 % of a case."""
     import drivers.monitor
 
     built: list[object] = []
 
     class Counted(drivers.monitor.FrameRecord):
-        def __init__(self, *a: object) -> None:
+        def __init__(self, *a: Any) -> None:
             built.append(a)
+            super().__init__(*a)
 
     monkeypatch.setattr(drivers.monitor, "FrameRecord", Counted)
     cfg = with_overrides(load_config(PAPER), duration=1.05, rate=500.0, mode=EmulatorMode.LOCKSTEP)
