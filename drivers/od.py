@@ -282,23 +282,31 @@ def pdo_entries(rx: Sequence[PdoDefault], tx: Sequence[PdoDefault]) -> list[Obje
     return out
 
 
+def node_entries(device_type: int, vendor_id: int, product_code: int) -> list[ObjectEntry]:
+    """The CiA 301 objects of every node here, drive or sensor: device type (0x1000), error register (0x1001),
+    producer heartbeat time (0x1017, off) and identity (0x1018: vendor, product, revision 1.0, serial 0)."""
+    return [
+        ObjectEntry(Obj.DEVICE_TYPE, 0, "Device type", U32, Access.CONST, device_type),
+        ObjectEntry(Obj.ERROR_REGISTER, 0, "Error register", U8, Access.RO, 0),
+        ObjectEntry(Obj.HEARTBEAT_TIME, 0, "Producer heartbeat time", U16, Access.RW, 0),
+        ObjectEntry(Obj.IDENTITY, 0, "Identity number of entries", U8, Access.CONST, 4),
+        ObjectEntry(Obj.IDENTITY, 1, "Vendor-ID", U32, Access.CONST, vendor_id),
+        ObjectEntry(Obj.IDENTITY, 2, "Product code", U32, Access.CONST, product_code),
+        ObjectEntry(Obj.IDENTITY, 3, "Revision number", U32, Access.CONST, 0x00010000),
+        ObjectEntry(Obj.IDENTITY, 4, "Serial number", U32, Access.CONST, 0),
+    ]
+
+
 def build_dictionary(rated_torque_mnm: int, max_torque_permille: int, resolution: int,
                      profile: DriveProfile = DriveProfile.PROJECT) -> dict[tuple[int, int], ObjectEntry]:
     """The drive's object dictionary with its defaults for one configured axis."""
     name, hardware, software = _NAMES[profile]
     entries: list[ObjectEntry] = [
-        ObjectEntry(Obj.DEVICE_TYPE, 0, "Device type", U32, Access.CONST, DEVICE_TYPE_SERVO),
-        ObjectEntry(Obj.ERROR_REGISTER, 0, "Error register", U8, Access.RO, 0),
+        *node_entries(DEVICE_TYPE_SERVO, VENDOR_ID, PRODUCT_CODE),
         ObjectEntry(Obj.CYCLE_PERIOD, 0, "Communication cycle period", U32, Access.RW, 0),
         ObjectEntry(Obj.DEVICE_NAME, 0, "Manufacturer device name", VSTR, Access.CONST, 0, text=name),
         ObjectEntry(Obj.HARDWARE_VERSION, 0, "Manufacturer hardware version", VSTR, Access.CONST, 0, text=hardware),
         ObjectEntry(Obj.SOFTWARE_VERSION, 0, "Manufacturer software version", VSTR, Access.CONST, 0, text=software),
-        ObjectEntry(Obj.HEARTBEAT_TIME, 0, "Producer heartbeat time", U16, Access.RW, 0),
-        ObjectEntry(Obj.IDENTITY, 0, "Identity number of entries", U8, Access.CONST, 4),
-        ObjectEntry(Obj.IDENTITY, 1, "Vendor-ID", U32, Access.CONST, VENDOR_ID),
-        ObjectEntry(Obj.IDENTITY, 2, "Product code", U32, Access.CONST, PRODUCT_CODE),
-        ObjectEntry(Obj.IDENTITY, 3, "Revision number", U32, Access.CONST, 0x00010000),
-        ObjectEntry(Obj.IDENTITY, 4, "Serial number", U32, Access.CONST, 0),
         *pdo_entries(pdo_defaults(profile, Direction.RX), pdo_defaults(profile, Direction.TX)),
         ObjectEntry(Obj.CONTROLWORD, 0, "Controlword", U16, Access.RW, 0, pdo_mappable=True),
         ObjectEntry(Obj.STATUSWORD, 0, "Statusword", U16, Access.RO, 0, pdo_mappable=True),

@@ -25,13 +25,12 @@ from drivers.od import (
     SENSOR_MAPPABLE,
     TRANSMISSION_ASYNC,
     U8,
-    U16,
-    U32,
     Access,
     Direction,
     Obj,
     ObjectEntry,
     PdoDefault,
+    node_entries,
     pdo_entries,
 )
 from drivers.settings import NodePdos, PdoMapping, PdoSetup
@@ -123,14 +122,7 @@ def parse_sensor_tpdo(data: bytes) -> SensorTpdo:
 def build_sensor_dictionary() -> dict[tuple[int, int], ObjectEntry]:
     """The accelerometer's object dictionary with its factory defaults (TPDO1 only: :func:`drivers.od.pdo_entries`)."""
     entries = [
-        ObjectEntry(Obj.DEVICE_TYPE, 0, "Device type", U32, Access.CONST, DEVICE_TYPE_MEASURING),
-        ObjectEntry(Obj.ERROR_REGISTER, 0, "Error register", U8, Access.RO, 0),
-        ObjectEntry(Obj.HEARTBEAT_TIME, 0, "Producer heartbeat time", U16, Access.RW, 0),
-        ObjectEntry(Obj.IDENTITY, 0, "Identity number of entries", U8, Access.CONST, 4),
-        ObjectEntry(Obj.IDENTITY, 1, "Vendor-ID", U32, Access.CONST, VENDOR_ID),
-        ObjectEntry(Obj.IDENTITY, 2, "Product code", U32, Access.CONST, PRODUCT_CODE),
-        ObjectEntry(Obj.IDENTITY, 3, "Revision number", U32, Access.CONST, 0x00010000),
-        ObjectEntry(Obj.IDENTITY, 4, "Serial number", U32, Access.CONST, 0),
+        *node_entries(DEVICE_TYPE_MEASURING, VENDOR_ID, PRODUCT_CODE),
         *pdo_entries((), (PdoDefault(True, TRANSMISSION_ASYNC, FACTORY_TPDO1_MAPPING),)),
         ObjectEntry(Obj.AI_STATUS, 0, "AI status number of entries", U8, Access.CONST, 1),
         ObjectEntry(Obj.AI_STATUS, 1, "AI status 1", U8, Access.RO, 0, pdo_mappable=True),

@@ -198,6 +198,17 @@ def counts_per_rad(resolution: int) -> float:
     return resolution / TWO_PI
 
 
+def parse_number(text: str) -> float:
+    """A finite float from ``text``; ValueError ``"'x' is not a number"`` / ``"'inf' is not finite"`` otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not finite")
+    return value
+
+
 def parse_quantity(text: object) -> tuple[float, str]:
     """Split ``"600 N*m*s/rad"`` into (value in SI, name of its dimension, see :data:`DIMENSIONS`).
 
@@ -214,12 +225,7 @@ def parse_quantity(text: object) -> tuple[float, str]:
     parts = text.split(maxsplit=1)
     if len(parts) != 2:
         raise ValueError(f"expected '<number> <unit>', got {text!r}")
-    try:
-        value = float(parts[0])
-    except ValueError:
-        raise ValueError(f"{parts[0]!r} is not a number") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{parts[0]!r} is not finite")
+    value = parse_number(parts[0])
     exp, factor = parse_unit(parts[1])
     return value * factor, dimension_name(exp)
 
@@ -391,13 +397,7 @@ def parse_sensor_quantity(text: object) -> tuple[float, str]:
     base = unit[: len(unit) - len(suffix)]
     tail = "_density" if suffix else ""
     if base in _GRAVITY:  # parse_unit would read a mass (the gram)
-        try:
-            value = float(number)
-        except ValueError:
-            raise ValueError(f"{number!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ValueError(f"{number!r} is not finite")
-        return value * _GRAVITY[base], "linear_acceleration" + tail
+        return parse_number(number) * _GRAVITY[base], "linear_acceleration" + tail
     si, dim = parse_quantity(f"{number} {base}")
     return si, dim + tail
 

@@ -283,12 +283,7 @@ class DriveNode:
                 return SdoAbort.OUT_OF_RANGE
             self._set_mode(value)
         elif entry.index in PDO_INDICES:
-            if self.nmt is NmtState.OPERATIONAL:
-                return SdoAbort.DEVICE_STATE
-            veto = self.pdos.check_write(entry, value)
-            if veto is None:
-                self.pdos.invalidate()
-            return veto
+            return self.pdos.write(entry, value, self.nmt is NmtState.OPERATIONAL)
         elif entry.index == Obj.CONTROLWORD:
             self._controlword(value)
         elif entry.index == Obj.HEARTBEAT_TIME:

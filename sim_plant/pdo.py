@@ -95,6 +95,16 @@ class PdoTable:
         """The PDO objects changed (a write, a reset): rebuild the runtime view when next asked."""
         self._view = None
 
+    def write(self, entry: ObjectEntry, value: int, operational: bool) -> SdoAbort | None:
+        """An SDO write of ``value`` to the PDO object ``entry``: refused while the node is operational (its PDOs
+        change in pre-operational only), else :meth:`check_write`'s veto or, taken, the runtime view rebuilt."""
+        if operational:
+            return SdoAbort.DEVICE_STATE
+        veto = self.check_write(entry, value)
+        if veto is None:
+            self.invalidate()
+        return veto
+
     def check_write(self, entry: ObjectEntry, value: int) -> SdoAbort | None:
         """The abort code for writing ``value`` to the PDO object ``entry``, or None (see the module docstring)."""
         where = _pdo_of(entry.index)

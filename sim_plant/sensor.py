@@ -101,12 +101,7 @@ class AccelerometerNode:
             return None
         if entry.index not in PDO_INDICES:
             return None
-        if self.nmt is NmtState.OPERATIONAL:
-            return SdoAbort.DEVICE_STATE
-        veto = self.pdos.check_write(entry, value)
-        if veto is None:
-            self.pdos.invalidate()
-        return veto
+        return self.pdos.write(entry, value, self.nmt is NmtState.OPERATIONAL)
 
     # ---- frames ------------------------------------------------------------------------------------------
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 import numpy as np
 
+from drivers.units import parse_number
 from hil.config import load_config
 from hil.config.sensors import observer_noise_std
 from observer.design import DesignMethod, DesignResult, design
@@ -51,12 +51,9 @@ def parse_gain(text: str) -> tuple[float, float, float, float]:
     out = []
     for i, s in enumerate(parts):
         try:
-            v = float(s)
-        except ValueError:
-            raise ConfigError(f"--gain: entry {i + 1} {s!r} is not a number") from None
-        if not math.isfinite(v):
-            raise ConfigError(f"--gain: entry {i + 1} {s!r} is not finite")
-        out.append(v)
+            out.append(parse_number(s))
+        except ValueError as exc:
+            raise ConfigError(f"--gain: entry {i + 1} {exc}") from None
     return (out[0], out[1], out[2], out[3])
 
 

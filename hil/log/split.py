@@ -48,8 +48,10 @@ def existing_parts(base: Path) -> list[Path]:
     return sorted(out, key=lambda p: int(p.name[len(stem) + 1:-len(sfx)]))
 
 
-class PartFile(Protocol):
-    """One part's file (``hil.log.writer.LogFile``, ``hil.log.truthproc.TruthFile``)."""
+class RecordFile(Protocol):
+    """What a writer process (:func:`hil.log.writer.serve`) writes to: ``hil.log.writer.LogFile``,
+    ``hil.log.truthproc.TruthFile`` for the emulator, or a :class:`SplitFile` over parts of either. Here, not in
+    the writer, so that readers of split logs need none of the writer's MCAP and Foxglove modules."""
 
     @property
     def path(self) -> Path: ...
@@ -62,8 +64,14 @@ class PartFile(Protocol):
     def add(self, kind: Kind, payload: bytes) -> None: ...
     def tick(self) -> None: ...
     def seconds_to_flush(self) -> float | None: ...
-    def end_part(self, next_path: Path) -> None: ...
     def finish(self, producer: dict[str, int] | None) -> None: ...
+
+
+class PartFile(RecordFile, Protocol):
+    """One part's file (``hil.log.writer.LogFile``, ``hil.log.truthproc.TruthFile``): a :class:`RecordFile` that
+    can close its part and go on in the next."""
+
+    def end_part(self, next_path: Path) -> None: ...
 
 
 OpenPart = Callable[[dict[str, Any], Any], PartFile]  # (header of this part, previous part or None)
@@ -95,7 +103,7 @@ def record_index() -> Index:
 
 
 class SplitFile:
-    """A :class:`hil.log.writer.RecordFile` that writes consecutive parts of ``header["split"]["cycles"]`` cycles.
+    """A :class:`RecordFile` that writes consecutive parts of ``header["split"]["cycles"]`` cycles.
 
     Parameters
     ----------

@@ -29,7 +29,7 @@ TAIL = 64  # records of a new part held before it starts (hil.log.split.SplitFil
 
 
 class TruthFile:
-    """The MCAP file of one truth log (see :class:`hil.log.writer.RecordFile`); ``carry``: the previous part of a
+    """The MCAP file of one truth log (see :class:`hil.log.split.RecordFile`); ``carry``: the previous part of a
     split log, whose counts this part continues."""
 
     def __init__(self, header: dict[str, Any], carry: TruthFile | None = None) -> None:

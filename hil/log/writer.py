@@ -38,7 +38,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Any
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
@@ -64,6 +64,7 @@ from hil.log.schemas import (
     event_doc,
 )
 from hil.log.space import DiskWatch
+from hil.log.split import RecordFile
 from hil.log.wire import Kind
 
 # The "format" of the "log" metadata record; bump it when the layout of a log changes. 2: /hil/columns;
@@ -321,23 +322,6 @@ def _read_exactly(fd: int, n: int) -> bytes:
         out += chunk
     return out
 
-
-class RecordFile(Protocol):
-    """What :func:`serve` writes to: :class:`LogFile` here, ``hil.log.truthproc.TruthFile`` for the emulator (or
-    ``hil.log.split.SplitFile`` over parts of either)."""
-
-    @property
-    def path(self) -> Path: ...
-    @property
-    def written(self) -> dict[str, int]: ...
-
-    @property
-    def chunk_closes(self) -> list[int]: ...
-
-    def add(self, kind: Kind, payload: bytes) -> None: ...
-    def tick(self) -> None: ...
-    def seconds_to_flush(self) -> float | None: ...
-    def finish(self, producer: dict[str, int] | None) -> None: ...
 
 
 def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:

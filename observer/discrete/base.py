@@ -77,3 +77,34 @@ class Observer(Protocol):
         """:meth:`step_at` over n samples at once (replay; ``h``/``h_mid`` None: Δt): an (n, 4) array of
         (θl, ωl, θm, ωm), bit-identical to n calls of :meth:`step_at`."""
         ...
+
+
+class FourState:
+    """An observer whose internal state is four floats (what they are is the subclass's: (θl, ωl, θm, ωm), or with
+    the backward-difference link velocity v for ωl): :attr:`state`, :meth:`set_state`, :meth:`reset`,
+    :meth:`snapshot` and :meth:`restore` of :class:`Observer`, once."""
+
+    __slots__ = ("_x",)
+
+    def __init__(self) -> None:
+        self._x = (0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """The internal state after the last step."""
+        return self._x
+
+    def set_state(self, x: Sequence[float]) -> None:
+        """Overwrite the internal state (used to linearise the step map)."""
+        self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+
+    def reset(self, x0: Sequence[float]) -> None:
+        """Start from x0 = [θl, ωl, θm, ωm] at t_0 (for v: v_0 = ωl_0, exact from rest)."""
+        self.set_state(x0)
+
+    def snapshot(self) -> tuple[float, float, float, float]:
+        """The state, for :meth:`restore` (a prediction steps ahead and comes back)."""
+        return self._x
+
+    def restore(self, snap: tuple[float, float, float, float]) -> None:
+        self._x = snap

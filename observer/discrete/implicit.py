@@ -64,7 +64,7 @@ import numpy as np
 
 from observer import model
 from observer.discrete import kernel
-from observer.discrete.base import Estimate, FloatArray
+from observer.discrete.base import Estimate, FloatArray, FourState
 from observer.params import PlantParams
 
 # Slot writers of the (frozen, slotted) Estimate, for the hot path (see _estimate).
@@ -94,7 +94,7 @@ class Nonlinearity(enum.IntEnum):
     LINEAR = kernel.LINEAR  # φ ≡ 0, ψ = f_v ω: the linear part only (Luenberger)
 
 
-class ImplicitObserver:
+class ImplicitObserver(FourState):
     """Observer (7) discretised as described in the module docstring; the arithmetic is the compiled
     :func:`observer.discrete.kernel.implicit_step`.
 
@@ -112,14 +112,14 @@ class ImplicitObserver:
         Terms of Ω kept in the model.
     """
 
-    __slots__ = ("_h", "_k", "_mode", "_x", "name", "newton_iterations")
+    __slots__ = ("_h", "_k", "_mode", "name", "newton_iterations")
 
     def __init__(self, name: str, params: PlantParams, gain: Sequence[float], dt: float,
                  nonlinearity: Nonlinearity) -> None:
+        super().__init__()  # state (θl, v, θm, ωm): v the backward-difference link velocity
         self.name = name
         self._mode = int(nonlinearity)
         self._h = float(dt)
-        self._x = (0.0, 0.0, 0.0, 0.0)  # θl, v (backward-difference link velocity), θm, ωm
         self.newton_iterations = 0  # total, for diagnostics and the bench
         g = (float(gain[0]), float(gain[1]), float(gain[2]), float(gain[3]))
         self._k = kernel.step_constants(params.J_m, params.D, params.k1, params.f_v, g,
@@ -128,26 +128,6 @@ class ImplicitObserver:
         # pay it here, before bring-up, not in the loop's first cycle.
         kernel.implicit_step(self._mode, self._k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h,
                              self._h, True)
-
-    @property
-    def state(self) -> tuple[float, float, float, float]:
-        """Internal state (θl, v, θm, ωm) after the last step; v is the backward-difference link velocity."""
-        return self._x
-
-    def set_state(self, x: Sequence[float]) -> None:
-        """Overwrite the internal state (θl, v, θm, ωm); used to linearise the step map."""
-        self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-
-    def reset(self, x0: Sequence[float]) -> None:
-        """Start from x0 = [θl, ωl, θm, ωm] at t_0 (v_0 = ωl_0, exact from rest)."""
-        self.set_state(x0)
-
-    def snapshot(self) -> tuple[float, float, float, float]:
-        """The state, for :meth:`restore` (a prediction steps ahead and comes back)."""
-        return self._x
-
-    def restore(self, snap: tuple[float, float, float, float]) -> None:
-        self._x = snap
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance by the nominal Δt to t_k with θm_k, a_k and the torque held over [t_{k−1}, t_k)."""

@@ -53,7 +53,7 @@ from numba import njit
 
 from observer import model
 from observer.discrete import _NONLINEARITY, make_observer
-from observer.discrete.base import Estimate, FloatArray, Observer
+from observer.discrete.base import Estimate, FloatArray, FourState, Observer
 from observer.discrete.implicit import Nonlinearity, _estimate
 from observer.discrete.kernel import motor_stages
 from observer.errors import ConfigError
@@ -176,44 +176,26 @@ class LowPassInverse:
         return (y - self._rho * prev) * self._g
 
 
-class MeasuredObserver:
+class MeasuredObserver(FourState):
     """Observer (7) on the measured link acceleration (module docstring); the arithmetic is the compiled
     :func:`measured_step`. ``step``'s ``acc_l`` is ā_k of :class:`LowPassInverse`, not the raw sample.
 
     Parameters are those of :class:`observer.discrete.implicit.ImplicitObserver`.
     """
 
-    __slots__ = ("_fk", "_h", "_k", "_mode", "_pk", "_x", "name", "newton_iterations")
+    __slots__ = ("_fk", "_h", "_k", "_mode", "_pk", "name", "newton_iterations")
 
     def __init__(self, name: str, params: PlantParams, gain: Sequence[float], dt: float,
                  nonlinearity: Nonlinearity) -> None:
+        super().__init__()  # state (θl, ωl, θm, ωm)
         self.name = name
         self._mode = int(nonlinearity)
         self._h = float(dt)
-        self._x = (0.0, 0.0, 0.0, 0.0)  # θl, ωl, θm, ωm
         self.newton_iterations = 0
         self._k = measured_constants(params, gain)
         self._fk = np.array(model.friction_coefficients(params), dtype=np.float64)
         self._pk = np.array(model.phi_coefficients(params), dtype=np.float64)
         measured_step(self._mode, self._k, self._fk, self._pk, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h, True)
-
-    @property
-    def state(self) -> tuple[float, float, float, float]:
-        """(θl, ωl, θm, ωm) after the last step."""
-        return self._x
-
-    def set_state(self, x: Sequence[float]) -> None:
-        self._x = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-
-    def reset(self, x0: Sequence[float]) -> None:
-        """Start from x0 = [θl, ωl, θm, ωm] at t_0."""
-        self.set_state(x0)
-
-    def snapshot(self) -> tuple[float, float, float, float]:
-        return self._x
-
-    def restore(self, snap: tuple[float, float, float, float]) -> None:
-        self._x = snap
 
     def step(self, theta_m: float, acc_l: float, tau: float) -> Estimate:
         """Advance by Δt with θm_k, ā_k and the torque held over [t_{k−1}, t_k)."""
