@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from drivers.codec import (
     Cia402State,
@@ -58,8 +58,11 @@ from drivers.settings import PdoConfig
 from drivers.units import CountUnwrapper
 
 
-@dataclass(frozen=True, slots=True)
-class AxisSample:
+# The two records of every cycle are named tuples: immutable like a frozen dataclass, but built by tuple's own
+# constructor; a frozen dataclass's __init__ (object.__setattr__ per field) took 5 µs of a ~90 µs lockstep cycle.
+class AxisSample(NamedTuple):
+    """One drive's TPDO of one transaction."""
+
     counts: int  # raw int32 position actual 0x6064
     position: int  # unwrapped counts (seamless across the int32 wrap)
     statusword: int
@@ -70,8 +73,7 @@ class AxisSample:
     duplicate: bool
 
 
-@dataclass(frozen=True, slots=True)
-class CycleSample:
+class CycleSample(NamedTuple):
     """One transaction. The ``*_count`` fields are totals since bring-up (both axes)."""
 
     cycle: int

@@ -287,7 +287,7 @@ class AxisScale:
         return self.sign * self.rated_torque / 1000.0
 
     def permille_to_torque(self, permille: int) -> float:
-        return permille * self.newton_metre_per_permille
+        return permille * (self.sign * self.rated_torque / 1000.0)  # newton_metre_per_permille, without its call
 
     def speed_to_counts(self, omega: float) -> int:
         """Speed [rad/s] → nearest counts/s in the drive's direction (0x606C), offset-free."""

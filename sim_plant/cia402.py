@@ -68,12 +68,17 @@ def decode_command(controlword: int) -> Command:
     return Command.NONE
 
 
+# decode_command looks at bits 7, 3, 2, 1, 0 only: its value for every controlword & 0x8F (a controlword arrives
+# with every RPDO)
+_COMMANDS = tuple(decode_command(bits) for bits in range(0x90))
+
+
 def next_state(state: Cia402State, controlword: int, previous: int) -> Cia402State:
     """State after writing ``controlword`` (``previous`` is the last one, for the bit-7 edge)."""
     if state is S.FAULT:
         rising = controlword & FAULT_RESET_BIT and not previous & FAULT_RESET_BIT
         return S.SWITCH_ON_DISABLED if rising else state
-    return _TABLE.get((state, decode_command(controlword)), state)
+    return _TABLE.get((state, _COMMANDS[controlword & 0x8F]), state)
 
 
 def statusword(state: Cia402State) -> int:

@@ -305,34 +305,41 @@ class DriveNode:
         """React to one received frame (SYNC is :meth:`sync`, called by the emulator with the plant state)."""
         if self.faults.silent:
             return []
-        self._emit = []
         self._now_ns = now_ns
         if arbitration_id == FunctionCode.NMT:
             try:
                 command, node = codec.parse_nmt(data)
             except ValueError:
                 return []  # malformed NMT: ignored, as drives do
+            self._emit = []
             if node in (0, self.node):
                 self._emit += self._nmt(command, now_ns)
         elif arbitration_id == FunctionCode.SDO_RX + self.node:
-            if self.nmt in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
-                self._emit.append(self.sdo.handle(data))
-                self._async_tpdos()
+            if self.nmt not in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+                return []
+            self._emit = []  # a write may emit first (an EMCY), then comes the SDO answer
+            self._emit.append(self.sdo.handle(data))
+            self._async_tpdos()
         elif self.nmt is NmtState.OPERATIONAL and (pdo := self.pdos.rpdo(arbitration_id)) is not None:
-            self._rpdo(pdo, data)
+            return self._rpdo(pdo, data)
+        else:
+            return []
         return [f for f in self._emit if f is not None]
 
-    def _rpdo(self, pdo: RuntimePdo, data: bytes) -> None:
+    def _rpdo(self, pdo: RuntimePdo, data: bytes) -> list[Frame]:
+        """Take an RPDO: a synchronous one waits for the next SYNC (the cyclic case: nothing to send)."""
         if len(data) != pdo.layout.size:
-            self._emit.append(self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)))
-            return
+            emcy = self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION))
+            return [] if emcy is None else [emcy]
         self._rpdo_seen = True
         received = zip(pdo.layout.keys, pdo.layout.struct.unpack(data), strict=True)
         if pdo.synchronous:
             self._pending.update(received)
-        else:
-            self._apply(dict(received))
-            self._async_tpdos()
+            return []
+        self._emit = []
+        self._apply(dict(received))
+        self._async_tpdos()
+        return [f for f in self._emit if f is not None]
 
     def _apply(self, received: dict[tuple[int, int], int]) -> None:
         """Take the objects of an RPDO: the controlword drives the state machine, the mode its delay."""
@@ -374,7 +381,8 @@ class DriveNode:
                 elif spec.kind is FaultKind.LEAVE_ENABLED and self.state is S.OPERATION_ENABLED:
                     self._set_state(S.SWITCH_ON_DISABLED)
             out = [Outgoing(f) for f in self._emit if f is not None]
-        scale = self.encoder.scale = self.scale()
+        scale = self._scale or self.scale()
+        self.encoder.scale = scale
         self.values[keys.K_POSITION] = self.encoder.sample(theta)
         self.values[keys.K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
         if self.quirks.manufacturer_bits:
@@ -382,7 +390,7 @@ class DriveNode:
             self._manufacturer = (0x0100 if self.values[keys.K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
             self.values[keys.K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
         if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
-            action = self.faults.tpdo_action(t)
+            action = self.faults.tpdo_action(t) if self.faults.shapes_tpdos else None
             out += [Outgoing(f) for f in frames] if not action else shape(action, frames, self.faults.delay)
         return out
 
@@ -394,9 +402,9 @@ class DriveNode:
         if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
-        self._activate(self.scale())
+        self._activate(self._scale or self.scale())
         self._async_tpdos()
-        return [Outgoing(f) for f in self._emit if f is not None]
+        return [Outgoing(f) for f in self._emit if f is not None] if self._emit else []
 
     def tick_without_sync(self) -> list[Frame]:
         """A period passed without SYNC (the master is gone): the RPDO watchdog counts it; no TPDO is sent.

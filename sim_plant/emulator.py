@@ -233,15 +233,17 @@ class Emulator:
 
     def handle(self, msg: can.Message, now_ns: int) -> None:
         """Process one received frame at monotonic time ``now_ns`` (deterministic in lockstep)."""
-        self.start(now_ns)
+        if not self._started:
+            self.start(now_ns)
         if self._closed or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             return
-        data = bytes(msg.data)
-        if msg.arbitration_id == FunctionCode.SYNC:
+        aid = msg.arbitration_id
+        if aid == FunctionCode.SYNC:
             self._sync(now_ns, msg.timestamp)
             return
+        data = bytes(msg.data)
         for node in self.nodes:
-            for frame in node.handle(msg.arbitration_id, data, now_ns):
+            for frame in node.handle(aid, data, now_ns):
                 self._send(frame)
 
     def _sync(self, now_ns: int, stamp: float) -> None:
@@ -268,7 +270,8 @@ class Emulator:
                                                   dt_s if dt_s > 0.0 else self.period_ns * 1e-9, now_ns),
                                  now_ns, stale_after)
         self.stale_syncs += stale
-        self._reply(motor.activate() + load.activate(), now_ns, math.inf)
+        if activated := motor.activate() + load.activate():
+            self._reply(activated, now_ns, math.inf)
         # the truth's ω̇l at t_k: with the load torque of the interval just ended
         alpha_l = self.plant.link_acceleration(self.tau[1]) if self.truth is not None else 0.0
         self.tau = (motor.torque, load.torque)
@@ -283,7 +286,8 @@ class Emulator:
         for out in outs:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
-            elif _is_tpdo(out.frame) and time.time() > stale_after:  # checked at each send: stalls come anywhere
+            # checked at each send (stalls come anywhere); never in lockstep (no bus clock to be behind)
+            elif stale_after < math.inf and _is_tpdo(out.frame) and time.time() > stale_after:
                 stale = True
             else:
                 self._send(out.frame)

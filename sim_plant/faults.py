@@ -37,7 +37,7 @@ class NodeFaults:
         self._rng = rng
         self.silent = False
         self._pending_events = any(s.kind in _ONE_SHOT for s in self.specs)
-        self._tpdo_faults = any(s.kind in _TPDO_FLAG for s in self.specs)
+        self.shapes_tpdos = any(s.kind in _TPDO_FLAG for s in self.specs)  # tpdo_action can be other than SEND
 
     @property
     def boot_in_fault(self) -> bool:
@@ -68,7 +68,7 @@ class NodeFaults:
     def tpdo_action(self, t: float) -> TpdoAction:
         """What happens to this SYNC's TPDO. Counts are consumed only by TPDOs actually affected."""
         action = TpdoAction.SEND
-        if not self._tpdo_faults:
+        if not self.shapes_tpdos:
             return action
         for i, s in enumerate(self.specs):
             flag = _TPDO_FLAG.get(s.kind)

@@ -169,7 +169,8 @@ class PdoTable:
 
     def rpdo(self, cob_id: int) -> RuntimePdo | None:
         """The valid RPDO received on ``cob_id``, if any."""
-        return self.runtime().rx.get(cob_id)
+        view = self._view or self.runtime()  # every RPDO of the cycle comes here, for either drive
+        return view.rx.get(cob_id)
 
     def _pack(self, pdo: RuntimePdo) -> bytes:
         values = self.values

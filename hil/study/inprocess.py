@@ -137,6 +137,9 @@ class LockstepLink(can.BusABC):
         msg = end_bus.recv(0.0)
         if msg is not None:
             return msg
+        if timeout == 0.0:  # a look, not a wait (the master drains before each SYNC): what the emulator has due
+            self._emulator.flush(time.monotonic_ns())
+            return end_bus.recv(0.0)
         end = None if timeout is None else time.monotonic_ns() + round(timeout * 1e9)
         emu = self._emulator
         while True:
@@ -174,7 +177,7 @@ class CycleRecords(NullLog):
               extra: Sequence[float] = ()) -> None:
         self._cycle.append(int(head[0]))
         self._gap.append(int(extra[_GAP]))
-        self._rows.append((head[_T], head[_THETA_L], *(e.theta_l for e in estimates)))
+        self._rows.append((head[_T], head[_THETA_L], *[e.theta_l for e in estimates]))
 
     def blocks(self) -> Iterator[Columns]:
         """``BLOCK`` records a block, the way the run-log writer cuts its /hil/columns messages."""
