@@ -47,8 +47,9 @@ TARGET_ENCODER = 2.5e-7  # rad, proposed vs load encoder (issue 17)
 def run_once(config: Path, mode: str, duration: float, log: Path) -> dict[str, Any]:
     """One ``hil run``; its summary (JSON), exit code, wall time, and the count of cycles with a gap in its log."""
     summary = log.with_suffix(".json")
+    summary.unlink(missing_ok=True)  # an --out used before: never read an earlier run's summary as this one's
     cmd = [sys.executable, "-m", "hil.cli", "run", "--config", str(config), "--emulate", f"--{mode}",
-           "--duration", repr(duration), "--log", str(log), "--summary-json", str(summary)]
+           "--duration", repr(duration), "--log", str(log), "--overwrite", "--summary-json", str(summary)]
     cpus = sorted(os.sched_getaffinity(0))
     stolen0 = [steal_s(c) for c in cpus]
     t0 = time.perf_counter()

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Sequence
 
 import can
@@ -14,6 +15,10 @@ from drivers.errors import BusError
 from drivers.settings import BusConfig, BusInterface
 
 SYNC_ID = int(FunctionCode.SYNC)
+# udp_multicast: the receive buffer, so that a process the host stalls for a while loses no frame. At 1 kHz a
+# socket of the group gets ~6 datagrams a millisecond, each ~1 KiB of buffer: the kernel's default (208 KiB) drops
+# them after ~35 ms (seen as an emulator that missed 37 ms of SYNCs). The kernel caps it at net.core.rmem_max.
+UDP_RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes
 
 
 def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (), sync_echo: bool = False) -> can.BusABC:
@@ -53,4 +58,8 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
         bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         raise BusError(f"cannot open CAN interface {cfg.interface!r} channel {cfg.channel!r}: {exc}") from exc
+    if cfg.interface is BusInterface.UDP_MULTICAST:
+        # the bus's own socket, through a duplicate of its descriptor (python-can has no option for it)
+        with socket.socket(fileno=socket.dup(bus.fileno())) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
     return bus

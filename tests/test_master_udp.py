@@ -22,6 +22,7 @@ from drivers.bus import open_bus
 from drivers.codec import Cia402State, decode_statusword
 from drivers.errors import BusError, DriveFault
 from drivers.master import FrameRecord, Master, master_can_ids
+from drivers.settings import BusConfig, BusInterface
 from hil.config import Config, load_config
 from tests.test_master_peer import SHUTDOWN_WIRE
 
@@ -124,3 +125,24 @@ def test_udp_multicast_child_process_emcy_fault(cfg: Config) -> None:
         bus.shutdown()
     assert (info.value.node, info.value.error_code, info.value.error_register) == (2, 0x4210, 0x09)
     assert done == 99  # the EMCY comes with the answer to SYNC 100 (plant time 0.100 s)
+
+
+def test_udp_multicast_keeps_frames_queued_while_the_reader_stalls() -> None:
+    """A process the host stalls for ~0.3 s at 1 kHz (2,000 datagrams queued, each ~1 KiB of socket buffer) loses
+    none of them: open_bus sizes the receive buffer (drivers.bus.UDP_RECEIVE_BUFFER). The kernel's default 208 KiB
+    keeps only a few hundred."""
+    import can
+
+    bus_cfg = BusConfig(BusInterface.UDP_MULTICAST, "239.74.163.2", 1e6, free_udp_port())
+    sender, stalled = open_bus(bus_cfg), open_bus(bus_cfg)
+    try:
+        n = 2000
+        for i in range(n):
+            sender.send(can.Message(arbitration_id=0x80 + (i % 2), data=i.to_bytes(2, "little"), is_extended_id=False))
+        got = []
+        while (msg := stalled.recv(0.5)) is not None:
+            got.append(int.from_bytes(bytes(msg.data), "little"))
+        assert got == list(range(n))  # all of them, in order
+    finally:
+        sender.shutdown()
+        stalled.shutdown()
