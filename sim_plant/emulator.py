@@ -194,12 +194,22 @@ class Emulator:
 
     # ---- sending -----------------------------------------------------------------------------------------
 
-    def _send(self, frame: Frame) -> None:
+    def _send(self, frame: Frame, stale_after: float = math.inf) -> bool:
+        """Send ``frame``, unless the bus clock is past ``stale_after`` [s] when it is about to go (then False).
+
+        The clock is read after the message is built, just before the send call: a TPDO checked in time and then
+        held up by a stall before it went out is stamped by the bus inside a later SYNC's window, and a master that
+        judges by bus stamps takes it for that SYNC's sample (seen: a motor position two periods old, taken for the
+        current one, kicked the PID's torque by 2.4 N m).
+        """
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+        if stale_after < math.inf and time.time() > stale_after:
+            return False
         try:
             self.bus.send(msg)
         except can.CanError as exc:
             raise BusError(f"emulator: cannot send 0x{frame.arbitration_id:03X}: {exc}") from exc
+        return True
 
     def _send_later(self, frame: Frame, due_ns: int) -> None:
         self._seq += 1
@@ -287,8 +297,8 @@ class Emulator:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
             # checked at each send (stalls come anywhere); never in lockstep (no bus clock to be behind)
-            elif stale_after < math.inf and _is_tpdo(out.frame) and time.time() > stale_after:
-                stale = True
+            elif stale_after < math.inf and _is_tpdo(out.frame):
+                stale |= not self._send(out.frame, stale_after)
             else:
                 self._send(out.frame)
         return stale

@@ -310,3 +310,35 @@ def test_serve_in_a_thread(tmp_path: Path) -> None:
     with can.Bus(interface="virtual", channel="serve-duration") as bus, Emulator(paper_config(), bus) as emu:
         emu.serve(duration=0.2)
     assert 0.2 <= time.monotonic() - start < 1.0
+
+
+def test_wall_clock_tpdo_is_withheld_once_its_sync_is_stale(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SYNC handled 0.75 of a period after its bus stamp gets no TPDO (it would land in a later SYNC's window). The
+    bus clock is read just before each TPDO goes out, after its message is built: a stall there (here: building the
+    message takes 1 ms) withholds the TPDO, where a check before it would have sent it a period late."""
+    import sim_plant.emulator as emulator_module
+
+    with Rig(mode=EmulatorMode.WALL_CLOCK) as rig:
+        rig.start()
+        rig.enable_cst()
+        ahead = time.time() + 0.05  # in time, however slow this machine is now
+        rig.emu.handle(can.Message(timestamp=ahead, arbitration_id=0x080, is_extended_id=False), rig.now)
+        assert [f.arbitration_id for f in rig.received()] == [0x181, 0x182]  # in time: both answers
+        assert rig.emu.stale_syncs == 0
+        rig.emu.handle(can.Message(timestamp=time.time() - 0.8e-3, arbitration_id=0x080, is_extended_id=False),
+                       rig.now)
+        assert [f.arbitration_id for f in rig.received()] == []  # handled 0.8 ms late: none
+        assert rig.emu.stale_syncs == 1
+
+        class SlowMessage(can.Message):  # the stall comes while the frame is built
+            def __init__(self, **kwargs: object) -> None:
+                time.sleep(1e-3)
+                super().__init__(**kwargs)  # type: ignore[arg-type]
+
+        sync = can.Message(arbitration_id=0x080, is_extended_id=False)
+        monkeypatch.setattr(emulator_module.can, "Message", SlowMessage)
+        sync.timestamp = time.time()
+        rig.emu.handle(sync, rig.now)
+        monkeypatch.undo()
+        assert [f.arbitration_id for f in rig.received()] == []
+        assert rig.emu.stale_syncs == 2
