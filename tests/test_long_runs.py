@@ -83,6 +83,23 @@ def test_bad_split_on_the_command_line_is_exit_2(tmp_path: Path, capsys: pytest.
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("name", ["paper", "accelerometer"])
+def test_the_size_estimate_holds_for_a_real_run(name: str, tmp_path: Path) -> None:
+    """The disk check's rates against what a 5 s lockstep run writes: run log and candump within 5 % a cycle
+    (measured: 802 and 893 B of run log), with and without an accelerometer on the bus (its TPDO and columns:
+    hil.log.space.RUN_LOG_PER_ACCELEROMETER; without it the estimate was 10 % short)."""
+    config = ROOT / "configs" / f"{name}.yaml"
+    cfg = load_config(config)
+    log, dump = tmp_path / "r.mcap", tmp_path / "r.log"
+    assert main(["run", "--config", str(config), "--emulate", "--lockstep", "--duration", "5", "--log", str(log),
+                 "--candump", str(dump)]) == 0
+    cycles = 5 * cfg.loop.rate
+    assert (cfg.sensors.accelerometer is not None) == (name == "accelerometer")
+    assert log.stat().st_size / cycles == pytest.approx(space.run_log_bytes_per_cycle(cfg), rel=0.05)
+    assert dump.stat().st_size / cycles == pytest.approx(space.CANDUMP_PER_FRAME * space.frames_per_cycle(cfg),
+                                                         rel=0.05)
+
+
 # ---- a small filesystem ----------------------------------------------------------------------------------------
 
 @contextlib.contextmanager

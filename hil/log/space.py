@@ -31,6 +31,9 @@ TRUTH_LOG_BASE = 170.0
 TRUTH_LOG_PER_OBSERVER = 14.0
 CANDUMP_PER_FRAME = 45.5
 FRAMES_PER_CYCLE = 5.1
+# An accelerometer on the bus (configs/accelerometer.yaml against paper.yaml, 4 observers each, 10 s): its TPDO a
+# cycle and the cycle's y and encoder ω̇ columns, 886 against 798 B a cycle of run log; one frame more a cycle.
+RUN_LOG_PER_ACCELEROMETER = 88.0
 MARGIN = 1.25  # the estimate must fit this many times over (besides log.min_free) …
 TIGHT = 2.0  # … and a warning when it does not fit this many times over
 WATCH_INTERVAL = 0.5  # s between two looks of the writer at the free space
@@ -39,7 +42,13 @@ UNBOUNDED_AT_LEAST = 10.0  # s of logs an unbounded run must find room for (else
 
 def run_log_bytes_per_cycle(cfg: Config) -> float:
     """Estimated run-log bytes per cycle (compressed, indexes included)."""
-    return RUN_LOG_BASE + RUN_LOG_PER_OBSERVER * len(cfg.observer.run)
+    sensor = RUN_LOG_PER_ACCELEROMETER if cfg.sensors.accelerometer is not None else 0.0
+    return RUN_LOG_BASE + RUN_LOG_PER_OBSERVER * len(cfg.observer.run) + sensor
+
+
+def frames_per_cycle(cfg: Config) -> float:
+    """CAN frames a cycle on the bus: SYNC, two TPDO1, two RPDO1, heartbeats, and the accelerometer's TPDO."""
+    return FRAMES_PER_CYCLE + (cfg.sensors.accelerometer is not None)
 
 
 def truth_log_bytes_per_cycle(cfg: Config) -> float:
@@ -78,7 +87,7 @@ def targets(cfg: Config, log: Path | None, truth: bool, candump: Path | None) ->
             part = n / cfg.loop.rate if n else cfg.loop.duration  # the largest file aligned at the end
             out.append(Target(log, "truth log", rate, rate * part if math.isfinite(part) else 0.0))
     if candump is not None:
-        out.append(Target(candump, "candump", CANDUMP_PER_FRAME * FRAMES_PER_CYCLE * cfg.loop.rate))
+        out.append(Target(candump, "candump", CANDUMP_PER_FRAME * frames_per_cycle(cfg) * cfg.loop.rate))
     return out
 
 
