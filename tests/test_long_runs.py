@@ -91,8 +91,10 @@ def test_the_size_estimate_holds_for_a_real_run(name: str, tmp_path: Path) -> No
     config = ROOT / "configs" / f"{name}.yaml"
     cfg = load_config(config)
     log, dump = tmp_path / "r.mcap", tmp_path / "r.log"
-    assert main(["run", "--config", str(config), "--emulate", "--lockstep", "--duration", "5", "--log", str(log),
-                 "--candump", str(dump)]) == 0
+    # a process of its own, as a user runs it (in this one, hil run would pin pytest: tests/conftest.py)
+    subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", str(config), "--emulate", "--lockstep",
+                    "--duration", "5", "--log", str(log), "--candump", str(dump)], cwd=ROOT, check=True,
+                   capture_output=True, timeout=300)
     cycles = 5 * cfg.loop.rate
     assert (cfg.sensors.accelerometer is not None) == (name == "accelerometer")
     assert log.stat().st_size / cycles == pytest.approx(space.run_log_bytes_per_cycle(cfg), rel=0.05)
