@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import socket
+import sys
 from collections.abc import Sequence
 
 import can
@@ -17,8 +18,11 @@ from drivers.settings import BusConfig, BusInterface
 SYNC_ID = int(FunctionCode.SYNC)
 # udp_multicast: the receive buffer, so that a process the host stalls for a while loses no frame. At 1 kHz a
 # socket of the group gets ~6 datagrams a millisecond, each ~1 KiB of buffer: the kernel's default (208 KiB) drops
-# them after ~35 ms (seen as an emulator that missed 37 ms of SYNCs). The kernel caps it at net.core.rmem_max.
+# them after ~35 ms (seen as an emulator that missed 37 ms of SYNCs). The kernel caps it at net.core.rmem_max, except
+# for a process with CAP_NET_ADMIN (SO_RCVBUFFORCE).
 UDP_RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes
+# Linux's value where Python does not name it (no such option elsewhere)
+_SO_RCVBUFFORCE: int | None = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)
 
 
 def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (), sync_echo: bool = False) -> can.BusABC:
@@ -61,5 +65,16 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     if cfg.interface is BusInterface.UDP_MULTICAST:
         # the bus's own socket, through a duplicate of its descriptor (python-can has no option for it)
         with socket.socket(fileno=socket.dup(bus.fileno())) as sock:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
+            _size_receive_buffer(sock)
     return bus
+
+
+def _size_receive_buffer(sock: socket.socket) -> None:
+    """:data:`UDP_RECEIVE_BUFFER` for ``sock``: forced past net.core.rmem_max where permitted, else as far as it."""
+    if _SO_RCVBUFFORCE is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, UDP_RECEIVE_BUFFER)
+            return
+        except OSError:  # no CAP_NET_ADMIN
+            pass
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
