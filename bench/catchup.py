@@ -23,11 +23,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # the repository, not bench/, first on the path
 
-from bench.emulator import GROUP, Child, _bring_up, _free_port, _msg, _wait_tpdos  # noqa: E402
+from bench.emulator import GROUP, Child, as_message, bring_up, wait_tpdos  # noqa: E402
 from drivers import codec  # noqa: E402
 from drivers.bus import open_bus  # noqa: E402
 from drivers.settings import BusConfig, BusInterface  # noqa: E402
 from hil.config import load_config  # noqa: E402
+from hil.run.emulate import free_udp_port  # noqa: E402
 
 SPACING = 0.3  # s between stalls: the emulator is long caught up
 
@@ -42,13 +43,13 @@ def main() -> None:
     stalls = [float(s) * 1e-3 for s in args.stalls.split(",")]
     plan = [s for s in stalls for _ in range(args.repeat)]
     period, window = 1.0 / cfg.loop.rate, cfg.loop.tpdo_deadline
-    port = _free_port()
+    port = free_udp_port()
     bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     child = Child(args.config, port, "--wall-clock")
     runs: dict[float, list[int]] = {s: [] for s in stalls}
     resumes: dict[float, list[float]] = {s: [] for s in stalls}
     try:
-        _bring_up(bus)
+        bring_up(bus)
         every = round(SPACING / period)
         cycles = every * (len(plan) + 1)
         start = time.perf_counter() + 0.05
@@ -63,8 +64,8 @@ def main() -> None:
             if resume_at is not None and time.perf_counter() >= resume_at:
                 os.kill(child.proc.pid, signal.SIGCONT)
                 stopped_at, resume_at = resume_at, None
-            bus.send(_msg(codec.make_sync()))
-            got = _wait_tpdos(bus, target + window)
+            bus.send(as_message(codec.make_sync()))
+            got = wait_tpdos(bus, target + window)
             if len(got) < 2:
                 missing_run += 1
             elif stopped_at is not None:  # the first cycle with both TPDOs after a stall
@@ -74,8 +75,8 @@ def main() -> None:
             else:
                 missing_run = 0
             cw = 0x0F if k >= 2 else (0x06, 0x07)[k]
-            bus.send(_msg(codec.make_rpdo1(1, cw, 0)))
-            bus.send(_msg(codec.make_rpdo1(2, cw, 0)))
+            bus.send(as_message(codec.make_rpdo1(1, cw, 0)))
+            bus.send(as_message(codec.make_rpdo1(2, cw, 0)))
             if k and k % every == 0 and k // every <= len(plan) and resume_at is None and stopped_at is None:
                 stall = plan[k // every - 1]
                 missing_run = 0

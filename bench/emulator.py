@@ -21,7 +21,6 @@ import math
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -36,6 +35,7 @@ from drivers.bus import open_bus
 from drivers.codec import Frame, NmtCommand
 from drivers.settings import BusConfig, BusInterface
 from hil.config import Config, EmulatorMode, load_config
+from hil.run.emulate import free_udp_port
 from hil.timing import pin_loop, place
 from observer.errors import HilError
 from sim_plant.cli import realtime_priority
@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2"
 
 
-def _msg(f: Frame) -> can.Message:
+def as_message(f: Frame) -> can.Message:
     return can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False)
 
 
@@ -109,9 +109,9 @@ def lockstep_in_process(cfg: Config, seconds: float) -> None:
         pid = Pid(cfg)
         emu.start(0)
         for n in (1, 2):
-            emu.handle(_msg(codec.make_sdo_download(n, 0x6060, 0, b"\x0a")), 0)
-        emu.handle(_msg(codec.make_nmt(NmtCommand.START, 0)), 0)
-        sync = _msg(codec.make_sync())
+            emu.handle(as_message(codec.make_sdo_download(n, 0x6060, 0, b"\x0a")), 0)
+        emu.handle(as_message(codec.make_nmt(NmtCommand.START, 0)), 0)
+        sync = as_message(codec.make_sync())
         cycles = round(seconds * cfg.loop.rate)
         sync_ns = 0
         t0 = time.perf_counter_ns()
@@ -124,8 +124,8 @@ def lockstep_in_process(cfg: Config, seconds: float) -> None:
                 if m.arbitration_id == 0x181:
                     position = codec.parse_tpdo1(bytes(m.data)).position
             cw = 0x0F if k >= 2 else (0x06, 0x07)[k]
-            emu.handle(_msg(codec.make_rpdo1(1, cw, pid(k, position))), 0)
-            emu.handle(_msg(codec.make_rpdo1(2, cw, 0)), 0)
+            emu.handle(as_message(codec.make_rpdo1(1, cw, pid(k, position))), 0)
+            emu.handle(as_message(codec.make_rpdo1(2, cw, 0)), 0)
         wall = (time.perf_counter_ns() - t0) * 1e-9
     master.shutdown()
     emu_bus.shutdown()
@@ -136,12 +136,6 @@ def lockstep_in_process(cfg: Config, seconds: float) -> None:
           f"{plant.rejected / cycles:.2f} rejected), rest of SYNC handling {(sync_ns - timed.ns) * us:.0f} us, "
           f"2 RPDOs + test master {(wall * 1e9 - sync_ns) * us:.0f} us; "
           f"emulator without the plant {cycles / cfg.loop.rate / (wall - timed.ns * 1e-9):.1f}x real time")
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class LagEmulator(Emulator):
@@ -156,11 +150,12 @@ class LagEmulator(Emulator):
         super()._sync(now_ns, stamp)
         self._sync_ns = 0
 
-    def _send(self, frame: Frame) -> None:
-        super()._send(frame)
-        if self._sync_ns:
+    def _send(self, frame: Frame, stale_after: float = math.inf) -> bool:
+        sent = super()._send(frame, stale_after)
+        if sent and self._sync_ns:
             self.lags.append((time.monotonic_ns() - self._sync_ns) * 1e-9)
             self._sync_ns = 0
+        return sent
 
 
 def child_main(config: Path, port: int, mode: EmulatorMode) -> None:
@@ -168,7 +163,7 @@ def child_main(config: Path, port: int, mode: EmulatorMode) -> None:
     cfg = load_config(config)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda _s, _f: stop.set())
-    bus = open_bus(dataclasses.replace(cfg.bus, interface="udp_multicast", channel=GROUP), port=port)
+    bus = open_bus(dataclasses.replace(cfg.bus, interface=BusInterface.UDP_MULTICAST, channel=GROUP), port=port)
     with LagEmulator(cfg, bus, mode=mode) as emu:
         emu.lags = []
         realtime_priority(cfg.emulator.rt_priority)  # as sim-plant in wall-clock mode
@@ -208,7 +203,7 @@ class Child:
         return out
 
 
-def _bring_up(bus: can.BusABC) -> None:
+def bring_up(bus: can.BusABC) -> None:
     end = time.monotonic() + 5
     seen: set[int] = set()
     while seen != {0x701, 0x702} and time.monotonic() < end:  # boot-up
@@ -216,13 +211,13 @@ def _bring_up(bus: can.BusABC) -> None:
         if m is not None:
             seen.add(m.arbitration_id)
     for n in (1, 2):
-        bus.send(_msg(codec.make_sdo_download(n, 0x6060, 0, b"\x0a")))
+        bus.send(as_message(codec.make_sdo_download(n, 0x6060, 0, b"\x0a")))
         while (m := bus.recv(2.0)) is not None and m.arbitration_id != 0x580 + n:
             pass
-    bus.send(_msg(codec.make_nmt(NmtCommand.START, 0)))
+    bus.send(as_message(codec.make_nmt(NmtCommand.START, 0)))
 
 
-def _wait_tpdos(bus: can.BusABC, deadline: float) -> dict[int, tuple[int, int]]:
+def wait_tpdos(bus: can.BusABC, deadline: float) -> dict[int, tuple[int, int]]:
     got: dict[int, tuple[int, int]] = {}
     while len(got) < 2:
         m = bus.recv(max(0.0, deadline - time.perf_counter()))
@@ -234,22 +229,22 @@ def _wait_tpdos(bus: can.BusABC, deadline: float) -> dict[int, tuple[int, int]]:
 
 
 def lockstep_udp(cfg: Config, config: Path, seconds: float) -> None:
-    port = _free_port()
+    port = free_udp_port()
     bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     child = Child(config, port, "--lockstep")
     try:
-        _bring_up(bus)
+        bring_up(bus)
         cycles = round(seconds * cfg.loop.rate)
         position = 0
         pid = Pid(cfg)
         t0 = time.perf_counter()
         for k in range(cycles):
-            bus.send(_msg(codec.make_sync()))
-            got = _wait_tpdos(bus, time.perf_counter() + 1.0)
+            bus.send(as_message(codec.make_sync()))
+            got = wait_tpdos(bus, time.perf_counter() + 1.0)
             position = got.get(0x181, (0, position))[1]
             cw = 0x0F if k >= 2 else (0x06, 0x07)[k]
-            bus.send(_msg(codec.make_rpdo1(1, cw, pid(k, position))))
-            bus.send(_msg(codec.make_rpdo1(2, cw, 0)))
+            bus.send(as_message(codec.make_rpdo1(1, cw, pid(k, position))))
+            bus.send(as_message(codec.make_rpdo1(2, cw, 0)))
         wall = time.perf_counter() - t0
     finally:
         child.stop()
@@ -259,7 +254,7 @@ def lockstep_udp(cfg: Config, config: Path, seconds: float) -> None:
 
 
 def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool) -> None:
-    port = _free_port()
+    port = free_udp_port()
     bus = open_bus(BusConfig(BusInterface.UDP_MULTICAST, GROUP, 1e6, 0), port=port)
     child = Child(config, port, "--lag")
     period = 1.0 / cfg.loop.rate
@@ -267,7 +262,7 @@ def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool)
     delays: list[int] = []
     missing = 0
     try:
-        _bring_up(bus)
+        bring_up(bus)
         cycles = round(seconds * cfg.loop.rate)
         start = time.perf_counter() + 0.05
         position = 0
@@ -278,14 +273,14 @@ def wall_clock_udp(cfg: Config, config: Path, seconds: float, closed_loop: bool)
             if pause > 0:
                 time.sleep(pause)
             sent = time.perf_counter_ns()
-            bus.send(_msg(codec.make_sync()))
-            got = _wait_tpdos(bus, target + 0.9 * period)
+            bus.send(as_message(codec.make_sync()))
+            got = wait_tpdos(bus, target + 0.9 * period)
             missing += 2 - len(got)
             delays += [t - sent for t, _ in got.values()]
             position = got.get(0x181, (0, position))[1]
             cw = 0x0F if k >= 2 else (0x06, 0x07)[k]
-            bus.send(_msg(codec.make_rpdo1(1, cw, pid(k, position) if closed_loop else 0)))
-            bus.send(_msg(codec.make_rpdo1(2, cw, 0)))
+            bus.send(as_message(codec.make_rpdo1(1, cw, pid(k, position) if closed_loop else 0)))
+            bus.send(as_message(codec.make_rpdo1(2, cw, 0)))
     finally:
         out = child.stop()
         bus.shutdown()

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -249,6 +249,11 @@ class AxisScale:
     torque_limit: float  # N m, |τ| is saturated here
     sign: int = 1
     offset: float = 0.0  # rad
+    # sign·τ_rated/1000 [N·m/‰], formed once: permille_to_torque runs several times a cycle
+    newton_metre_per_permille: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "newton_metre_per_permille", self.sign * self.rated_torque / 1000.0)
 
     @classmethod
     def of_drive(cls, resolution: int, drive: DriveConfig, rated_torque: float | None = None,
@@ -281,13 +286,8 @@ class AxisScale:
         the resolution is a power of two)."""
         return self.sign * TWO_PI / self.resolution
 
-    @property
-    def newton_metre_per_permille(self) -> float:
-        """sign·τ_rated/1000 [N·m/‰]."""
-        return self.sign * self.rated_torque / 1000.0
-
     def permille_to_torque(self, permille: int) -> float:
-        return permille * (self.sign * self.rated_torque / 1000.0)  # newton_metre_per_permille, without its call
+        return permille * self.newton_metre_per_permille
 
     def speed_to_counts(self, omega: float) -> int:
         """Speed [rad/s] → nearest counts/s in the drive's direction (0x606C), offset-free."""

@@ -381,8 +381,7 @@ class DriveNode:
                 elif spec.kind is FaultKind.LEAVE_ENABLED and self.state is S.OPERATION_ENABLED:
                     self._set_state(S.SWITCH_ON_DISABLED)
             out = [Outgoing(f) for f in self._emit if f is not None]
-        scale = self._scale or self.scale()
-        self.encoder.scale = scale
+        scale = self.encoder.scale = self.scale()
         self.values[keys.K_POSITION] = self.encoder.sample(theta)
         self.values[keys.K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
         if self.quirks.manufacturer_bits:
@@ -402,7 +401,7 @@ class DriveNode:
         if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
-        self._activate(self._scale or self.scale())
+        self._activate(self.scale())
         self._async_tpdos()
         return [Outgoing(f) for f in self._emit if f is not None] if self._emit else []
 

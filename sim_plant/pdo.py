@@ -169,8 +169,7 @@ class PdoTable:
 
     def rpdo(self, cob_id: int) -> RuntimePdo | None:
         """The valid RPDO received on ``cob_id``, if any."""
-        view = self._view or self.runtime()  # every RPDO of the cycle comes here, for either drive
-        return view.rx.get(cob_id)
+        return self.runtime().rx.get(cob_id)
 
     def _pack(self, pdo: RuntimePdo) -> bytes:
         values = self.values

@@ -323,7 +323,6 @@ def _read_exactly(fd: int, n: int) -> bytes:
     return out
 
 
-
 def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
     """Read the header and the records from ``fd`` and write them with ``open_file(header)``; the exit code.
 

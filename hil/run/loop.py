@@ -347,9 +347,7 @@ class _AxisHoldOver(_HoldOver[AxisSample]):
     def fresh(self, sample: AxisSample, h_ns: int) -> AxisSample:
         if self.last is not None:
             self.velocity = (sample.position - self.last.position) / (self.age_ns + h_ns)
-        self.age_ns = 0  # _HoldOver.fresh, without super() (each cycle, both axes)
-        self.last = sample
-        return sample
+        return super().fresh(sample, h_ns)
 
     def extrapolated(self) -> int:
         """The position [counts] now, from the last sample at the last velocity."""
