@@ -46,23 +46,27 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     BusError
         The interface or channel cannot be opened (e.g. no SocketCAN in this kernel), naming both.
     """
+    try:  # a plain "udp_multicast" must get hop_limit=0 as surely as the enum member does
+        interface = BusInterface(cfg.interface)
+    except ValueError:
+        raise BusError(f"unknown CAN interface {cfg.interface!r} (one of {', '.join(BusInterface)})") from None
     ids = (*can_ids, SYNC_ID) if sync_echo and can_ids else tuple(can_ids)
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids] or None
     kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
-    if sync_echo and cfg.interface is not BusInterface.UDP_MULTICAST:  # python-can's udp_multicast refuses it
+    if sync_echo and interface is not BusInterface.UDP_MULTICAST:  # python-can's udp_multicast refuses it
         kwargs["receive_own_messages"] = True
-    if cfg.interface is BusInterface.UDP_MULTICAST:
+    if interface is BusInterface.UDP_MULTICAST:
         kwargs["port"] = port if port is not None else cfg.port
         kwargs["hop_limit"] = 0
         if not kwargs["port"]:
             raise BusError(f"udp_multicast on {cfg.channel}: no port given (each run needs a port of its own)")
-    elif cfg.interface is BusInterface.SOCKETCAN:
+    elif interface is BusInterface.SOCKETCAN:
         kwargs["bitrate"] = int(cfg.bitrate)
     try:
         bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         raise BusError(f"cannot open CAN interface {cfg.interface!r} channel {cfg.channel!r}: {exc}") from exc
-    if cfg.interface is BusInterface.UDP_MULTICAST:
+    if interface is BusInterface.UDP_MULTICAST:
         # the bus's own socket, through a duplicate of its descriptor (python-can has no option for it)
         with socket.socket(fileno=socket.dup(bus.fileno())) as sock:
             _size_receive_buffer(sock)

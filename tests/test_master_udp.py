@@ -153,3 +153,20 @@ def test_udp_multicast_keeps_frames_queued_while_the_reader_stalls() -> None:
     finally:
         sender.shutdown()
         stalled.shutdown()
+
+
+def test_udp_multicast_named_by_a_plain_string_stays_on_this_machine() -> None:
+    """``interface="udp_multicast"`` as a plain string (a bench, a caller building its own BusConfig) is opened as the
+    enum member is: on the given port, with hop_limit 0 (bench/emulator.py's child used to land on python-can's
+    default port with the default hop limit, its frames free to leave the machine)."""
+    port = free_udp_port()
+    bus = open_bus(dataclasses.replace(BusConfig(BusInterface.UDP_MULTICAST, "239.74.163.2", 1e6, 0),
+                                       interface="udp_multicast"), port=port)  # type: ignore[arg-type]
+    try:
+        with socket.socket(fileno=socket.dup(bus.fileno())) as sock:
+            assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 0
+            assert sock.getsockname()[1] == port
+    finally:
+        bus.shutdown()
+    with pytest.raises(BusError, match=r"^unknown CAN interface 'can0' "):
+        open_bus(dataclasses.replace(BusConfig(BusInterface.VIRTUAL, "x", 1e6, 0), interface="can0"))  # type: ignore[arg-type]
