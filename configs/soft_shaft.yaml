@@ -33,7 +33,7 @@ loop:
   tpdo_deadline: 500 us
   cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
   rt_priority: 0                 # SCHED_FIFO of the loop (0: normal); needs wait: sleep_spin (RT throttling stalls spin)
-  cpu_latency: 0 us              # PM QoS wake-up latency of the CPUs during a wall-clock run (none: not asked; needs root)
+  cpu_latency: none              # or e.g. 0 us: PM QoS wake-up latency of all CPUs in a wall-clock run (needs root)
 
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
@@ -74,3 +74,4 @@ emulator:
   seed: 1
   drive_profile: project           # or cia402_default: the emulated drives as they come out of the box
   rt_priority: 20                  # SCHED_FIFO of the emulator process in wall-clock mode (0: normal)
+  cpu: loop                        # wall-clock: on the loop's CPU, above it (a host stall stops both); or others

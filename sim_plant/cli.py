@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-split", type=int, default=0, metavar="CYCLES",
                    help="write the truth log in parts of this many SYNCs (NAME-0001.truth.mcap, …; hil run's log.split)")
     p.add_argument("--run-id", default="", help="the run's id, written into every part of a split truth log")
+    p.add_argument("--cpu", type=int, metavar="N",
+                   help="run on CPU N once the truth log's writer has started (it keeps this process's first CPUs)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop_tpdo:node=1,fraction=0.1 (repeatable)")
     return p
@@ -71,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     if args.truth_split < 0:
         raise ConfigError(f"--truth-split: must be >= 0, got {args.truth_split}")
     faults = parse_faults(args.fault)
+    if args.cpu is not None:
+        check_cpu(args.cpu)
     if args.truth_log is not None and not args.truth_log.parent.is_dir():
         raise ConfigError(f"--truth-log: directory {str(args.truth_log.parent)!r} does not exist")
     stop = threading.Event()
@@ -88,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         except LogError as exc:
             raise ConfigError(str(exc)) from None
         with emu:
+            if args.cpu is not None:
+                os.sched_setaffinity(0, {args.cpu})
             if emu.mode is EmulatorMode.WALL_CLOCK:
                 realtime_priority(cfg.emulator.rt_priority)
             freeze_the_heap()  # before "ready": no full collection while SYNCs wait
@@ -100,6 +106,17 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     return 0
+
+
+def check_cpu(cpu: int) -> None:
+    """``--cpu``: this process may run on that CPU (tried, then undone: the writer must start where it started)."""
+    first = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as exc:
+        why = getattr(exc, "strerror", None) or exc
+        raise ConfigError(f"--cpu: CPU {cpu} is not available to this process ({why})") from None
+    os.sched_setaffinity(0, first)
 
 
 def realtime_priority(priority: int) -> bool:

@@ -60,7 +60,8 @@ def test_the_kernel_holds_the_request_while_the_file_is_open() -> None:
 
 
 def test_the_key_in_si() -> None:
-    assert load_config(CONFIGS / "paper.yaml").loop.cpu_latency == 0.0
+    assert load_config(CONFIGS / "paper.yaml").loop.cpu_latency is None  # the emulated rig: see the README
+    assert load_config(CONFIGS / "rig.yaml").loop.cpu_latency == 0.0
     doc = _doc()
     doc["loop"]["cpu_latency"] = "50 us"
     assert parse_config(doc, "x.yaml").loop.cpu_latency == pytest.approx(5e-5)

@@ -111,6 +111,7 @@ def test_sim_plant_child_process_over_udp_multicast(tmp_path: Path) -> None:
     (["--config", str(PAPER), "--port", "70000"], "--port: must be in [0, 65535], got 70000"),
     (["--config", str(PAPER), "-i", "virtual", "-b", "0"], "-b/--bitrate: must be > 0 bit/s"),
     (["--config", str(PAPER), "-i", "pcan"], "invalid choice: 'pcan'"),
+    (["--config", str(PAPER), "-i", "virtual", "--cpu", "4096"], "--cpu: CPU 4096 is not available to this process"),
 ])
 def test_bad_input_exits_2_with_one_line(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     try:

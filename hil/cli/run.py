@@ -40,7 +40,7 @@ from hil.log.live import HOST as LIVE_HOST
 from hil.log.runlog import config_metadata
 from hil.log.split import existing_parts, part_path
 from hil.log.truthsync import align_truth
-from hil.run.emulate import EmulatorProcess, free_udp_port
+from hil.run.emulate import EmulatorProcess, emulator_cpu, free_udp_port
 from hil.run.loop import StopReason
 from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
 from hil.run.signals import SignalGuard, StopRequested
@@ -273,7 +273,9 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                                                            truth_path, extra_faults,
                                                            cancelled=lambda: guard.received, cpus=helper_cpus,
                                                            channel=cfg.bus.channel, clock=clock,
-                                                           truth_split=space.split_cycles(cfg), run_id=run_id))
+                                                           truth_split=space.split_cycles(cfg), run_id=run_id,
+                                                           cpu=emulator_cpu(cfg.emulator.cpu, cfg.emulator.mode,
+                                                                            helper_cpus)))
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
                        master_can_ids(cfg.drives, cfg.sensors.accelerometer), sync_echo=True)
         stack.callback(bus.shutdown)

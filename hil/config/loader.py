@@ -24,6 +24,7 @@ from hil.config.model import (
     ControllerConfig,
     CpuPin,
     EmulatorConfig,
+    EmulatorCpu,
     EmulatorMode,
     EncoderConfig,
     LogConfig,
@@ -222,7 +223,8 @@ def parse_config(data: object, source: str = "<config>") -> Config:
     emulator = EmulatorConfig(mode=s.choice("mode", EmulatorMode, "lockstep"), faults=tuple(specs),
                               seed=s.integer("seed", default=1, lo=0),
                               drive_profile=s.choice("drive_profile", DriveProfile, "project"),
-                              rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99))
+                              rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99),
+                              cpu=s.choice("cpu", EmulatorCpu, "loop"))
     s.done()
 
     s = top.section("log", {})

@@ -32,6 +32,14 @@ class CpuPin(enum.IntEnum):
     CPU = 2  # the CPU ``loop.cpu`` names
 
 
+class EmulatorCpu(enum.IntEnum):
+    """Where a wall-clock emulator started by ``hil run --emulate`` runs (``emulator.cpu``); in lockstep, where
+    nothing waits on the clock, it always runs on the helpers' CPUs."""
+
+    LOOP = 0  # the loop's CPU, above the loop (emulator.rt_priority): a host stall of that CPU stops both alike
+    OTHERS = 1  # the helpers' CPUs, beside the log writers
+
+
 class AccelFilter(enum.IntEnum):
     """Where the link acceleration y₂ comes from: the load encoder (differenced twice, optionally low-passed) or an
     accelerometer on the link (``sensors.accelerometer``; the load encoder is then only a reference)."""
@@ -133,6 +141,7 @@ class EmulatorConfig:
     # SCHED_FIFO priority of the emulator process in wall-clock mode (1..99; 0: normal scheduling). It blocks in
     # its receive call, so a real-time priority costs no CPU; it answers a SYNC at once whatever else runs there.
     rt_priority: int = 20
+    cpu: EmulatorCpu = EmulatorCpu.LOOP
 
 
 @dataclass(frozen=True, slots=True)

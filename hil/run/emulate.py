@@ -6,6 +6,7 @@ own, so parallel runs cannot hear each other.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import resource
@@ -20,16 +21,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 from drivers.errors import DriveError
-from hil.config import EmulatorMode
+from hil.config import EmulatorCpu, EmulatorMode
 from hil.config.faults import FaultSpec
 from hil.run.signals import StopRequested
-from hil.timing import RunClock, place
+from hil.timing import RunClock
 
 _PR_SET_PDEATHSIG = 1
 
 
-def _child_setup() -> None:
-    """In the child before exec: SIGTERM when hil dies (even by SIGKILL), and none of hil's file-size limit.
+def _child_setup(cpus: frozenset[int] | None) -> None:
+    """In the child before exec: SIGTERM when hil dies (even by SIGKILL), none of hil's file-size limit, and the
+    helpers' CPUs (``cpus``; None: hil's), which the truth log's writer it starts inherits.
 
     On SIGTERM the emulator lets its drives' RPDO watchdog expire (the master is gone), then closes its truth
     log. The emulator stands for the rig's hardware, so a size limit put on hil (a full log disk) is not its own.
@@ -39,6 +41,22 @@ def _child_setup() -> None:
         os._exit(1)
     _soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))
+    if cpus:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
+
+
+def emulator_cpu(where: EmulatorCpu, mode: EmulatorMode, helpers: frozenset[int] | None) -> int | None:
+    """The CPU a wall-clock emulator pins itself to once its truth log's writer runs (``emulator.cpu: loop``):
+    the loop's, to which :func:`hil.timing.pin_loop` pinned this process. None: it stays on the ``helpers``.
+
+    On the loop's CPU, above the loop (``emulator.rt_priority``), the emulator answers a SYNC the moment it is
+    sent, and a host that takes that CPU away stops the SYNC and its answer alike, as a real bus would see them;
+    on a CPU of its own it went silent for 7–40 ms while the loop ran (README, wall-clock runs).
+    """
+    if where is not EmulatorCpu.LOOP or mode is not EmulatorMode.WALL_CLOCK or not helpers:
+        return None
+    return min(os.sched_getaffinity(0))
 
 
 _POLL = 0.05  # s: how often the wait for "ready" looks at the cancel flag
@@ -58,7 +76,7 @@ class EmulatorProcess:
                  faults: tuple[FaultSpec, ...] = (), ready_timeout: float = 20.0,
                  cancelled: Callable[[], int | None] | None = None, cpus: frozenset[int] | None = None,
                  channel: str | None = None, clock: RunClock | None = None,
-                 truth_split: int = 0, run_id: str = "") -> None:
+                 truth_split: int = 0, run_id: str = "", cpu: int | None = None) -> None:
         cmd = [sys.executable, "-m", "sim_plant.cli", "--config", str(config), "--interface", "udp_multicast",
                "--port", str(port), "--lockstep" if mode is EmulatorMode.LOCKSTEP else "--wall-clock",
                "--rate", repr(rate)]
@@ -72,13 +90,14 @@ class EmulatorProcess:
                 cmd += ["--truth-split", str(truth_split), "--run-id", run_id]
         for f in faults:  # those of the config file the child reads itself
             cmd += ["--fault", f.text]
+        if cpu is not None:
+            cmd += ["--cpu", str(cpu)]
         self.truth_log = truth_log
         # Its own process group: a Ctrl-C at the terminal reaches hil first, which then stops the child in order.
         # A file, not a pipe: a chatty child can never block on it. Closed with the process object.
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True,
-                                     preexec_fn=_child_setup)
-        place(self.proc.pid, cpus)  # off the loop's CPU (hil.timing.pin_loop)
+                                     preexec_fn=lambda: _child_setup(cpus))  # off the loop's CPU (pin_loop)
         self._wait_ready(ready_timeout, cancelled)
 
     def _wait_ready(self, timeout: float, cancelled: Callable[[], int | None] | None) -> None:
