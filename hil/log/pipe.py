@@ -3,7 +3,8 @@
 Shared by the run log (:class:`hil.log.runlog.RunLog`, child ``hil.log.writer``) and the emulator's truth log
 (:class:`hil.log.truth.TruthLog`, child ``hil.log.truthproc``): a real-time loop must not do JSON or MCAP work
 on its own GIL. Records (``hil.log.wire``) gather in a buffer; :meth:`RecordPipe.handover` gives the buffer to a
-non-blocking pipe of up to 1 MiB in one ``write``. What the pipe cannot take waits in the buffer (up to the pipe's
+non-blocking pipe of up to 1 MiB in one ``write``, once every ``HANDOVER_EVERY`` calls (or sooner, see
+:meth:`RecordPipe.handover`). What the pipe cannot take waits in the buffer (up to the pipe's
 size again, a record possibly split: the child reassembles the byte stream); beyond that a new record is refused
 and counted. The child answers on its stdout with one line: ``ok`` once its file is open, ``error <message>``
 (then it exits, and the next hand-over fails with that message), ``done <JSON>`` after CLOSE; in between it may
@@ -30,6 +31,12 @@ from hil.timing import place
 PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
 _F_SETPIPE_SZ = 1031
 _START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI machine starts Python slowly)
+# Calls of handover() per write to the pipe. Each write wakes the writer process on the other CPU; once a cycle,
+# that CPU never rested for more than a millisecond, and this VM's host takes a vCPU away far more often while both
+# of its vCPUs run (bench/stalls.py --other: one spinning alone, 1–3 gaps > 1 ms in 40 s; beside a second busy
+# one, 20–86). 64 cycles at 1 kHz is what a crash of the loop's process may lose beyond the writer's own flush.
+HANDOVER_EVERY = 64
+HANDOVER_BYTES = 32 * 1024  # a buffer this full is written at once (a log of wide records, frames before a cycle)
 _NOTICE_EVERY = 128  # hand-overs between two looks at the writer's status pipe (≈ 0.1 s at 1 kHz, ≈ 1 µs a look)
 
 
@@ -73,12 +80,15 @@ class RecordPipe:
         self.buf += rec
         return True
 
-    def handover(self) -> None:
-        """One non-blocking write of the buffer; on a broken pipe :attr:`error` gets the writer's message."""
+    def handover(self, now: bool = False) -> None:
+        """One non-blocking write of the buffer, every ``HANDOVER_EVERY`` calls, at ``HANDOVER_BYTES`` or when
+        ``now`` (an event); on a broken pipe :attr:`error` gets the writer's message."""
         self._handovers += 1
         if self._handovers % _NOTICE_EVERY == 0 and not self.notice:
             self._poll_notice()
         if self.error is not None or not self.buf:
+            return
+        if not now and self._handovers % HANDOVER_EVERY and len(self.buf) < HANDOVER_BYTES:
             return
         stdin = self._proc.stdin
         assert stdin is not None

@@ -232,7 +232,7 @@ class RunLog:
         self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
                                      bool(rx), bool(ext), bool(err)), _FRAMES)
         if len(self._pipe.buf) >= _HANDOVER:
-            self._handover()
+            self._handover(now=True)
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
         """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size).
@@ -242,14 +242,14 @@ class RunLog:
         caller = sys._getframe(1)
         self._add(logwire.make_event(t_ns, EventKind(kind), str(message), self._source(caller.f_code.co_filename),
                                      caller.f_lineno), _EVENTS)
-        self._handover()
+        self._handover(now=True)
 
     def metadata(self, name: str, record: Mapping[str, str]) -> None:
         """Add a metadata record after open (e.g. what bring-up read from the drives); names as at open."""
         meta = _check_metadata(self.path, {name: record})
         if not self._pipe.add(logwire.make_metadata(name, meta[name]), reserved=True):
             self._dropped[_EVENTS] += 1
-        self._handover()
+        self._handover(now=True)
 
     def _source(self, filename: str) -> str:
         name = self._files.get(filename)
@@ -295,10 +295,10 @@ class RunLog:
         if not self._pipe.add(rec, reserved=kind == _EVENTS):
             self._dropped[kind] += 1
 
-    def _handover(self) -> None:
+    def _handover(self, now: bool = False) -> None:
         if self.dropped != self._reported_drops and len(self._pipe.buf) < self._pipe.limit // 2:
             self._report_drops()  # once the writer has caught up again: one event, not one per dropped item
-        self._pipe.handover()
+        self._pipe.handover(now)
 
     def _report_drops(self) -> None:
         self._reported_drops = self.dropped
