@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from hil.log.errors import LogError
+from hil.log.pipe import HANDOVER_EVERY
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.runlog import RunLog
 from hil.log.schemas import EventKind
@@ -23,16 +24,21 @@ from tests.test_mcaplog import BASE_NS, OBSERVERS, ROOT
 
 
 def test_chunks_reach_the_disk_within_the_flush_interval(tmp_path: Path) -> None:
-    """While the log is still open, a reader sees what was logged more than ~flush_interval ago (crash bound)."""
+    """While the log is still open, a reader sees what was handed over more than ~flush_interval ago (crash
+    bound): every cycle but those since the last hand-over (the loop hands over every HANDOVER_EVERY cycles)."""
     path = tmp_path / "live.mcap"
+    n = 2 * HANDOVER_EVERY + 10
     with RunLog(path, OBSERVERS, {}, flush_interval=0.1, chunk_size=1 << 20) as log:
         est = [(0.0, 0.0, 0.0, 0.0)] * len(OBSERVERS)
-        for k in range(50):
+        for k in range(n):
             log.cycle(time.monotonic_ns(), (k, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), est, 0, 0)
+        held = len(log._pipe.buf)
         time.sleep(0.5)
         live = RunLogReader(path)
         assert live.truncated
-        assert [c["cycle"] for c in live.cycles()] == list(range(50))
+        seen = [c["cycle"] for c in live.cycles()]
+        assert seen == list(range(len(seen))) and n - HANDOVER_EVERY < len(seen) < n  # the rest: still held
+        assert held > 0
 
 
 CRASH = textwrap.dedent("""
@@ -54,7 +60,8 @@ CRASH = textwrap.dedent("""
 
 def test_crash_leaves_a_readable_file(tmp_path: Path) -> None:
     """The producer dies without closing: the writer process finishes the file with everything it was handed
-    (the last 10 cycles too), an event that says so, and no summary record."""
+    (all but the cycles since the loop's last hand-over, fewer than HANDOVER_EVERY), an event that says so, and no
+    summary record."""
     path = tmp_path / "crash.mcap"
     proc = subprocess.run([sys.executable, "-c", CRASH, str(path)], cwd=ROOT, capture_output=True, timeout=60)
     assert proc.returncode == 3, proc.stderr.decode()
@@ -63,7 +70,8 @@ def test_crash_leaves_a_readable_file(tmp_path: Path) -> None:
         time.sleep(0.05)
     r = RunLogReader(path)
     assert r.complete and r.mode is ReadMode.INDEXED
-    assert [c["cycle"] for c in r.cycles()] == list(range(1510))
+    seen = [c["cycle"] for c in r.cycles()]
+    assert seen == list(range(len(seen))) and 1510 - HANDOVER_EVERY < len(seen) <= 1510
     assert r.metadata()["config"] == {"yaml": "x"} and r.summary() is None
     last = list(r.events())[-1]
     assert last.kind is EventKind.FAULT and "ended without closing its log" in last.message
