@@ -16,10 +16,11 @@ task of the guest preempts; they spin in bursts of 0.5 s with 0.1 s of sleep bet
 throttling, 950 ms a second, never stops them) and only the gaps inside a burst count.
 
 With ``--alone`` each round first probes the last CPU alone, the others idle (marked ``*``), then all CPUs:
-how much more this host stalls a vCPU while the VM's other vCPUs run too. Measured here: 1–3 gaps > 1 ms in 40 s
-alone, 20–86 beside a second busy one — why ``hil run`` keeps a wall-clock emulator on the loop's CPU
-(``emulator.cpu: loop``), hands the log writers their records every ``hil.log.pipe.HANDOVER_EVERY`` cycles,
-and the emulated configurations ask no PM QoS (which keeps idle CPUs polling).
+how much more this host stalls a vCPU while the VM's other vCPUs run too. Measured here (2 rounds of 20 s): CPU 1
+alone 2 and 0 gaps > 1 ms, beside a busy CPU 0 7 and 10 (CPU 0: 39 and 33). That is why ``hil run`` keeps a
+wall-clock emulator on the loop's CPU (``emulator.cpu: loop``), hands the log writers their records every
+``hil.log.pipe.HANDOVER_EVERY`` cycles, and asks no PM QoS in the emulated configurations (it keeps idle CPUs
+polling).
 
 A gap the guest did not cause (``waited`` ≪ the sum of the gaps) is the hypervisor's: no priority, pinning or PM QoS
 inside the guest shortens it. A drive that must answer within the hold-over cannot be emulated on such a CPU for

@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the truth log in parts of this many SYNCs (NAME-0001.truth.mcap, …; hil run's log.split)")
     p.add_argument("--run-id", default="", help="the run's id, written into every part of a split truth log")
     p.add_argument("--cpu", type=int, metavar="N",
-                   help="run on CPU N once the truth log's writer has started (it keeps this process's first CPUs)")
+                   help="move to CPU N once the truth log's writer has started (the writer keeps the CPUs this began on)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop_tpdo:node=1,fraction=0.1 (repeatable)")
     return p

@@ -33,8 +33,8 @@ _F_SETPIPE_SZ = 1031
 _START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI machine starts Python slowly)
 # Calls of handover() per write to the pipe. Each write wakes the writer process on the other CPU; once a cycle,
 # that CPU never rested for more than a millisecond, and this VM's host takes a vCPU away far more often while both
-# of its vCPUs run (bench/stalls.py --other: one spinning alone, 1–3 gaps > 1 ms in 40 s; beside a second busy
-# one, 20–86). 64 cycles at 1 kHz is what a crash of the loop's process may lose beyond the writer's own flush.
+# of its vCPUs run (bench/stalls.py --alone: a CPU spinning alone had 0–2 gaps > 1 ms in 20 s, beside a second
+# busy one 7–10). 64 cycles at 1 kHz is what a crash of the loop's process may lose beyond the writer's own flush.
 HANDOVER_EVERY = 64
 HANDOVER_BYTES = 32 * 1024  # a buffer this full is written at once (a log of wide records, frames before a cycle)
 _NOTICE_EVERY = 128  # hand-overs between two looks at the writer's status pipe (≈ 0.1 s at 1 kHz, ≈ 1 µs a look)

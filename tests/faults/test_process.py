@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from hil.cli.exitcodes import EXIT_CODES
+from hil.log.pipe import HANDOVER_EVERY
 from hil.log.read import ReadMode, RunLogReader
 from hil.run.loop import StopReason
 from tests.faults.harness import (
@@ -125,13 +126,14 @@ def test_sigkill_of_hil_the_rpdo_watchdog_zeroes_the_torque(tmp_path: Path) -> N
     assert all(r["tau_m"] != 0.0 for r in truth[-k:-1])  # torque held while the watchdog counts
     assert truth[-1]["tau_m"] == 0.0 and truth[-1]["tau_l"] == 0.0
     assert round((truth[-1]["t"] - last_sync["t"]) * 1000) == k  # one period each, in plant time
-    # the run log: its writer process finished it with everything hil had handed over (to within a cycle or two
-    # of the kill), an event that says hil died, and no summary record; it replays
+    # the run log: its writer process finished it with everything hil had handed over (hil hands over every
+    # HANDOVER_EVERY cycles: to within that many of the kill), an event that says hil died, and no summary
+    # record; it replays
     r = _wait_complete(o.log)
     assert r.complete and r.summary() is None
     assert "ended without closing its log" in list(r.events())[-1].message
     cycles = list(r.cycles())
-    assert cycles and last_sync["t"] - cycles[-1]["t"] < 0.01
+    assert cycles and last_sync["t"] - cycles[-1]["t"] < (HANDOVER_EVERY + 2) * 1e-3
     assert replay_ok(o, tmp_path / "replay") == 0
 
 
