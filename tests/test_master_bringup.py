@@ -164,10 +164,15 @@ def test_deadline_must_lie_inside_the_period() -> None:
 
 def test_sigint_in_the_loop_still_shuts_the_drives_down() -> None:
     steps = [*bringup_script(), sync(tpdo(1, "27 02", "03 00 00 00"), tpdo(2, "27 02", "04 00 00 00"))]
-    with pytest.raises(KeyboardInterrupt), session(steps) as (m, peer):
-        m.bring_up()
-        m.sync_collect()
-        signal.raise_signal(signal.SIGINT)  # default handler: KeyboardInterrupt inside the with block
+    # Python's own handler, also in a suite started as a background job (which inherits SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt), session(steps) as (m, peer):
+            m.bring_up()
+            m.sync_collect()
+            signal.raise_signal(signal.SIGINT)  # KeyboardInterrupt inside the with block
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert peer.errors == []
     assert frames_after_script(peer) == SHUTDOWN_WIRE
 
