@@ -77,7 +77,11 @@ def test_every_cycle_logs_its_sync_wire_time_and_interval(run) -> None:  # type:
     h = np.array([c["h"] for c in cycles])
     k = np.array([c["cycle"] for c in cycles])
     ok = ~np.isnan(wire)
-    assert ok.mean() > 0.99  # the echo of the SYNC, nearly always in its window
+    answered = np.array([int(c["gap"]) == 0 for c in cycles])
+    assert ok[answered].all()  # the SYNC's echo is in its window whenever both answers are
+    # and it is missing only with them, where the host took the loop's CPU (and the emulator's on it) right after
+    # the SYNC: 0.04-0.8 % of the cycles in bench/realtime.py's runs of 10 s, 1.6 % in one run of 6 s here
+    assert ok.mean() > 0.97
     both = ok[1:] & ok[:-1] & (np.diff(k) == 1)
     assert np.array_equal(h[1:][both], np.diff(wire)[both])  # h is the difference of two wire times, exactly
     assert 0.9e-3 < float(np.median(h)) < 1.1e-3
