@@ -184,7 +184,8 @@ def pin_loop(loop: LoopConfig) -> frozenset[int] | None:
 
 
 def place(pid: int, cpus: frozenset[int] | None) -> None:
-    """Restrict a helper process (emulator, log writer) to ``cpus`` (None: leave it); it may have exited already."""
+    """Restrict a helper process (a log writer) to ``cpus`` (None: leave it); it may have exited already. (The
+    emulator gets its CPUs before exec: :mod:`hil.run.emulate`.)"""
     if cpus:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(pid, cpus)

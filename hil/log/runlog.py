@@ -35,7 +35,7 @@ from drivers.dbc import FrameSpec
 from hil.log import wire as logwire
 from hil.log.errors import LogError
 from hil.log.live import LiveOptions
-from hil.log.pipe import RecordPipe
+from hil.log.pipe import HANDOVER_BYTES, RecordPipe
 from hil.log.schemas import (
     CYCLE_HEAD,
     META_HOST,
@@ -70,7 +70,6 @@ class FrameLike(Protocol):
 _N_HEAD = len(CYCLE_HEAD)
 _CYCLES, _FRAMES, _EVENTS = 0, 1, 2
 _EVENT_RESERVE = 64 * 1024  # bytes of buffer beyond the limit that only events may use
-_HANDOVER = 16 * 1024  # hand the buffer over at this size even between cycles (frames before the first cycle)
 
 
 class RunLog:
@@ -231,8 +230,8 @@ class RunLog:
             ts, ext, err = msg.bus_timestamp, getattr(msg, "is_extended", False), getattr(msg, "is_error", False)
         self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
                                      bool(rx), bool(ext), bool(err)), _FRAMES)
-        if len(self._pipe.buf) >= _HANDOVER:
-            self._handover(now=True)
+        if len(self._pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
+            self._handover()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
         """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size).
