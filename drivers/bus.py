@@ -1,15 +1,18 @@
 """python-can bus creation from configuration — the one place a ``can.BusABC`` is opened.
 
-``udp_multicast`` is always opened with ``hop_limit=0``: otherwise its frames leave the machine.
+``udp_multicast`` is always opened with ``hop_limit=0`` (otherwise its frames leave the machine), as a
+:class:`FilteringUdpBus`.
 """
 
 from __future__ import annotations
 
 import socket
 import sys
+import time
 from collections.abc import Sequence
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from drivers.codec import FunctionCode
 from drivers.errors import BusError
@@ -55,15 +58,17 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
     if sync_echo and interface is not BusInterface.UDP_MULTICAST:  # python-can's udp_multicast refuses it
         kwargs["receive_own_messages"] = True
-    if interface is BusInterface.UDP_MULTICAST:
-        kwargs["port"] = port if port is not None else cfg.port
-        kwargs["hop_limit"] = 0
-        if not kwargs["port"]:
-            raise BusError(f"udp_multicast on {cfg.channel}: no port given (each run needs a port of its own)")
-    elif interface is BusInterface.SOCKETCAN:
+    udp_port = port if port is not None else cfg.port
+    if interface is BusInterface.UDP_MULTICAST and not udp_port:
+        raise BusError(f"udp_multicast on {cfg.channel}: no port given (each run needs a port of its own)")
+    if interface is BusInterface.SOCKETCAN:
         kwargs["bitrate"] = int(cfg.bitrate)
     try:
-        bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
+        bus: can.BusABC
+        if interface is BusInterface.UDP_MULTICAST:
+            bus = FilteringUdpBus(cfg.channel, udp_port, hop_limit=0, can_filters=filters)
+        else:
+            bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         raise BusError(f"cannot open CAN interface {cfg.interface!r} channel {cfg.channel!r}: {exc}") from exc
     if interface is BusInterface.UDP_MULTICAST:
@@ -82,3 +87,28 @@ def _size_receive_buffer(sock: socket.socket) -> None:
         except OSError:  # no CAP_NET_ADMIN
             pass
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
+
+
+class FilteringUdpBus(UdpMulticastBus):
+    """python-can's ``udp_multicast``, with its filters applied to every frame already queued.
+
+    python-can filters a ``udp_multicast`` frame in ``BusABC.recv``, after ``_recv_internal`` has read it, and with
+    ``timeout=0`` returns None at the first frame the filters refuse — though frames they pass may be queued behind
+    it. A master's own RPDOs come back to its socket (the group loops every datagram back), ahead of the next SYNC's
+    echo and answers: a master preempted past its window then found a refused RPDO at its one look at the queue and
+    took the cycle for a gap, with the echo and both answers, stamped in time, queued behind it. Here ``recv(0)``
+    returns the first queued frame that passes, or None when none is queued; ``recv(t)`` waits at most ``t`` in
+    all.
+    """
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        end = None if timeout is None else time.monotonic() + timeout
+        left = timeout
+        while True:
+            msg, _ = super()._recv_internal(left)
+            if msg is None:
+                return None, False
+            if self._matches_filters(msg):
+                return msg, True
+            if end is not None:
+                left = max(0.0, end - time.monotonic())

@@ -169,8 +169,9 @@ class CycleCollector:
         kind, ax, node = route
         if kind == _ECHO:  # the master is the only SYNC producer: this is its own SYNC, back from the bus
             # this cycle's: the first one stamped after the master handed the SYNC over (an echo of an earlier SYNC
-            # can still be queued: python-can's recv(0) ends the drain at the first filtered frame), however late it
-            # is read — the stamp decides, as for the answers
+            # can still be queued: one that came after the drain, or on a bus that filters after reading, as
+            # python-can's virtual does, one behind a refused frame that ended it), however late it is read — the
+            # stamp decides, as for the answers
             if math.isnan(self._wire) and stamp >= self._sent_rt - ECHO_SLACK:
                 self._wire = stamp
                 for a in (self.motor, self.load):  # taken before the echo: stamped before it, an earlier SYNC's
