@@ -38,7 +38,8 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     port : int, optional
         UDP port for ``udp_multicast`` (overrides ``cfg.port``; one per run so parallel runs cannot hear each other).
     can_ids : sequence of int
-        Exact 11-bit identifiers to receive; set as kernel filters where the interface supports them.
+        Exact 11-bit identifiers to receive; set as kernel filters where the interface supports them
+        (``socketcan``), applied to every queued frame on ``udp_multicast`` (:class:`FilteringUdpBus`).
     sync_echo : bool
         Also receive the echo of this bus's own SYNC frames, stamped with their time on the wire (``virtual`` and
         ``socketcan``: own messages received, SYNC added to the filters; ``udp_multicast`` loops every datagram
