@@ -150,12 +150,11 @@ class LagEmulator(Emulator):
         super()._sync(now_ns, stamp)
         self._sync_ns = 0
 
-    def _send(self, frame: Frame, stale_after: float = math.inf) -> bool:
-        sent = super()._send(frame, stale_after)
-        if sent and self._sync_ns:
+    def _send(self, frame: Frame, wire: float = 0.0) -> None:
+        super()._send(frame, wire)
+        if self._sync_ns:
             self.lags.append((time.monotonic_ns() - self._sync_ns) * 1e-9)
             self._sync_ns = 0
-        return sent
 
 
 def child_main(config: Path, port: int, mode: EmulatorMode) -> None:

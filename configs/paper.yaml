@@ -75,3 +75,4 @@ emulator:
   drive_profile: project           # or cia402_default: the emulated drives as they come out of the box
   rt_priority: 20                  # SCHED_FIFO of the emulator process in wall-clock mode (0: normal)
   cpu: loop                        # wall-clock: on the loop's CPU, above it (a host stall stops both); or others
+  reply_time: 250 us               # wall-clock: an emulated drive's answer is on the wire by then after its SYNC

@@ -1,7 +1,7 @@
 """python-can bus creation from configuration — the one place a ``can.BusABC`` is opened.
 
 ``udp_multicast`` is always opened with ``hop_limit=0`` (otherwise its frames leave the machine), as a
-:class:`FilteringUdpBus`.
+:class:`UdpWireBus`: filtered frame by frame, and stamped with the emulated wire's time.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import can
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import unpack_message
 
 from drivers.codec import FunctionCode
 from drivers.errors import BusError
@@ -39,7 +40,7 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
         UDP port for ``udp_multicast`` (overrides ``cfg.port``; one per run so parallel runs cannot hear each other).
     can_ids : sequence of int
         Exact 11-bit identifiers to receive; set as kernel filters where the interface supports them
-        (``socketcan``), applied to every queued frame on ``udp_multicast`` (:class:`FilteringUdpBus`).
+        (``socketcan``), applied to every queued frame on ``udp_multicast`` (:class:`UdpWireBus`).
     sync_echo : bool
         Also receive the echo of this bus's own SYNC frames, stamped with their time on the wire (``virtual`` and
         ``socketcan``: own messages received, SYNC added to the filters; ``udp_multicast`` loops every datagram
@@ -67,7 +68,7 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     try:
         bus: can.BusABC
         if interface is BusInterface.UDP_MULTICAST:
-            bus = FilteringUdpBus(cfg.channel, udp_port, hop_limit=0, can_filters=filters)
+            bus = UdpWireBus(cfg.channel, udp_port, hop_limit=0, can_filters=filters)
         else:
             bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
     except (can.CanError, OSError, ImportError, ValueError) as exc:
@@ -90,26 +91,46 @@ def _size_receive_buffer(sock: socket.socket) -> None:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
 
 
-class FilteringUdpBus(UdpMulticastBus):
-    """python-can's ``udp_multicast``, with its filters applied to every frame already queued.
+class UdpWireBus(UdpMulticastBus):
+    r"""python-can's ``udp_multicast`` as an emulated CAN wire: its filters applied to every frame already queued,
+    and each frame stamped no later than its sender says it was on the wire.
 
-    python-can filters a ``udp_multicast`` frame in ``BusABC.recv``, after ``_recv_internal`` has read it, and with
-    ``timeout=0`` returns None at the first frame the filters refuse — though frames they pass may be queued behind
-    it. A master's own RPDOs come back to its socket (the group loops every datagram back), ahead of the next SYNC's
-    echo and answers: a master preempted past its window then found a refused RPDO at its one look at the queue and
-    took the cycle for a gap, with the echo and both answers, stamped in time, queued behind it. Here ``recv(0)``
-    returns the first queued frame that passes, or None when none is queued; ``recv(t)`` waits at most ``t`` in
-    all.
+    **Filters.** python-can filters a ``udp_multicast`` frame in ``BusABC.recv``, after ``_recv_internal`` has read
+    it, and with ``timeout=0`` returns None at the first frame the filters refuse — though frames they pass may be
+    queued behind it. A master's own RPDOs come back to its socket (the group loops every datagram back), ahead of
+    the next SYNC's echo and answers: a master preempted past its window then found a refused RPDO at its one look
+    at the queue and took the cycle for a gap, with the echo and both answers, stamped in time, queued behind it.
+    Here ``recv(0)`` returns the first queued frame that passes, or None when none is queued; ``recv(t)`` waits at
+    most ``t`` in all.
+
+    **Wire time.** A frame's bus timestamp is
+
+    .. math:: t_{bus} = \min(t_{rx},\ t_{wire})\ \text{ for } t_{wire} > 0, \qquad t_{bus} = t_{rx} \text{ otherwise,}
+
+    :math:`t_{rx}` the kernel's receive stamp of the datagram (python-can's own choice, the same for every socket of
+    the group), :math:`t_{wire}` the ``Message.timestamp`` its sender packed into it [s, ``time.time()``'s clock]: 0
+    for a frame built without one, as the master's are. The emulated drives put there the instant a drive, which is
+    hardware, would have had its answer on the wire (``emulator.reply_time`` after the SYNC): an answer this
+    machine got round to sending in time keeps the kernel's stamp, one it sent after a stall of the emulator's
+    process is stamped when the real one would have been on the bus — as a master that was itself stalled finds a
+    drive's answer stamped by the kernel when it came.
     """
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         end = None if timeout is None else time.monotonic() + timeout
         left = timeout
         while True:
-            msg, _ = super()._recv_internal(left)
-            if msg is None:
+            result = self._multicast.recv(left)
+            if not result:
                 return None, False
-            if self._matches_filters(msg):
+            data, _, stamp = result
+            try:
+                msg = unpack_message(data, check=True)
+            except Exception as exc:  # as python-can's own receive: whatever msgpack or Message raise
+                raise can.CanOperationError("could not unpack received message") from exc
+            if not 0.0 < msg.timestamp < stamp:
+                msg.timestamp = stamp
+            if self._matches_filters(msg) and (self._can_protocol is can.CanProtocol.CAN_FD or not msg.is_fd):
                 return msg, True
             if end is not None:
                 left = max(0.0, end - time.monotonic())

@@ -16,6 +16,13 @@ jitter and this process's scheduling, and h_k = t_k − t_{k−1} is the same fl
 t_k = kΔt exactly. A drive acting ``sample_latency`` after the SYNC (both sampling and applying its RPDO) shifts
 every instant by that constant; the intervals, hence the plant, are the same.
 
+The answers keep the bus's time too: a drive is hardware and answers every SYNC within its cycle, however late this
+machine runs the emulator's process. Each TPDO carries the instant it would have been on the wire,
+``emulator.reply_time`` after its SYNC (:class:`drivers.bus.UdpWireBus` stamps it so when it went out later). A
+master judges an answer by its stamp, so an answer sent late after a stall that stopped this process and the
+master alike is taken as it would be on a rig, and one sent after a later SYNC is stamped before that SYNC's echo
+and counted late, never taken for that SYNC's sample.
+
 :meth:`Emulator.serve` is a deadline loop on ``bus.recv(timeout)``: it wakes for the next frame, the next
 heartbeat or delayed TPDO, and at least every ``STOP_CHECK`` seconds for the ``stop`` event (no polling of the
 bus, no threads: the truth log is written by a process of its own, :mod:`hil.log.truthproc`). It may run in a
@@ -25,7 +32,6 @@ thread of its own for in-process tests.
 from __future__ import annotations
 
 import heapq
-import math
 import threading
 import time
 from collections.abc import Sequence
@@ -63,10 +69,6 @@ SILENCE_LOCKSTEP = 1.0  # s
 # Wall-clock: the look-ahead stops this share of a period short of the next nominal SYNC, so that a SYNC a little
 # early (after a late one) still finds the plant behind it and the reply path integrates only the short rest.
 LOOK_AHEAD_SHORT = 0.1
-# Wall-clock: a SYNC handled this share of a period after its bus timestamp (this process was stalled) gets no
-# TPDOs: they would reach the master in the next SYNC's window and be taken for that SYNC's samples, a period off.
-# A drive on a real bus answers within its cycle or not at all.
-STALE_REPLY = 0.75
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
@@ -165,8 +167,7 @@ class Emulator:
                    else max(SILENCE_WALL_CLOCK_FLOOR, cfg.drives.watchdog_cycles * self.period_ns * 1e-9))
         self.silence_ns = round(silence * 1e9)
         self.watchdog_expiries = 0
-        self.stale_syncs = 0  # wall-clock SYNCs handled too late to answer (STALE_REPLY)
-        self._stale_s = STALE_REPLY * self.period_ns * 1e-9
+        self._reply_s = cfg.emulator.reply_time
         self._delayed: list[tuple[int, int, Frame]] = []
         self._seq = 0
         self._started = False
@@ -194,22 +195,14 @@ class Emulator:
 
     # ---- sending -----------------------------------------------------------------------------------------
 
-    def _send(self, frame: Frame, stale_after: float = math.inf) -> bool:
-        """Send ``frame``, unless the bus clock is past ``stale_after`` [s] when it is about to go (then False).
-
-        The clock is read after the message is built, just before the send call: a TPDO checked in time and then
-        held up by a stall before it went out is stamped by the bus inside a later SYNC's window, and a master that
-        judges by bus stamps takes it for that SYNC's sample (seen: a motor position two periods old, taken for the
-        current one, kicked the PID's torque by 2.4 N m).
-        """
-        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
-        if stale_after < math.inf and time.time() > stale_after:
-            return False
+    def _send(self, frame: Frame, wire: float = 0.0) -> None:
+        """Send ``frame``; ``wire`` [s, the bus clock] is the instant it is on the emulated wire at the latest
+        (:class:`drivers.bus.UdpWireBus`; 0: when it is sent)."""
+        msg = can.Message(timestamp=wire, arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
             raise BusError(f"emulator: cannot send 0x{frame.arbitration_id:03X}: {exc}") from exc
-        return True
 
     def _send_later(self, frame: Frame, due_ns: int) -> None:
         self._seq += 1
@@ -271,17 +264,15 @@ class Emulator:
         th_l, w_l, th_m, w_m = self._sync_state = self.plant.state
         motor, load = self.motor, self.load
         # The reply path: the drives' TPDOs out first, then the accelerometer's (its sample is computed after the
-        # drives' are on the wire), everything else after them — none at all for a stale SYNC.
-        stale_after = stamp + self._stale_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else math.inf
-        stale = self._reply(motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns), now_ns,
-                            stale_after)
+        # drives' are on the wire), everything else after them. On the clock each answer is on the wire
+        # emulator.reply_time after its SYNC's stamp at the latest, however late this process sends it.
+        wire = stamp + self._reply_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else 0.0
+        self._reply(motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns), now_ns, wire)
         if self.sensor is not None:
-            stale |= self._reply(self.sensor.sync(self.plant.filtered_acceleration, t,
-                                                  dt_s if dt_s > 0.0 else self.period_ns * 1e-9, now_ns),
-                                 now_ns, stale_after)
-        self.stale_syncs += stale
+            self._reply(self.sensor.sync(self.plant.filtered_acceleration, t,
+                                         dt_s if dt_s > 0.0 else self.period_ns * 1e-9, now_ns), now_ns, wire)
         if activated := motor.activate() + load.activate():
-            self._reply(activated, now_ns, math.inf)
+            self._reply(activated, now_ns)
         # the truth's ω̇l at t_k: with the load torque of the interval just ended
         alpha_l = self.plant.link_acceleration(self.tau[1]) if self.truth is not None else 0.0
         self.tau = (motor.torque, load.torque)
@@ -289,19 +280,14 @@ class Emulator:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1], alpha_l))
         self._look_ahead()
 
-    def _reply(self, outs: list[Outgoing], now_ns: int, stale_after: float) -> bool:
-        """Send ``outs`` (a delayed one later); a TPDO not at all once the bus clock is past ``stale_after`` [s].
-        Returns whether one was withheld as stale."""
-        stale = False
+    def _reply(self, outs: list[Outgoing], now_ns: int, wire: float = 0.0) -> None:
+        """Send ``outs``: a TPDO on the wire by ``wire`` [s, the bus clock; 0: when sent]; a delayed one (a fault)
+        ``delay_ns`` later, stamped when it goes out (it is late on a real bus too)."""
         for out in outs:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
-            # checked at each send (stalls come anywhere); never in lockstep (no bus clock to be behind)
-            elif stale_after < math.inf and _is_tpdo(out.frame):
-                stale |= not self._send(out.frame, stale_after)
             else:
-                self._send(out.frame)
-        return stale
+                self._send(out.frame, wire if _is_tpdo(out.frame) else 0.0)
 
     @property
     def state(self) -> tuple[float, float, float, float]:

@@ -248,3 +248,28 @@ def test_pdo_keys_parse_into_the_cyclic_layout() -> None:
     assert layout.pack_rpdo(0x000F, -500) == bytes.fromhex("0c fe 0f 00")
     default = parse_config(paper_doc(), "x.yaml").drives.pdo
     assert cyclic_layout(default, 1).pack_rpdo(0x000F, 500) == bytes.fromhex("0f 00 f4 01")
+
+
+@pytest.mark.parametrize(("reply", "latency", "why"), [
+    ("0 us", "0 us", "must be > 0"),
+    ("500 us", "0 us", "must lie after drives.sample_latency .* and inside loop.tpdo_deadline \\(500 us\\)"),
+    ("250 us", "300 us", "must lie after drives.sample_latency \\(300 us"),
+    ("1 m", "0 us", "expected a time"),
+])
+def test_emulator_reply_time_rejects(reply: str, latency: str, why: str) -> None:
+    """An emulated drive answers after it has sampled and inside the master's window: one line naming the key."""
+    doc = yaml.safe_load(PAPER.read_text())
+    doc["emulator"]["reply_time"] = reply
+    doc["drives"]["sample_latency"] = latency
+    with pytest.raises(ConfigError, match=f"^x.yaml: emulator.reply_time: .*{why}") as err:
+        parse_config(doc, "x.yaml")
+    assert "\n" not in str(err.value)
+
+
+def test_emulator_reply_time_default_and_value() -> None:
+    doc = yaml.safe_load(PAPER.read_text())
+    assert parse_config(doc, "x.yaml").emulator.reply_time == 250e-6
+    doc["emulator"]["reply_time"] = "0.4 ms"
+    assert parse_config(doc, "x.yaml").emulator.reply_time == pytest.approx(400e-6)
+    del doc["emulator"]["reply_time"]
+    assert parse_config(doc, "x.yaml").emulator.reply_time == 250e-6

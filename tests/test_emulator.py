@@ -312,33 +312,38 @@ def test_serve_in_a_thread(tmp_path: Path) -> None:
     assert 0.2 <= time.monotonic() - start < 1.0
 
 
-def test_wall_clock_tpdo_is_withheld_once_its_sync_is_stale(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A SYNC handled 0.75 of a period after its bus stamp gets no TPDO (it would land in a later SYNC's window). The
-    bus clock is read just before each TPDO goes out, after its message is built: a stall there (here: building the
-    message takes 1 ms) withholds the TPDO, where a check before it would have sent it a period late."""
-    import sim_plant.emulator as emulator_module
+def _record_sends(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> list[can.Message]:
+    """The messages the emulator hands its bus, as built (the virtual bus stamps its copies itself)."""
+    sent: list[can.Message] = []
+    send = rig.emu_bus.send
 
+    def record(msg: can.Message, timeout: float | None = None) -> None:
+        sent.append(msg)
+        send(msg, timeout)
+
+    monkeypatch.setattr(rig.emu_bus, "send", record)
+    return sent
+
+
+def test_wall_clock_answers_carry_their_wire_time_however_late_they_are_sent(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every SYNC is answered, in time or not, each TPDO carrying the instant a drive would have had it on the wire:
+    the SYNC's bus stamp + emulator.reply_time. Lockstep (no bus clock) sends without one (0)."""
     with Rig(mode=EmulatorMode.WALL_CLOCK) as rig:
         rig.start()
         rig.enable_cst()
-        ahead = time.time() + 0.05  # in time, however slow this machine is now
-        rig.emu.handle(can.Message(timestamp=ahead, arbitration_id=0x080, is_extended_id=False), rig.now)
-        assert [f.arbitration_id for f in rig.received()] == [0x181, 0x182]  # in time: both answers
-        assert rig.emu.stale_syncs == 0
-        rig.emu.handle(can.Message(timestamp=time.time() - 0.8e-3, arbitration_id=0x080, is_extended_id=False),
-                       rig.now)
-        assert [f.arbitration_id for f in rig.received()] == []  # handled 0.8 ms late: none
-        assert rig.emu.stale_syncs == 1
-
-        class SlowMessage(can.Message):  # the stall comes while the frame is built
-            def __init__(self, **kwargs: object) -> None:
-                time.sleep(1e-3)
-                super().__init__(**kwargs)  # type: ignore[arg-type]
-
-        sync = can.Message(arbitration_id=0x080, is_extended_id=False)
-        monkeypatch.setattr(emulator_module.can, "Message", SlowMessage)
-        sync.timestamp = time.time()
-        rig.emu.handle(sync, rig.now)
+        sent = _record_sends(rig, monkeypatch)
+        reply = rig.emu.cfg.emulator.reply_time
+        assert reply == 250e-6  # the shipped default
+        for late in (0.0, 0.8e-3, 12e-3):  # handled at once, a period late, past the hold-over
+            stamp = time.time() - late
+            sent.clear()
+            rig.emu.handle(can.Message(timestamp=stamp, arbitration_id=0x080, is_extended_id=False), rig.now)
+            assert [f.arbitration_id for f in rig.received()] == [0x181, 0x182]
+            assert [(m.arbitration_id, m.timestamp) for m in sent] == [(0x181, stamp + reply), (0x182, stamp + reply)]
         monkeypatch.undo()
-        assert [f.arbitration_id for f in rig.received()] == []
-        assert rig.emu.stale_syncs == 2
+    with Rig() as rig:
+        rig.start()
+        rig.enable_cst()
+        sent = _record_sends(rig, monkeypatch)
+        rig.sync()
+        assert [(m.arbitration_id, m.timestamp) for m in sent] == [(0x181, 0.0), (0x182, 0.0)]

@@ -224,7 +224,12 @@ def parse_config(data: object, source: str = "<config>") -> Config:
                               seed=s.integer("seed", default=1, lo=0),
                               drive_profile=s.choice("drive_profile", DriveProfile, "project"),
                               rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99),
-                              cpu=s.choice("cpu", EmulatorCpu, "loop"))
+                              cpu=s.choice("cpu", EmulatorCpu, "loop"),
+                              reply_time=s.quantity("reply_time", "time", "250 us", positive=True))
+    if not drives.sample_latency < emulator.reply_time < loop.tpdo_deadline:
+        s.fail(s.key("reply_time"), f"{emulator.reply_time * 1e6:g} us must lie after drives.sample_latency "
+                                    f"({drives.sample_latency * 1e6:g} us: a drive answers once it has sampled) and "
+                                    f"inside loop.tpdo_deadline ({loop.tpdo_deadline * 1e6:g} us)")
     s.done()
 
     s = top.section("log", {})

@@ -142,6 +142,9 @@ class EmulatorConfig:
     # its receive call, so a real-time priority costs no CPU; it answers a SYNC at once whatever else runs there.
     rt_priority: int = 20
     cpu: EmulatorCpu = EmulatorCpu.LOOP
+    # s after a SYNC by which an emulated drive's answer is on the wire, however late the process sends it
+    # (wall-clock; sim_plant.emulator, drivers.bus.UdpWireBus)
+    reply_time: float = 250e-6
 
 
 @dataclass(frozen=True, slots=True)
