@@ -287,7 +287,7 @@ class Emulator:
             if out.delay_ns > 0:
                 self._send_later(out.frame, now_ns + out.delay_ns)
             else:
-                self._send(out.frame, wire if _is_tpdo(out.frame) else 0.0)
+                self._send(out.frame, wire if wire and _is_tpdo(out.frame) else 0.0)  # lockstep: no test
 
     @property
     def state(self) -> tuple[float, float, float, float]:

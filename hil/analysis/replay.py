@@ -101,7 +101,7 @@ class LoopReport:
 
     cycles: int
     missed: int  # cycles woken later than one period
-    overrun_events: int
+    overrun_events: int  # the loop's OVERRUN events: SYNCs sent so late that the schedule moved on (hil.run.loop)
     end: str  # the message of the last stop event
     safe_stop: bool
     late_us: dict[str, float]  # p50 / p99 / p999 / max [µs]

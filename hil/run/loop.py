@@ -1,7 +1,12 @@
 """The fixed-rate HIL loop: one drivers transaction, the estimation pipeline, PID, safety checks, RPDO.
 
 Absolute deadlines on the monotonic clock (t_k = t_0 + k·Δt): a late cycle is counted and logged, and the schedule
-never drifts. In lockstep the emulator advances exactly one period per SYNC and the loop does not wait at all.
+does not drift. It moves on only after a SYNC that went out more than half a period late
+(``RESCHEDULE_AFTER``): the next deadline is then one period after that SYNC, t_0 ← t_SYNC,k − k·Δt. A SYNC
+producer keeps the communication cycle period (CiA 301, 0x1006), which the drives synchronise to; catching up on
+the old schedule would send the missed periods' SYNCs back to back instead (seen here: after a 50 ms stall, SYNCs
+0.5–2.6 ms apart for 1.7 s). The reference is taken at k·Δt, so it does not jump either: it resumes where the stall
+left it. In lockstep the emulator advances exactly one period per SYNC and the loop does not wait at all.
 
 Sample instants (:class:`SampleClock`): the drives sample when the SYNC is on the wire, so the estimation runs on
 the SYNC's wire time (the bus timestamp of its echo, ``CycleSample.sync_wire``), not on the deadline: h_k is the
@@ -35,6 +40,9 @@ from observer.discrete import Estimate, Observer
 from observer.errors import HilError
 
 S = TypeVar("S", AxisSample, SensorSample)
+
+# of a period: a SYNC sent later than this after its deadline moves the schedule on (module docstring)
+RESCHEDULE_AFTER = 0.5
 
 
 class StopReason(enum.IntEnum):
@@ -192,6 +200,7 @@ class HilLoop:
         progress_every = max(1, round(cfg.loop.rate))
         clock = time.monotonic_ns
         t0 = clock() + period_ns
+        reschedule_ns = round(RESCHEDULE_AFTER * period_ns)
         record = stats.record
         for k in cycles:
             deadline = t0 + k * period_ns
@@ -199,7 +208,6 @@ class HilLoop:
             late = 0 if self.lockstep else woke - deadline
             if late > period_ns:
                 stats.missed += 1
-                self.log.event(woke, EventKind.OVERRUN, f"cycle {k} woke {late / 1e3:.0f} us late")
             if progress is not None and k % progress_every == 0:
                 progress(k * self.dt, k, stats.missed)
             reason = self.stop_requested()
@@ -212,6 +220,11 @@ class HilLoop:
 
             sample: CycleSample = self.master.sync_collect()
             got = clock()  # compute time runs from here: waiting for the drives is not computation
+            if sample.sync_time_ns - deadline > reschedule_ns and not self.lockstep:
+                t0 = sample.sync_time_ns - k * period_ns  # the next SYNC one period after this one, not at once
+                self.log.event(got, EventKind.OVERRUN,
+                               f"cycle {k}: SYNC sent {(sample.sync_time_ns - deadline) / 1e3:.0f} us late (woke "
+                               f"{late / 1e3:.0f} us late); the schedule moves on from it")
             m, ld = sample.motor, sample.load
             h = instants.interval(sample)
             h_ns = period_ns if self.lockstep else round(h * 1e9)
