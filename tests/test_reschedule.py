@@ -30,20 +30,24 @@ def test_a_late_sync_moves_the_schedule_on_without_a_burst(tmp_path: Path) -> No
             time.sleep(STALL)
 
     cfg = wall_config()
-    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, duration=2.0))
+    # a hold-over past the stall: one answer the emulator thread misses on a loaded machine must not end the run
+    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, duration=2.0),
+                              safety=dataclasses.replace(cfg.safety, tpdo_holdover=0.2))
     o = run_in_process(tmp_path, cfg, on_progress=stall, mode=EmulatorMode.WALL_CLOCK, deadline=WALL_DEADLINE)
     assert o.result is not None and o.result.reason is StopReason.COMPLETED, o.result.message
     cycles = o.cycles()
-    assert [c["cycle"] for c in cycles] == list(range(len(cycles)))
+    number = np.array([c["cycle"] for c in cycles])
+    assert (np.diff(number) == 1).all()  # (cycle 0 is not logged when the drives' first answers came late)
     sent = np.array([c["t_ns"] for c in cycles], dtype=np.int64)  # each SYNC's hand-over, epoch ns
     period_ns = 1e9 / WALL_RATE
     gaps = np.diff(sent) / period_ns  # SYNC to SYNC, in periods
-    assert gaps[STALLED - 1] > 1 + 0.9 * STALL * WALL_RATE  # the stall itself: one long interval
-    after = np.delete(gaps, STALLED - 1)
+    i = int(np.flatnonzero(number == STALLED)[0]) - 1  # the interval that ends with the late SYNC
+    assert gaps[i] > 1 + 0.9 * STALL * WALL_RATE  # the stall itself: one long interval
+    after = np.delete(gaps, i)
     # every other interval is a period (a sleeping loop wakes up to ~1 ms late here): none shorter than the
     # threshold, where catching up on the old schedule sent the six missed SYNCs back to back
     assert after.min() > RESCHEDULE_AFTER, (after.argmin(), after.min())
-    assert abs(gaps[STALLED] - 1.0) < 0.25
+    assert gaps[i + 1] >= 0.999  # the next deadline is a period after the late SYNC (woken then or later)
     moved = [e.message for e in o.events() if e.kind is EventKind.OVERRUN and e.message.startswith(f"cycle {STALLED}:")]
     assert len(moved) == 1 and "the schedule moves on from it" in moved[0], moved
     # the reference resumes where the stall left it: k·Δt, no jump

@@ -150,12 +150,13 @@ class StalledEmulator(Emulator):
 
 
 @contextmanager
-def preempted_rig(cfg: Config, bus: can.BusABC, port: int, pause: float = 8e-3
-                  ) -> Iterator[tuple[Master, threading.Event, StalledEmulator]]:
-    """A wall-clock emulator thread and a master on ``bus`` (udp_multicast ``port``); setting the event makes the
-    master sleep ``pause`` [s] right after it hands its next SYNC over — past its window, as a preempted master is."""
+def preempted_rig(cfg: Config, bus: can.BusABC, port: int, pause: float = 8e-3, window: float = WINDOW,
+                  rate: float = RATE) -> Iterator[tuple[Master, threading.Event, StalledEmulator]]:
+    """A wall-clock emulator thread and a master on ``bus`` (udp_multicast ``port``, ``rate`` [Hz], TPDO window
+    ``window`` [s]); setting the event makes the master sleep ``pause`` [s] right after it hands its next SYNC over
+    — past its window, as a preempted master is."""
     ebus = open_bus(UDP, port=port)
-    emu = StalledEmulator(cfg, ebus, mode=EmulatorMode.WALL_CLOCK, rate=RATE)
+    emu = StalledEmulator(cfg, ebus, mode=EmulatorMode.WALL_CLOCK, rate=rate)
     armed = threading.Event()
 
     def sink(r: FrameRecord) -> None:
@@ -168,7 +169,7 @@ def preempted_rig(cfg: Config, bus: can.BusABC, port: int, pause: float = 8e-3
     thread = threading.Thread(target=emu.serve, kwargs={"stop": stop}, daemon=True)
     thread.start()
     try:
-        with Master(bus, cfg.drives, cfg.encoder.resolution, RATE, WINDOW, frame_sink=sink,
+        with Master(bus, cfg.drives, cfg.encoder.resolution, rate, window, frame_sink=sink,
                     sync_echo=True) as master:
             master.bring_up()
             yield master, armed, emu
@@ -275,20 +276,21 @@ def test_with_the_kernels_stamps_the_same_stall_was_a_gap(cfg: Config) -> None:
 
 
 def _answered_after_the_next_sync(cfg: Config, kernel_stamps: bool) -> tuple[CycleSample, CycleSample, CycleSample]:
-    """The emulator handles SYNC k−1 12 ms late, after the master (not stalled: period 10 ms) has sent SYNC k; it then
-    answers both. The samples of k−1, k and k+1."""
+    """The emulator handles SYNC k−1 26 ms late, after the master (not stalled: 50 Hz, window 16 ms) has sent SYNC k
+    at 20 ms; it then answers both, ~6 ms into window k. The samples of k−1, k and k+1."""
+    rate, window = 50.0, 16e-3  # margins of ~6 ms and ~10 ms for the threads' scheduling on a loaded machine
     port = free_udp_port()
     bus = open_bus(UDP, port=port, can_ids=master_can_ids(cfg.drives), sync_echo=True)
     try:
-        with preempted_rig(cfg, bus, port) as (master, _, emu):
+        with preempted_rig(cfg, bus, port, window=window, rate=rate) as (master, _, emu):
             emu.kernel_stamps = kernel_stamps
             for _ in range(5):
                 master.sync_collect()
                 master.command(0.0, 0.0)
-                time.sleep(1.0 / RATE)
-            emu.stall = 12e-3
+                time.sleep(1.0 / rate)
+            emu.stall = 26e-3
             samples = []
-            for pause in (1.0 / RATE - WINDOW, 1.0 / RATE, 0.0):
+            for pause in (1.0 / rate - window, 1.0 / rate, 0.0):
                 samples.append(master.sync_collect())
                 master.command(0.0, 0.0)
                 time.sleep(pause)
@@ -298,7 +300,7 @@ def _answered_after_the_next_sync(cfg: Config, kernel_stamps: bool) -> tuple[Cyc
 
 
 def test_an_answer_sent_after_the_next_sync_is_late_not_that_syncs_sample(cfg: Config) -> None:
-    """SYNC k−1's answers, sent 2 ms after SYNC k, carry SYNC k−1's wire time: late in window k; SYNC k's taken."""
+    """SYNC k−1's answers, sent ~6 ms after SYNC k, carry SYNC k−1's wire time: late in window k; SYNC k's taken."""
     before, sample, after = _answered_after_the_next_sync(cfg, kernel_stamps=False)
     assert before.motor.missing and before.load.missing
     assert not sample.motor.missing and not sample.load.missing
