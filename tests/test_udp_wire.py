@@ -244,25 +244,33 @@ def test_a_frame_is_stamped_no_later_than_its_sender_says_it_was_on_the_wire(pai
         assert before <= got.timestamp <= after  # the kernel's receive stamp
 
 
-def _stalled_after_sync(cfg: Config, kernel_stamps: bool) -> tuple[bool, bool]:
-    """The CPU taken from master and emulator alike right after a SYNC: the emulator handles it 6 ms late (past the
-    5 ms window), the master looks at its queue 15 ms after. (motor missing, load missing)."""
+@contextmanager
+def warmed_rig(cfg: Config, kernel_stamps: bool, rate: float = RATE, window: float = WINDOW, pause: float = 8e-3
+               ) -> Iterator[tuple[Master, threading.Event, StalledEmulator]]:
+    """:func:`preempted_rig` on a bus of its own, its emulator with or without wire time, after 5 cycles at rest."""
     port = free_udp_port()
     bus = open_bus(UDP, port=port, can_ids=master_can_ids(cfg.drives), sync_echo=True)
     try:
-        with preempted_rig(cfg, bus, port, pause=15e-3) as (master, armed, emu):
+        with preempted_rig(cfg, bus, port, pause=pause, window=window, rate=rate) as (master, armed, emu):
             emu.kernel_stamps = kernel_stamps
             for _ in range(5):
                 master.sync_collect()
                 master.command(0.0, 0.0)
-                time.sleep(1.0 / RATE)
-            emu.stall = 6e-3
-            armed.set()
-            sample = master.sync_collect()
-            master.command(0.0, 0.0)
-            return sample.motor.missing, sample.load.missing
+                time.sleep(1.0 / rate)
+            yield master, armed, emu
     finally:
         bus.shutdown()
+
+
+def _stalled_after_sync(cfg: Config, kernel_stamps: bool) -> tuple[bool, bool]:
+    """The CPU taken from master and emulator alike right after a SYNC: the emulator handles it 6 ms late (past the
+    5 ms window), the master looks at its queue 15 ms after. (motor missing, load missing)."""
+    with warmed_rig(cfg, kernel_stamps, pause=15e-3) as (master, armed, emu):
+        emu.stall = 6e-3
+        armed.set()
+        sample = master.sync_collect()
+        master.command(0.0, 0.0)
+        return sample.motor.missing, sample.load.missing
 
 
 def test_a_stall_of_master_and_emulator_after_the_sync_costs_no_sample(cfg: Config) -> None:
@@ -279,24 +287,14 @@ def _answered_after_the_next_sync(cfg: Config, kernel_stamps: bool) -> tuple[Cyc
     """The emulator handles SYNC k−1 26 ms late, after the master (not stalled: 50 Hz, window 16 ms) has sent SYNC k
     at 20 ms; it then answers both, ~6 ms into window k. The samples of k−1, k and k+1."""
     rate, window = 50.0, 16e-3  # margins of ~6 ms and ~10 ms for the threads' scheduling on a loaded machine
-    port = free_udp_port()
-    bus = open_bus(UDP, port=port, can_ids=master_can_ids(cfg.drives), sync_echo=True)
-    try:
-        with preempted_rig(cfg, bus, port, window=window, rate=rate) as (master, _, emu):
-            emu.kernel_stamps = kernel_stamps
-            for _ in range(5):
-                master.sync_collect()
-                master.command(0.0, 0.0)
-                time.sleep(1.0 / rate)
-            emu.stall = 26e-3
-            samples = []
-            for pause in (1.0 / rate - window, 1.0 / rate, 0.0):
-                samples.append(master.sync_collect())
-                master.command(0.0, 0.0)
-                time.sleep(pause)
-            return samples[0], samples[1], samples[2]
-    finally:
-        bus.shutdown()
+    with warmed_rig(cfg, kernel_stamps, rate=rate, window=window) as (master, _, emu):
+        emu.stall = 26e-3
+        samples = []
+        for pause in (1.0 / rate - window, 1.0 / rate, 0.0):
+            samples.append(master.sync_collect())
+            master.command(0.0, 0.0)
+            time.sleep(pause)
+        return samples[0], samples[1], samples[2]
 
 
 def test_an_answer_sent_after_the_next_sync_is_late_not_that_syncs_sample(cfg: Config) -> None:
