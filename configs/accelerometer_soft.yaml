@@ -20,8 +20,13 @@ encoder:
 observer:
   epsilon: 1.0e-6                  # Table 2
   gain: [332.71 1/s, 3285.0 1/s^2, 735.49 1/s, 5.0081e5 1/s^2]   # hil design --method structured at 1 kHz (Table 2's L is not stable here)
-  run: [proposed, conventional, rigid, luenberger]
+  run: [proposed, conventional, rigid, luenberger, integrated, link]
   acceleration: accelerometer     # y2 from sensors.accelerometer; the 2^23 load encoder is only the reference
+  link:                           # the link-equation observer: J_l/k1 tracked online (observer.discrete.link)
+    band_low: 5 Hz                # the tracking band: high-pass corner (removes the double integral's drift)
+    band_high: 30 Hz              # low-pass corner (<= rate/20: the interval-mean integration is exact there)
+    memory: 5 s                   # the fit's forgetting time constant (0 s: J_l/k1 fixed at the model's)
+    uncertainty: 20 %             # the stated uncertainty of the model's J_l/k1 (the prior's weight)
 
 loop:
   rate: 1000 Hz
@@ -36,9 +41,9 @@ loop:
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
   ki: 50 N*m/(rad*s)
-  kd: 0.5 N*m*s/rad
+  kd: 0.05 N*m*s/rad               # 0.5 chattered at the 10 N*m limit in 84 % of cycles (README: the soft joint)
   torque_limit: 10 N*m
-  trajectory: {kind: sine, amplitude: 1 rad, frequency: 0.5 Hz}
+  trajectory: {kind: sine, amplitude: 0.2 rad, frequency: 0.5 Hz}   # |tau| stays well inside the limit
   load_torque: {kind: none}
 
 safety:

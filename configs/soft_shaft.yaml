@@ -21,7 +21,7 @@ encoder:
 observer:
   epsilon: 1.0e-6                  # Table 2
   gain: [332.71 1/s, 3285.0 1/s^2, 735.49 1/s, 5.0081e5 1/s^2]   # hil design --method structured at 1 kHz (Table 2's L is not stable here)
-  run: [proposed, conventional, rigid, luenberger]
+  run: [proposed, conventional, rigid, luenberger, integrated, link]
   acceleration: second_difference   # or lowpass: a linear-phase FIR, its delay (3 samples at 200 Hz, 1 kHz)
   lowpass_cutoff: 200 Hz             # accounted for; on this rig it costs accuracy (tests/test_accel_lowpass.py)
 
@@ -38,9 +38,9 @@ loop:
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
   ki: 50 N*m/(rad*s)
-  kd: 0.5 N*m*s/rad
+  kd: 0.05 N*m*s/rad               # 0.5 chattered at the 10 N*m limit in 84 % of cycles (README: the soft joint)
   torque_limit: 10 N*m
-  trajectory: {kind: sine, amplitude: 1 rad, frequency: 0.5 Hz}
+  trajectory: {kind: sine, amplitude: 0.2 rad, frequency: 0.5 Hz}   # |tau| stays well inside the limit
   load_torque: {kind: none}
 
 safety:

@@ -89,11 +89,12 @@ UNITS: dict[str, tuple[Exponents, float]] = {
     "cycles": (_dim(cycle=1), 1.0),
     "permille": (_dim(), 1e-3),
     "‰": (_dim(), 1e-3),
+    "%": (_dim(), 1e-2),
     "1": (_dim(), 1.0),
 }
 _PREFIXES = {"n": 1e-9, "u": 1e-6, "µ": 1e-6, "m": 1e-3, "c": 1e-2, "k": 1e3, "M": 1e6, "G": 1e9}
 _PREFIXABLE = frozenset({"g", "m", "s", "N", "Hz", "rad", "bit", "B"})
-_TOKEN = re.compile(r"(?P<sym>[A-Za-zµ°‰]+|1)|(?P<op>[*·/()])|\^(?P<pow>[-+]?\d+)")
+_TOKEN = re.compile(r"(?P<sym>[A-Za-zµ°‰%]+|1)|(?P<op>[*·/()])|\^(?P<pow>[-+]?\d+)")
 
 
 def dimension_name(exp: Exponents) -> str:

@@ -13,3 +13,5 @@ class ObserverKind(enum.StrEnum):
     CONVENTIONAL = "conventional"
     RIGID = "rigid"
     LUENBERGER = "luenberger"
+    INTEGRATED = "integrated"  # the link side re-integrating y2 alone (L1 = L2 = 0): the baseline that costs nothing
+    LINK = "link"  # the link equation with J_l/k1 tracked online (observer.discrete.link)

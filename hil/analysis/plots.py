@@ -23,7 +23,8 @@ import numpy as np
 from drivers.units import ARCSEC_PER_RAD
 from hil.analysis.replay import ReplayResult
 
-_COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple"}
+_COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
+              "integrated": "tab:gray", "link": "tab:orange"}
 PAPER_PAIR = ("proposed", "conventional")  # the comparison of the paper's Figures 5–7
 LOCKSTEP_NOTE = "lockstep: the loop does not wait for deadlines, so its wake lateness is zero by construction (not drawn)"
 _HALF_WIDTH = 0.05  # s, half the width of an enlarged window

@@ -51,6 +51,7 @@ class RunSummary:
     warnings: tuple[str, ...] = ()  # what bring-up worked around (e.g. an optional object a drive lacks)
     acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
     log_parts: tuple[Path, ...] = ()  # a split log's files (``log`` is the first)
+    at_limit: int = 0  # cycles with the torque command at the controller's limit
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -60,7 +61,8 @@ class RunSummary:
             "held_over": self.held_over, "rate_hz": self.rate_hz, "bus_load": self.bus_load, "late_us": self.late_us,
             "compute_us": self.compute_us, "log": str(self.log), "errors": self.errors,
             "drives": list(self.drives), "warnings": list(self.warnings),
-            "acceleration": self.acceleration,
+            "acceleration": self.acceleration, "at_limit": self.at_limit,
+            "at_limit_share": self.at_limit / self.cycles if self.cycles else 0.0,
         }
         if self.log_parts:
             out["log_parts"] = [str(p) for p in self.log_parts]
@@ -87,7 +89,7 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
         "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
         "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
         "acceleration": describe_source(cfg),
-        "warnings": tuple(warnings)}
+        "warnings": tuple(warnings), "at_limit": stats.at_limit}
     errors: ErrorTable = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
     truth = part_path(truth_path, 1) if split and truth_path is not None else truth_path
     if log is None or truth is None or not truth.exists() or not log.exists():
@@ -103,6 +105,10 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
 
 RIGID_NOTE = ("rigid/this: the rigid baseline's RMSE (theta_l taken as theta_m) over this observer's; above 1 the "
               "observer beats assuming a rigid shaft")
+
+
+INTEGRATED_NOTE = ("integrated: y2 integrated twice from the start, no correction (L1 = L2 = 0); where y2 is the "
+                   "load encoder's second difference it reproduces the encoder, so beating it there means nothing")
 
 
 def _us(q: dict[str, float], period_us: float) -> str:
@@ -125,6 +131,10 @@ def print_summary(s: RunSummary) -> None:
     else:
         print(f"wake lateness  {_us(lat, math.inf)}")
         print(f"compute time   {_us(comp, period_us)}")
+    if s.cycles:
+        share = 100.0 * s.at_limit / s.cycles
+        print(f"torque at the controller's limit in {share:.1f} % of cycles"
+              + ("  ** the figures below are of a saturated controller **" if share > 5.0 else ""))
     print(f"link acceleration y2: {s.acceleration}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
@@ -145,6 +155,8 @@ def print_summary(s: RunSummary) -> None:
                   f"  (max {e['max_rad']:.2e} rad){ratio}")
         if ratios:
             print(f"  {RIGID_NOTE}")
+        if "integrated" in table:
+            print(f"  {INTEGRATED_NOTE}")
         if "proposed" in table and "conventional" in table and table["proposed"]["rmse_rad"] > 0:
             print(f"  conventional/proposed {table['conventional']['rmse_rad'] / table['proposed']['rmse_rad']:.1f}"
                   "  (paper: 124.84 / 7.8889 = 15.8, units not given)")

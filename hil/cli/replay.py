@@ -15,6 +15,7 @@ from pathlib import Path
 from hil.analysis.plots import write_plots
 from hil.analysis.replay import Gain, apply_recorded_overrides, check_config, open_log, open_truth, progress_line, replay
 from hil.analysis.report import write_report
+from hil.analysis.summary import INTEGRATED_NOTE
 from hil.config import OBSERVER_NAMES, load_config
 from hil.run.session import truth_path_for
 from observer.errors import ConfigError
@@ -103,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
         vs_truth = f"  vs truth {truth[n]['rmse_rad']:.3e} rad" if n in truth else ""
         print(f"{n:<13} RMSE vs encoder {e['rmse_rad']:.3e} rad  {e['rmse_arcsec']:.3e} arcsec{vs_truth}"
               + ("" if ident is None else f"  bit-identical {'yes' if ident else 'no'}"))
+    if "integrated" in enc:
+        print(INTEGRATED_NOTE)
     ratio = rep["target"]["ratio"]
     if ratio is not None:
         print(f"conventional/proposed on the paper's metric {ratio:.1f}  (paper 124.84 / 7.8889 = 15.8, units not given)")

@@ -27,6 +27,7 @@ from hil.config.model import (
     EmulatorCpu,
     EmulatorMode,
     EncoderConfig,
+    LinkConfig,
     LogConfig,
     LoopConfig,
     ObserverConfig,
@@ -111,6 +112,20 @@ def _drive(s: Section) -> DriveConfig:
     return d
 
 
+def _link(s: Section) -> LinkConfig:
+    """``observer.link``: the tracking band, memory and prior of the ``link`` observer (checked by its design)."""
+    d = LinkConfig()
+    link = LinkConfig(band_low=s.quantity("band_low", "frequency", f"{d.band_low} Hz", positive=True),
+                      band_high=s.quantity("band_high", "frequency", f"{d.band_high} Hz", positive=True),
+                      memory=s.quantity("memory", "time", f"{d.memory} s", nonneg=True),
+                      uncertainty=s.quantity("uncertainty", "dimensionless", f"{100 * d.uncertainty:g} %",
+                                             positive=True))
+    if link.band_low > 0.5 * link.band_high:
+        s.fail(s.key("band_low"), f"must be at most half of band_high ({link.band_high:g} Hz)")
+    s.done()
+    return link
+
+
 def parse_config(data: object, source: str = "<config>") -> Config:
     """Validate an already-parsed YAML document (see :func:`load_config`)."""
     top = Section(source, "", data)
@@ -137,6 +152,7 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         run=tuple(ObserverKind(r) for r in run),
         acceleration=s.choice("acceleration", AccelFilter, "second_difference"),
         lowpass_cutoff=s.quantity("lowpass_cutoff", "frequency", "200 Hz", positive=True),
+        link=_link(s.section("link", {})),
     )
     if not observer.epsilon > 0:
         s.fail(s.key("epsilon"), f"must be > 0, got {observer.epsilon}")

@@ -73,12 +73,23 @@ class EncoderConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkConfig:
+    """The ``link`` observer's tracking of J_l/k1 (:mod:`observer.discrete.link`)."""
+
+    band_low: float = 5.0  # Hz: the tracking band's high-pass corner
+    band_high: float = 30.0  # Hz: its low-pass corner
+    memory: float = 5.0  # s: the fit's forgetting time constant (0: J_l/k1 not tracked)
+    uncertainty: float = 0.2  # the stated relative uncertainty of the model's J_l/k1 (the prior's weight)
+
+
+@dataclass(frozen=True, slots=True)
 class ObserverConfig:
     epsilon: float
     gain: tuple[float, float, float, float]  # L [1/s, 1/s^2, 1/s, 1/s^2]
     run: tuple[ObserverKind, ...]
     acceleration: AccelFilter
     lowpass_cutoff: float  # Hz
+    link: LinkConfig = LinkConfig()
 
 
 @dataclass(frozen=True, slots=True)

@@ -82,6 +82,7 @@ class LoopStats:
     duplicate: int = 0
     wrong_dlc: int = 0
     unknown: int = 0  # frames from nodes that are not ours
+    at_limit: int = 0  # cycles whose torque command sat at the controller's limit (a demo that chatters there)
     lateness: LatencyHistogram = field(default_factory=LatencyHistogram)  # wake lateness [ns]
     compute: LatencyHistogram = field(default_factory=LatencyHistogram)  # compute time [ns]
     vs_encoder: dict[str, ErrorStats] = field(default_factory=dict)  # in the order of the loop's estimates
@@ -181,6 +182,7 @@ class HilLoop:
         margin_ns = round(cfg.loop.spin_margin * 1e9)
         holdover_ns = round(cfg.safety.tpdo_holdover * 1e9)
         following = cfg.safety.following_error
+        limit = self.pid.torque_limit
         sm = self.master.scale_motor
         names = [n for n, _ in self.observers]
         pipeline = EstimationPipeline([o for _, o in self.observers], sm, self.master.scale_load, self.dt,
@@ -273,6 +275,8 @@ class HilLoop:
                 raise SafeStop(StopReason.FOLLOWING_ERROR,
                                f"following error {ref - theta_c:+.4f} rad exceeds {following:.4f} rad at t={t:.3f} s")
             tau = self.pid.update(ref, theta_c)
+            if tau == limit or tau == -limit:
+                stats.at_limit += 1
             pm, _pl = self.master.command(tau, self.load_torque.value(t))
             tau_sent = sm.permille_to_torque(pm)
             pipeline.commanded(tau_sent)

@@ -43,11 +43,13 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from drivers.units import AxisScale
+from drivers.units import AxisScale, counts_per_rad
 from hil.config import AccelFilter, Config
+from hil.config.sensors import observer_noise_std
 from hil.run.acceleration import LowPassFir, SecondDifference
 from hil.run.accelerometer import SensorInput
 from observer.discrete import Estimate, Observer, ObserverKind, make_observer
+from observer.discrete.link import LinkDesign, LinkObserver, design_link
 from observer.discrete.measured import make_measured_observer
 
 FloatArray = npt.NDArray[np.float64]
@@ -70,8 +72,29 @@ def build_observers(cfg: Config, names: Sequence[str] | None = None,
     dt = 1.0 / cfg.loop.rate
     gains = gains or {}
     make = make_measured_observer if cfg.observer.acceleration is AccelFilter.ACCELEROMETER else make_observer
-    return [make(ObserverKind[n.upper()], cfg.plant, gains.get(n, cfg.observer.gain), dt)
-            for n in (names if names is not None else cfg.observer.run)]
+    out: list[Observer] = []
+    for n in (names if names is not None else cfg.observer.run):
+        kind = ObserverKind(n)
+        if kind is ObserverKind.LINK:
+            out.append(LinkObserver(kind.value, link_design(cfg), dt))
+        else:
+            out.append(make(kind, cfg.plant, gains.get(n, cfg.observer.gain), dt))
+    return out
+
+
+def link_design(cfg: Config) -> LinkDesign:
+    """The ``link`` observer's design for this configuration: its acceleration noise is the accelerometer's σ_ā,
+    or the load encoder's rounding through the second difference (σ_q·√6/Δt²), the motor encoder's rounding
+    σ_q = (2π/resolution)/√12 (:func:`observer.discrete.link.design_link`; refuses with the failing condition)."""
+    dt = 1.0 / cfg.loop.rate
+    q = counts_per_rad(cfg.encoder.resolution) ** -1 / math.sqrt(12.0)
+    accel = cfg.sensors.accelerometer
+    if cfg.observer.acceleration is AccelFilter.ACCELEROMETER and accel is not None:
+        sigma_acc = observer_noise_std(accel, cfg.loop.rate)[1]
+    else:
+        sigma_acc = q * math.sqrt(6.0) / (dt * dt)
+    link = cfg.observer.link
+    return design_link(cfg.plant, dt, sigma_acc, q, (link.band_low, link.band_high), link.memory, link.uncertainty)
 
 
 def make_lowpass(cfg: Config) -> LowPassFir | None:

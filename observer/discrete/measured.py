@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from observer import model
-from observer.discrete import _NONLINEARITY, make_observer
+from observer.discrete import _NONLINEARITY, kind_gain, make_observer
 from observer.discrete.base import Estimate, FloatArray, FourState, Observer
 from observer.discrete.implicit import Nonlinearity, _estimate
 from observer.discrete.kernel import motor_stages
@@ -240,4 +240,4 @@ def make_measured_observer(kind: ObserverKind, params: PlantParams, gain: Sequen
     obs = make_observer(kind, params, gain, dt)  # validates gain and period
     if kind == ObserverKind.RIGID:
         return obs
-    return MeasuredObserver(obs.name, params, gain, dt, _NONLINEARITY[ObserverKind(kind)])
+    return MeasuredObserver(obs.name, params, kind_gain(kind, gain), dt, _NONLINEARITY[ObserverKind(kind)])
