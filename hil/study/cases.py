@@ -29,7 +29,7 @@ from drivers.budget import BusLoadWarning, check_budget
 from drivers.units import TWO_PI, format_si, parse_quantity
 from hil.analysis.scoring import SETTLE
 from hil.config import Config, EmulatorMode, parse_config, with_overrides
-from hil.study.spec import GAIN_AXIS, Draw, DrawKind, StudySpec
+from hil.study.spec import GAIN_AXIS, Draw, DrawAt, DrawKind, StudySpec
 from observer.errors import ConfigError
 
 Value = float | str  # a varied key's value in the results: SI number, or the choice / gain name as written
@@ -178,10 +178,17 @@ def build_cases(doc: Mapping[str, Any], config_source: str, spec: StudySpec) -> 
         settings = tuple(zip((a.key for a in spec.grid), combo, strict=True))
         where = "grid " + ", ".join(f"{k}={v}" for k, v in settings)
         cases.append(b.build(f"grid-{i + 1:0{_width(len(grid))}d}", CaseKind.GRID, settings, where))
+    at_grid = spec.draws_at is DrawAt.EVERY_GRID_CASE
     for j in range(spec.samples):
-        settings = tuple((d.key, draw_values[d.key][j]) for d in spec.draws)
-        where = f"random sample {j + 1}"
-        cases.append(b.build(f"mc-{j + 1:0{_width(spec.samples)}d}", CaseKind.MONTE_CARLO, settings, where))
+        drawn = tuple((d.key, draw_values[d.key][j]) for d in spec.draws)
+        name = f"mc-{j + 1:0{_width(spec.samples)}d}"
+        if not at_grid:
+            cases.append(b.build(name, CaseKind.MONTE_CARLO, drawn, f"random sample {j + 1}"))
+            continue
+        for i, combo in enumerate(grid):
+            settings = tuple(zip((a.key for a in spec.grid), combo, strict=True)) + drawn
+            cases.append(b.build(f"{name}-g{i + 1:0{_width(len(grid))}d}", CaseKind.MONTE_CARLO, settings,
+                                 f"random sample {j + 1} at grid case {i + 1}"))
     return cases
 
 

@@ -12,6 +12,7 @@
     random:                             # Monte Carlo: samples at the base values of the grid keys
       samples: 200
       seed: 1
+      at: base                          # or every_grid_case: each sample at every grid combination
       plant.k1: {scale: [0.8, 1.2]}     # uniform factor on the configured value
       encoder.noise: {uniform: [0 counts, 2 counts]}   # uniform between two values (units as the config's)
 
@@ -44,6 +45,13 @@ RESERVED = {
     "emulator.mode": "every case is a lockstep run",
 }
 RESERVED_SECTIONS = {"bus": "every case runs in process, on no bus of the configuration"}
+
+
+class DrawAt(enum.IntEnum):
+    """Where the Monte Carlo samples run (``random.at``)."""
+
+    BASE = 0  # at the configuration's values of the grid keys
+    EVERY_GRID_CASE = 1  # each sample at every grid combination (e.g. one plant, every acceleration source)
 
 
 class DrawKind(enum.IntEnum):
@@ -81,6 +89,7 @@ class StudySpec:
     draws: tuple[Draw, ...]
     samples: int
     seed: int
+    draws_at: DrawAt = DrawAt.BASE
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -115,11 +124,13 @@ def parse_spec(data: object, source: str = "<spec>") -> StudySpec:
         grid = (Axis(GAIN_AXIS, tuple(n for n, _ in gains)),)
     draws: tuple[Draw, ...] = ()
     samples, seed = 0, 1
+    draws_at = DrawAt.BASE
     if top.has("random"):
         r = top.section("random")
         samples = r.integer("samples", lo=1)
         seed = r.integer("seed", default=1, lo=0)
-        draws = tuple(_draw(r, k) for k in r.data if k not in ("samples", "seed"))
+        draws_at = r.choice("at", DrawAt, "base")
+        draws = tuple(_draw(r, k) for k in r.data if k not in ("samples", "seed", "at"))
         if not draws:
             r.fail("random", "names no key to draw")
         r.done()
@@ -129,7 +140,9 @@ def parse_spec(data: object, source: str = "<spec>") -> StudySpec:
     for key in (a.key for a in grid if a.key != GAIN_AXIS):
         if key in (d.key for d in draws):
             top.fail(f"random.{key}", "is a grid key too")
-    return StudySpec(source, duration, observers, gains, grid, draws, samples, seed)
+    if draws_at is DrawAt.EVERY_GRID_CASE and not grid:
+        top.fail("random.at", "every_grid_case needs a grid")
+    return StudySpec(source, duration, observers, gains, grid, draws, samples, seed, draws_at)
 
 
 def check_key(s: Section, where: str, key: object) -> str:

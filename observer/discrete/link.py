@@ -43,7 +43,9 @@ One step k−1 → k (h = t_k − t_{k−1}; ā_k the interval's acceleration, �
    step h (the bilinear transform on uniform instants: A-stable, for any h).
 
 A sample without θm_k (a gap) predicts θ̂m = θm_j + ω̂m(t_k − t_j) from the last sample j, and the fit takes no
-sample for 1/f_lo after it (the band-pass carries the prediction's error that long).
+sample for 1/f_lo after it (the band-pass carries the prediction's error that long), nor for 1/f_lo after the start.
+The start is at rest (as every run's: :class:`hil.run.pipeline.EstimationPipeline`); a start at an unknown speed
+is a ramp in θm − θi whose high-pass transient outweighs the deflection for several memories.
 """
 
 from __future__ import annotations
@@ -332,6 +334,7 @@ class LinkObserver:
         s[_RH1] = s[_DELTA]  # the high-pass's low-pass state at its input: no start transient
         s[_PHAT] = self._k[_P0]
         s[_TLPREV] = float(x0[0])
+        s[_HOLDLEFT] = self._k[_HOLD]  # the filters' start, as after a gap
         self._s = s
 
     def snapshot(self) -> FloatArray:
