@@ -20,6 +20,7 @@ from hil.study.report import spearman
 from hil.study.results import ResultsFile, columns, format_value, read_results
 from hil.study.runner import Progress
 from hil.study.spec import parse_spec
+from observer.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"
@@ -57,6 +58,29 @@ random: {samples: 3, seed: 7, plant.k1: {scale: [0.8, 1.2]}}
     for c in mc:  # the grid keys at the configuration's values
         assert c.observed.loop.rate == base.loop.rate and c.observed.observer == base.observer
         assert set(dict(c.values)) == {"plant.k1"}
+
+
+def test_samples_at_every_grid_case_cross_the_grid_with_the_same_draws() -> None:
+    """random.at: every_grid_case: each drawn plant runs at every grid combination (configs/study_soft.yaml: one
+    plant, both sources of y2), with the same draws; the grid's own cases stay."""
+    spec = """
+duration: 2 s
+grid:
+  observer.acceleration: [second_difference, lowpass]
+random: {samples: 2, seed: 3, at: every_grid_case, plant.k1: {scale: [0.8, 1.2]}}
+"""
+    cases = cases_of(spec)
+    assert [c.name for c in cases] == ["grid-0001", "grid-0002", "mc-0001-g0001", "mc-0001-g0002", "mc-0002-g0001",
+                                       "mc-0002-g0002"]
+    mc = [c for c in cases if c.kind is CaseKind.MONTE_CARLO]
+    assert [dict(c.values)["observer.acceleration"] for c in mc] == ["second_difference", "lowpass"] * 2
+    assert mc[0].emulated.plant.k1 == mc[1].emulated.plant.k1 != mc[2].emulated.plant.k1
+    assert mc[1].observed.observer.acceleration.name == "LOWPASS"
+    assert mc[0].observed.plant == load_config(PAPER).plant  # the observers keep the model
+    base = [c.name for c in cases_of(spec.replace("at: every_grid_case, ", ""))]
+    assert base == ["grid-0001", "grid-0002", "mc-0001", "mc-0002"]
+    with pytest.raises(ConfigError, match="random.at"):
+        parse_spec(yaml.safe_load("random: {samples: 2, at: every_grid_case, plant.k1: {scale: [0.8, 1.2]}}"))
 
 
 def test_plant_keys_change_the_emulated_plant_only_other_keys_the_whole_case() -> None:

@@ -18,7 +18,7 @@ _NONLINEARITY = {
     ObserverKind.PROPOSED: Nonlinearity.FULL,
     ObserverKind.CONVENTIONAL: Nonlinearity.STIFFNESS_ONLY,
     ObserverKind.LUENBERGER: Nonlinearity.LINEAR,
-    ObserverKind.INTEGRATED: Nonlinearity.FULL,
+    ObserverKind.INTEGRATED: Nonlinearity.LINEAR,  # its link side needs no motor model: the cheapest one
 }
 
 
