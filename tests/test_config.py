@@ -219,7 +219,8 @@ def test_the_typed_domain_of_the_config() -> None:
     doc = paper_doc()
     doc["emulator"]["faults"] = ["drop_tpdo:node=1,at=2.0,count=5"]
     c = parse_config(doc, "t.yaml")
-    assert c.observer.run == tuple(ObserverKind) and all(type(k) is ObserverKind for k in c.observer.run)
+    assert c.observer.run == tuple(ObserverKind(n) for n in doc["observer"]["run"])
+    assert all(type(k) is ObserverKind for k in c.observer.run)
     assert c.bus.interface is BusInterface.UDP_MULTICAST
     assert c.emulator.faults == (FaultSpec(FaultKind.DROP_TPDO, 1, 2.0, 5, text="drop_tpdo:node=1,at=2.0,count=5"),)
     doc["emulator"]["faults"] = ["drop_tpdo:node=1", "warp:node=1"]

@@ -22,6 +22,7 @@ from hil.config import load_config
 from hil.run.acceleration import SecondDifference
 from hil.run.pipeline import EstimationPipeline, Gap, build_observers
 from observer.discrete import ObserverKind, make_observer
+from observer.kinds import PAPER_KINDS
 from tests.data.make_reference import JITTER_FILE, quantise
 from tests.reference import Pid, radau_step
 
@@ -78,7 +79,7 @@ def test_jittered_periods_reintegrate(jit) -> None:  # type: ignore[no-untyped-d
 # --- the step on the instants --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", list(ObserverKind))
+@pytest.mark.parametrize("kind", PAPER_KINDS)
 def test_nominal_instants_give_the_fixed_rate_bits(jit, kind: ObserverKind) -> None:  # type: ignore[no-untyped-def]
     """step_at(h = h̄ = Δt) is step, bit for bit; run with h arrays is step_at (and predict leaves θm out)."""
     x, tau = jit["x"][:400], jit["tau"][:400]
@@ -116,7 +117,7 @@ def test_observers_on_the_jittered_instants_against_radau(jit) -> None:  # type:
     a, h_mid = divided_second_difference(x[:, 0], h)
     a_fixed = np.diff(np.concatenate(([x[0, 0]], x[:, 0])), 2) * 1e6
     out: dict[str, tuple[float, float]] = {}
-    for kind in ObserverKind:
+    for kind in PAPER_KINDS:
         rms = []
         for inputs in ((a, h, h_mid), (a_fixed, None, None)):
             o = make_observer(kind, CFG.plant, CFG.observer.gain, 1e-3)

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from hil.config import load_config
 from observer.discrete import Nonlinearity, ObserverKind
 from observer.discrete.measured import LowPassInverse, MeasuredObserver, inverse_noise_std, make_measured_observer
+from observer.kinds import PAPER_KINDS
 from observer.lmi_noise import vertex_hinf_norms
 from tests.data.make_accel_reference import file_name, load
 from tests.data.make_reference import quantise, run_observer, second_difference
@@ -87,7 +88,7 @@ def test_step_and_run_are_bit_identical() -> None:
     tm = np.cumsum(rng.normal(0, 1e-4, 500))
     acc = rng.normal(0, 10.0, 500)
     tau = rng.normal(0, 1.0, 500)
-    for kind in ObserverKind:
+    for kind in PAPER_KINDS:
         a = make_measured_observer(kind, cfg.plant, cfg.observer.gain, H)
         b = make_measured_observer(kind, cfg.plant, cfg.observer.gain, H)
         a.reset([0.0, 0.0, 0.0, 0.0])
@@ -125,7 +126,7 @@ def _rmse(name: str, bandwidth: float, gain: tuple[float, ...] | None = None, sk
     mm = quantise(run.x[:, 2], 1 << 23)
     k0 = round(skip / H)
     out = {}
-    for kind in ObserverKind:
+    for kind in PAPER_KINDS:
         est = run_observer(make_measured_observer(kind, cfg.plant, gain or cfg.observer.gain, H), mm, abar[1:],
                            run.tau, run.x[0])
         out[kind.name.lower()] = float(np.sqrt(np.mean((est[k0:, 0] - run.x[k0:, 0]) ** 2)))

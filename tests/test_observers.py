@@ -22,6 +22,7 @@ from observer import model
 from observer.discrete import Estimate, ImplicitObserver, ObserverKind, make_observer
 from observer.discrete.numpy_ref import NumpyObserver
 from observer.errors import ConfigError
+from observer.kinds import PAPER_KINDS
 from observer.params import PlantParams
 from tests.data.make_reference import (
     Stored,
@@ -264,7 +265,7 @@ def test_numpy_version_agrees(cfg, runs) -> None:  # type: ignore[no-untyped-def
 def test_bit_identical_replay(cfg, runs) -> None:  # type: ignore[no-untyped-def]
     run = runs[1000.0]
     acc = second_difference(run.x[:1001, 0], 1e-3)
-    for kind in ObserverKind:
+    for kind in PAPER_KINDS:
         a, b = (run_observer(make_observer(kind, cfg.plant, cfg.observer.gain, 1e-3), run.x[:1001, 2], acc,
                              run.tau, run.x[0]) for _ in range(2))
         assert np.array_equal(a, b), kind
@@ -279,7 +280,7 @@ def test_rigid_baseline(cfg) -> None:  # type: ignore[no-untyped-def]
 
 
 def test_names_match_the_configuration(cfg) -> None:  # type: ignore[no-untyped-def]
-    assert tuple(make_observer(k, cfg.plant, cfg.observer.gain, 1e-3).name for k in ObserverKind) == \
+    assert tuple(make_observer(k, cfg.plant, cfg.observer.gain, 1e-3).name for k in PAPER_KINDS) == \
         cfg.observer.run
 
 
@@ -307,7 +308,7 @@ def test_link_side_is_the_exact_inverse_of_the_second_difference(theta: list[flo
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.floats(-50.0, 50.0), st.sampled_from(list(ObserverKind)))
+@given(st.floats(-50.0, 50.0), st.sampled_from(PAPER_KINDS))
 def test_a_common_angle_offset_shifts_every_estimate(offset: float, kind: ObserverKind) -> None:
     """Only δ = θm − θl and the speeds enter the model: adding c to every angle adds c to the angle estimates."""
     cfg = load_config(CONFIG)

@@ -79,7 +79,7 @@ random: {samples: 2, seed: 3, at: every_grid_case, plant.k1: {scale: [0.8, 1.2]}
     assert mc[0].observed.plant == load_config(PAPER).plant  # the observers keep the model
     base = [c.name for c in cases_of(spec.replace("at: every_grid_case, ", ""))]
     assert base == ["grid-0001", "grid-0002", "mc-0001", "mc-0002"]
-    with pytest.raises(ConfigError, match="random.at"):
+    with pytest.raises(ConfigError, match=r"random\.at"):
         parse_spec(yaml.safe_load("random: {samples: 2, at: every_grid_case, plant.k1: {scale: [0.8, 1.2]}}"))
 
 

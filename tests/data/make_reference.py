@@ -22,7 +22,8 @@ import numpy as np
 
 from drivers.units import TWO_PI, UNITS, AxisScale
 from hil.config import load_config
-from observer.discrete import Observer, ObserverKind, make_observer
+from observer.discrete import Observer, make_observer
+from observer.kinds import PAPER_KINDS
 from observer.params import PlantParams
 from tests.reference import jittered_instants, pid_sine_run, pid_sine_run_at
 
@@ -149,7 +150,7 @@ def observer_table(run: Stored, p: PlantParams, gain: tuple[float, ...], skip: f
         mm = th_m if res is None else quantise(th_m, res)
         acc = second_difference(ml, dt)
         est = {kind.name.lower(): run_observer(make_observer(kind, p, gain, dt), mm, acc, run.tau, run.x[0])[:, 0]
-               for kind in ObserverKind}
+               for kind in PAPER_KINDS}
         label = "unquantised" if res is None else f"2^{res.bit_length() - 1} counts/rev"
         refs = [("true", th_l)] if res is None else [("load encoder", ml)]
         if res == run.resolution:
@@ -164,7 +165,7 @@ def format_table(rows: list[Row], resolution: int) -> str:
     """Rows in rad, arcsec and counts of ``resolution`` per rev, with the conventional/proposed ratio."""
     arcsec = UNITS["arcsec"][1]
     count = TWO_PI / resolution
-    names = [k.name.lower() for k in ObserverKind]
+    names = [k.name.lower() for k in PAPER_KINDS]
     lines = [f"{'encoder':<18}{'vs':<14}" + "".join(f"{n:>36}" for n in names) + f"{'conv/prop':>11}"]
     for r in rows:
         cells = "".join(f"{v:>12.3e} rad{v / arcsec:>10.3e} as{v / count:>8.4f} ct" for v in
