@@ -267,3 +267,17 @@ def test_observer_link_config_keys(tmp_path: Path) -> None:
     bad.write_text(text)
     with pytest.raises(ConfigError, match=r"observer\.link\.band_low.*at most half of band_high"):
         load_config(bad)
+
+
+def test_a_refused_design_stops_hil_run_before_anything_is_written(tmp_path: Path) -> None:
+    """--rate 500 puts the 30 Hz band's edge above rate/20: one line naming it, exit 1 (an infeasible design), and
+    neither the run log nor the emulator's truth log exists."""
+    log = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config",
+                           str(ROOT / "configs/accelerometer_soft.yaml"), "--emulate", "--lockstep", "--duration", "1",
+                           "--rate", "500", "--log", str(log)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines() == [
+        "hil run: link observer design: tracking band's upper edge 30 Hz above rate/20 = 25 Hz (the interval-mean "
+        "integration's error (w*h)^2/12 would exceed 0.8 %)"]
+    assert list(tmp_path.iterdir()) == []

@@ -23,8 +23,8 @@ import numpy as np
 from drivers.units import ARCSEC_PER_RAD
 from hil.analysis.replay import ReplayResult
 
-_COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
-              "integrated": "tab:gray", "link": "tab:orange"}
+COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
+           "integrated": "tab:gray", "link": "tab:orange"}  # each observer's colour, in replay's and study's plots
 PAPER_PAIR = ("proposed", "conventional")  # the comparison of the paper's Figures 5–7
 LOCKSTEP_NOTE = "lockstep: the loop does not wait for deadlines, so its wake lateness is zero by construction (not drawn)"
 _HALF_WIDTH = 0.05  # s, half the width of an enlarged window
@@ -43,7 +43,7 @@ def _estimates(ax: plt.Axes, a: dict[str, np.ndarray], names: tuple[str, ...], s
     if np.isfinite(a["truth"][sel]).any():
         ax.plot(t, a["truth"][sel], color="grey", lw=1.0, ls=":", label="true link angle")
     for n in names:
-        ax.plot(t, a[n][sel], color=_COLOURS.get(n), lw=1.0, ls="--", label=n)
+        ax.plot(t, a[n][sel], color=COLOURS.get(n), lw=1.0, ls="--", label=n)
 
 
 def write_plots(res: ReplayResult, out: Path) -> list[Path]:
@@ -70,7 +70,7 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
         t = a["t"][sel]
         ax.step(t, (a["encoder"][sel] - base[sel]) * 1e6, where="post", color="black", lw=1.5, label="load encoder")
         for n in names:
-            ax.plot(t, (a[n][sel] - base[sel]) * 1e6, color=_COLOURS.get(n), lw=1.0, label=n)
+            ax.plot(t, (a[n][sel] - base[sel]) * 1e6, color=COLOURS.get(n), lw=1.0, label=n)
         ax.set(xlabel="time [s]", ylabel=f"θl − {'true link angle' if truth_ok else 'load encoder'} [µrad]",
                title=f"enlarged around {centre:.2f} s (1 count = {1e6 / res.counts_per_rad:.3f} µrad)")
         ax.grid(True, alpha=0.3)
@@ -98,7 +98,7 @@ def error_figure(res: ReplayResult) -> plt.Figure:
         for col, group in enumerate(groups):
             ax = axes[row, col]
             for n in group:
-                ax.plot(a["t"], (a[n] - ref) * ARCSEC_PER_RAD, color=_COLOURS.get(n), lw=0.8, label=n)
+                ax.plot(a["t"], (a[n] - ref) * ARCSEC_PER_RAD, color=COLOURS.get(n), lw=0.8, label=n)
             ax.axvspan(res.window[0], res.window[1], color="yellow", alpha=0.08, label="scored window")
             what = " vs ".join(group) if col == 0 else "other observers: " + ", ".join(group)
             ax.set(ylabel="θ̂l − θl [arcsec]", title=f"{what} — error against the {title}")

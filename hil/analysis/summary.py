@@ -107,6 +107,7 @@ RIGID_NOTE = ("rigid/this: the rigid baseline's RMSE (theta_l taken as theta_m) 
               "observer beats assuming a rigid shaft")
 
 
+SATURATED_SHARE = 5.0  # % of cycles at the torque limit above which the summary flags the figures as a saturated demo's
 INTEGRATED_NOTE = ("integrated: y2 integrated twice from the start, no correction (L1 = L2 = 0); where y2 is the "
                    "load encoder's second difference it reproduces the encoder, so beating it there means nothing")
 
@@ -134,7 +135,7 @@ def print_summary(s: RunSummary) -> None:
     if s.cycles:
         share = 100.0 * s.at_limit / s.cycles
         print(f"torque at the controller's limit in {share:.1f} % of cycles"
-              + ("  ** the figures below are of a saturated controller **" if share > 5.0 else ""))
+              + ("  ** the figures below are of a saturated controller **" if share > SATURATED_SHARE else ""))
     print(f"link acceleration y2: {s.acceleration}")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):

@@ -42,6 +42,7 @@ from hil.log.split import existing_parts, part_path
 from hil.log.truthsync import align_truth
 from hil.run.emulate import EmulatorProcess, emulator_cpu, free_udp_port
 from hil.run.loop import StopReason
+from hil.run.pipeline import check_designs
 from hil.run.session import LOCKSTEP_DEADLINE, SessionResult, run_session, signal_reason, truth_path_for
 from hil.run.signals import SignalGuard, StopRequested
 from hil.timing import (
@@ -176,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
     if log_path is not None and math.isinf(cfg.loop.duration) and n_split == 0:
         print("hil run: note: an unbounded run in one file — its writer keeps the file's chunk index in memory "
               "(≈ 140 MB an hour, bench/soak.py); log.split (e.g. --split '10 min') bounds it", file=sys.stderr)
+    check_designs(cfg)  # before the emulator starts and any file is written
     if log_path is not None and args.overwrite:  # only once the run is known to fit: a refusal changes nothing
         for f in _files_of(log_path, n_split > 0, args.emulate)[0 if n_split else 1:]:  # (an unsplit log: in place)
             f.unlink(missing_ok=True)

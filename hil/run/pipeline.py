@@ -82,6 +82,13 @@ def build_observers(cfg: Config, names: Sequence[str] | None = None,
     return out
 
 
+def check_designs(cfg: Config) -> None:
+    """The designs :func:`build_observers` makes from the configuration (the ``link`` observer's), checked before
+    any I/O: a refusal is one :class:`observer.errors.ObserverDesignError` and leaves nothing behind."""
+    if ObserverKind.LINK in cfg.observer.run:
+        link_design(cfg)
+
+
 def link_design(cfg: Config) -> LinkDesign:
     """The ``link`` observer's design for this configuration: its acceleration noise is the accelerometer's σ_ā,
     or the load encoder's rounding through the second difference (σ_q·√6/Δt²), the motor encoder's rounding

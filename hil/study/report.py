@@ -25,10 +25,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hil.analysis.plots import COLOURS
 from hil.study.worker import Row
 
-COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
-             "integrated": "tab:gray", "link": "tab:orange"}
 METRICS = (("true", "against the true link angle"), ("enc", "against the load encoder"))
 QUANTILES = (0.0, 0.05, 0.5, 0.95, 1.0)
 

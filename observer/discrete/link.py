@@ -116,7 +116,7 @@ def _section(s: FloatArray, i: int, u: float, u_prev: float, w: float, h: float,
     """One second-order Butterworth section (state s[i], s[i+1]) by the trapezoidal rule over h:
     q1' = q2, q2' = w²(u − q1) − 2ζw q2; the low-pass is q1, the high-pass u − q1 − (2ζ/w) q2."""
     q1, q2 = s[i], s[i + 1]
-    zw = 0.7071067811865476 * w
+    zw = _ZETA * w
     w2 = w * w
     hh = 0.5 * h
     r1 = q1 + hh * q2
@@ -129,7 +129,7 @@ def _section(s: FloatArray, i: int, u: float, u_prev: float, w: float, h: float,
     s[i] = n1
     s[i + 1] = n2
     if high:
-        return u - n1 - (1.4142135623730951 / w) * n2
+        return u - n1 - (2.0 * _ZETA / w) * n2
     return n1
 
 
@@ -145,6 +145,16 @@ def tracking_filters(k: FloatArray, s: FloatArray, r: float, a: float, h: float)
     s[_APREV] = a
     s[_AHPREV] = ah
     return y, f
+
+
+@njit(cache=True)
+def fit_pair(k: FloatArray, s: FloatArray, theta_m: float, acc: float, h: float) -> tuple[float, float]:
+    """The fit's (y, f) at this sample: θi and vi advanced by the interval-mean integrator with ā, then
+    :func:`tracking_filters` of (θm − θi, ā)."""
+    ti = s[_TI] + h * s[_VI] + 0.5 * h * h * acc
+    s[_VI] += h * acc
+    s[_TI] = ti
+    return tracking_filters(k, s, theta_m - ti, acc, h)
 
 
 @njit(cache=True)
@@ -184,10 +194,7 @@ def link_step(k: FloatArray, s: FloatArray, theta_m: float, acc: float, h: float
             break
     s[_DELTA] = delta
     # 2. the fit of p on the band-passed drift-free pair (y, f)
-    ti = s[_TI] + h * s[_VI] + 0.5 * h * h * acc
-    s[_VI] += h * acc
-    s[_TI] = ti
-    y, f = tracking_filters(k, s, tm - ti, acc, h)
+    y, f = fit_pair(k, s, tm, acc, h)
     if k[_TRACK] > 0.0:
         if s[_HOLDLEFT] > 0.0:
             s[_HOLDLEFT] -= h
@@ -229,14 +236,11 @@ def _output_noise(k: FloatArray, dt: float, sigma_acc: float, sigma_theta: float
     total = 0.0
     for impulse_acc, sigma in ((True, sigma_acc), (False, sigma_theta)):
         s = np.zeros(_NS)
-        ti = vi = 0.0
         acc_sq = 0.0
         for j in range(n):
             a = 1.0 if (impulse_acc and j == 0) else 0.0
             th = 1.0 if (not impulse_acc and j == 0) else 0.0
-            ti = ti + dt * vi + 0.5 * dt * dt * a
-            vi += dt * a
-            y, _ = tracking_filters(k, s, th - ti, a, dt)
+            y, _ = fit_pair(k, s, th, a, dt)
             acc_sq += y * y
         total += sigma * sigma * acc_sq
     return math.sqrt(total)
