@@ -45,7 +45,7 @@ from drivers.codec import Frame, FunctionCode
 from drivers.errors import BusError
 from drivers.od import DriveProfile
 from drivers.units import AxisScale
-from hil.config import Config, EmulatorMode
+from hil.config import Config, EmulatorMode, emulated_plant
 from hil.config.faults import FaultSpec
 from hil.log.truth import TruthLog, TruthSink
 from hil.timing import RunClock
@@ -127,7 +127,7 @@ class Emulator:
             if s.node not in ids:
                 raise ConfigError(f"fault {s.text!r}: node {s.node} is not on the bus (nodes "
                                   f"{', '.join(map(str, ids))})")
-        seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(6)  # child i does not depend on the count
+        seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(7)  # child i does not depend on the count
         profile = cfg.emulator.drive_profile if profile is None else profile
         self.drives: list[DriveNode] = []
         for i, dcfg in enumerate((cfg.drives.motor, cfg.drives.load)):
@@ -148,7 +148,10 @@ class Emulator:
                                                                            else (self.sensor,))]
         # The same tolerances in both modes (compiled RODAS4: p99 ≈ 4 µs a period), so that the truth of a
         # wall-clock run is as exact as that of a lockstep one.
-        self.plant = Plant(cfg.plant, tolerance=Tolerance(),
+        # emulator.torque_noise: a drive's current loop does not apply exactly what it was told (child 6 of the seed)
+        self._torque_noise = cfg.emulator.torque_noise
+        self._noise_rng = np.random.default_rng(seeds[6])
+        self.plant = Plant(emulated_plant(cfg), tolerance=Tolerance(),
                            sensor_time_constant=None if acc is None else acc.time_constant)
         # plant time [ns] at the last SYNC, plus the drives' latency (drives.sample_latency: they act that late)
         self.t_ns = round(cfg.drives.sample_latency * 1e9)
@@ -276,6 +279,10 @@ class Emulator:
         # the truth's ω̇l at t_k: with the load torque of the interval just ended
         alpha_l = self.plant.link_acceleration(self.tau[1]) if self.truth is not None else 0.0
         self.tau = (motor.torque, load.torque)
+        if self._torque_noise > 0.0:
+            n_m, n_l = self._noise_rng.normal(0.0, self._torque_noise, 2)
+            self.tau = (self.tau[0] + n_m if motor.applying_torque else self.tau[0],
+                        self.tau[1] + n_l if load.applying_torque else self.tau[1])
         if self.truth is not None:
             self.truth.write(self.t_ns, now_ns, (t, th_l, w_l, th_m, w_m, self.tau[0], self.tau[1], alpha_l))
         self._look_ahead()

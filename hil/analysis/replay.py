@@ -18,6 +18,7 @@ against the load encoder (the paper's metric) and, with a truth log, against the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -32,7 +33,7 @@ import yaml
 
 from drivers.units import AxisScale, counts_per_rad
 from hil.analysis.scoring import Scores
-from hil.config import Config, EmulatorMode, parse_config, with_overrides
+from hil.config import Config, EmulatorMode, PlantSource, merged_plant, parse_config, with_overrides
 from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks, open_truth
 from hil.log.errors import BadLogError, LogError
 from hil.log.parts import Reader, open_run
@@ -196,9 +197,14 @@ def apply_recorded_overrides(cfg: Config, overrides: str, path: Path) -> Config:
     try:
         ov = json.loads(overrides)
         mode = ov.get("mode")
-        return with_overrides(cfg, rate=ov.get("rate"), duration=ov.get("duration"),
-                              mode=None if mode is None else EmulatorMode[str(mode).upper()])
-    except (ValueError, KeyError, AttributeError):
+        cfg = with_overrides(cfg, rate=ov.get("rate"), duration=ov.get("duration"),
+                             mode=None if mode is None else EmulatorMode[str(mode).upper()])
+        if ov.get("plant"):  # hil run --plant: the model the observers carried
+            keys = tuple((str(k), float(v)) for k, v in ov["plant"].items())
+            cfg = dataclasses.replace(cfg, plant=merged_plant(cfg.plant, keys),
+                                      plant_file=PlantSource(str(ov.get("plant_file", "")), keys))
+        return cfg
+    except (ValueError, KeyError, AttributeError, TypeError):
         raise _bad(path, f"'config' metadata: overrides {overrides!r} are not valid") from None
 
 

@@ -52,6 +52,7 @@ class RunSummary:
     acceleration: str = ""  # where y₂ came from (hil.run.accelerometer.describe_source)
     log_parts: tuple[Path, ...] = ()  # a split log's files (``log`` is the first)
     at_limit: int = 0  # cycles with the torque command at the controller's limit
+    plant_differs: tuple[str, ...] = ()  # the emulated plant's keys that differ from the observers' model
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -63,6 +64,7 @@ class RunSummary:
             "drives": list(self.drives), "warnings": list(self.warnings),
             "acceleration": self.acceleration, "at_limit": self.at_limit,
             "at_limit_share": self.at_limit / self.cycles if self.cycles else 0.0,
+            "emulated_plant_differs": list(self.plant_differs),
         }
         if self.log_parts:
             out["log_parts"] = [str(p) for p in self.log_parts]
@@ -75,10 +77,11 @@ class RunSummary:
 
 def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | None, truth_path: Path | None,
               reason: StopReason, message: str, drives: Sequence[DriveIdentity] = (),
-              warnings: Sequence[str] = (), *, split: bool = False) -> RunSummary:
+              warnings: Sequence[str] = (), *, split: bool = False, plant_differs: Sequence[str] = ()) -> RunSummary:
     """The summary from the run's accumulators (timing histograms, errors against the encoder); against the truth
     log too when it exists (``split``: the logs are in parts named after ``log_path`` and ``truth_path``).
-    ``drives`` and ``warnings``: what bring-up read and worked around."""
+    ``drives`` and ``warnings``: what bring-up read and worked around; ``plant_differs``: the keys in which the
+    emulated plant is not the model the observers carry (``emulator.plant``, ``--plant``)."""
     per_rad = counts_per_rad(cfg.encoder.resolution)
     parts = tuple(existing_parts(log_path)) if split and log_path is not None else ()
     log = parts[0] if parts else log_path
@@ -89,7 +92,7 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
         "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
         "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
         "acceleration": describe_source(cfg),
-        "warnings": tuple(warnings), "at_limit": stats.at_limit}
+        "warnings": tuple(warnings), "at_limit": stats.at_limit, "plant_differs": tuple(plant_differs)}
     errors: ErrorTable = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
     truth = part_path(truth_path, 1) if split and truth_path is not None else truth_path
     if log is None or truth is None or not truth.exists() or not log.exists():
@@ -137,6 +140,9 @@ def print_summary(s: RunSummary) -> None:
         print(f"torque at the controller's limit in {share:.1f} % of cycles"
               + ("  ** the figures below are of a saturated controller **" if share > SATURATED_SHARE else ""))
     print(f"link acceleration y2: {s.acceleration}")
+    if s.plant_differs:
+        print(f"the emulated plant differs from the observers' model in {', '.join(s.plant_differs)} "
+              "(emulator.plant / --plant)")
     for title, key in (("against the load encoder (the paper's metric)", "vs_load_encoder"),
                        ("against the true link angle (truth log)", "vs_true_link_angle")):
         table = s.errors.get(key)

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from drivers.units import parse_number
-from hil.config import load_config
+from hil.config import load_config, with_plant_file
 from hil.config.sensors import observer_noise_std
 from observer.design import DesignMethod, DesignResult, design
 from observer.errors import ConfigError, ObserverDesignError
@@ -34,6 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("design", help="design or certify the observer gain (LMI, float64 certificate)",
                        description=__doc__)
     p.add_argument("--config", required=True, help="YAML configuration file")
+    p.add_argument("--plant", metavar="FILE",
+                   help="merge FILE's plant: over the configuration's (e.g. hil identify's identified.yaml)")
     p.add_argument("--method", required=True, choices=[m.name.lower() for m in DesignMethod])
     p.add_argument("--gain", default=None, help="L1,L2,L3,L4 in SI units (certify; default: the config's gain)")
     p.add_argument("--noise", action="store_true",
@@ -111,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--gain: only used with --method certify")
         gain = parse_gain(args.gain)
     cfg = load_config(args.config)
+    if args.plant is not None:
+        cfg = with_plant_file(cfg, args.plant)
     if method is DesignMethod.CERTIFY and gain is None:
         gain = cfg.observer.gain
     acc = cfg.sensors.accelerometer

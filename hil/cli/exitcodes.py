@@ -25,6 +25,7 @@ EXIT_CODES = {
     StopReason.LOG_ERROR: FAULT,
     StopReason.DRIVE_LOST: FAULT,
     StopReason.DISK_FULL: FAULT,
+    StopReason.ENVELOPE: FAULT,
 }
 
 

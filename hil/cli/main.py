@@ -1,4 +1,5 @@
-"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``, ``hil doctor``, ``hil export``, ``hil study``.
+"""The ``hil`` command line: ``hil design``, ``hil run``, ``hil replay``, ``hil doctor``, ``hil identify``, ``hil export``,
+``hil study``.
 
 Exit codes: 0 ok, 1 run-time fault or infeasible design, 2 bad input. Errors are one line, no traceback.
 """
@@ -24,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     from hil.cli import design as cmd_design
     from hil.cli import doctor as cmd_doctor
     from hil.cli import export as cmd_export
+    from hil.cli import identify as cmd_identify
     from hil.cli import replay as cmd_replay
     from hil.cli import run as cmd_run
     from hil.cli import study as cmd_study
@@ -32,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmd_run.add_parser(sub)
     cmd_replay.add_parser(sub)
     cmd_doctor.add_parser(sub)
+    cmd_identify.add_parser(sub)
     cmd_export.add_parser(sub)
     cmd_study.add_parser(sub)
     return parser

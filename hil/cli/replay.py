@@ -16,7 +16,7 @@ from hil.analysis.plots import write_plots
 from hil.analysis.replay import Gain, apply_recorded_overrides, check_config, open_log, open_truth, progress_line, replay
 from hil.analysis.report import write_report
 from hil.analysis.summary import INTEGRATED_NOTE
-from hil.config import OBSERVER_NAMES, load_config
+from hil.config import OBSERVER_NAMES, load_config, with_plant_file
 from hil.run.session import truth_path_for
 from observer.errors import ConfigError
 
@@ -27,6 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="the run log (MCAP) written by hil run; of a split run: its first part, its directory or a "
                         "glob (quoted) — the parts are replayed as one run")
     p.add_argument("--config", type=Path, help="replay with this configuration instead of the recorded one")
+    p.add_argument("--plant", type=Path, metavar="FILE",
+                   help="merge FILE's plant: (e.g. hil identify's identified.yaml) over the configuration replayed")
     p.add_argument("--observers", help="comma-separated observers to replay (default: the configuration's)")
     p.add_argument("--gain", action="append", default=None, metavar="NAME=L1,L2,L3,L4",
                    help="gain for one observer in 1/s, 1/s^2, 1/s, 1/s^2 (repeatable)")
@@ -77,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
     if args.config is not None:
         cfg = apply_recorded_overrides(load_config(args.config), rec.config_overrides, args.log)
         check_config(cfg, rec)
+    if args.plant is not None:
+        cfg = with_plant_file(rec.config if cfg is None else cfg, args.plant)
     truth = args.truth
     if truth is None and truth_path_for(first).exists():
         truth = truth_path_for(first)

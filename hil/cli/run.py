@@ -30,7 +30,15 @@ from hil.analysis.summary import print_summary, summarise
 from hil.cli.busopts import add_bus_options, bus_from_args
 from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
-from hil.config import Config, EmulatorMode, load_config, with_overrides
+from hil.config import (
+    Config,
+    EmulatorMode,
+    differing_keys,
+    emulated_plant,
+    load_config,
+    with_overrides,
+    with_plant_file,
+)
 from hil.config.faults import FaultSpec, parse_faults
 from hil.log import space
 from hil.log.candump import export_candump
@@ -59,6 +67,9 @@ from observer.errors import ConfigError, ObserverDesignError
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the HIL loop on the rig or on the emulated rig")
     p.add_argument("--config", required=True, type=Path, help="YAML configuration")
+    p.add_argument("--plant", type=Path, metavar="FILE",
+                   help="merge FILE's plant: over the configuration's (e.g. hil identify's identified.yaml): the "
+                        "model the observers carry; an emulated rig keeps the plant it simulates")
     p.add_argument("--emulate", action="store_true", help="start the emulated rig (sim-plant) on a private bus")
     p.add_argument("--duration", type=float,
                    help="seconds to run, or inf: until Ctrl-C / SIGTERM (default: loop.duration)")
@@ -96,6 +107,8 @@ def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
     if args.fault and not args.emulate:
         raise ConfigError("--fault: only with --emulate")
     cfg = bus_from_args(load_config(args.config), args)
+    if args.plant is not None:
+        cfg = with_plant_file(cfg, args.plant)
     if not args.emulate:
         _check_real_bus(cfg, args)
     elif cfg.bus.interface is not BusInterface.UDP_MULTICAST:
@@ -199,10 +212,14 @@ def run(args: argparse.Namespace) -> int:
     metadata = {
         "config": {**config_metadata(cfg), "yaml": Path(args.config).read_text(encoding="utf-8"),
                    "overrides": json.dumps({"rate": args.rate, "duration": args.duration,
-                                            "mode": None if args.mode is None else args.mode.name.lower()})},
+                                            "mode": None if args.mode is None else args.mode.name.lower(),
+                                            **({"plant": dict(cfg.plant_file.keys), "plant_file": cfg.plant_file.path}
+                                               if cfg.plant_file else {})})},
         "observer": {"gain": ",".join(repr(g) for g in cfg.observer.gain), "run": ",".join(cfg.observer.run),
                      **cert_meta},
         "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
+                "emulated_plant_differs": ",".join(differing_keys(cfg.plant, emulated_plant(cfg))) if args.emulate
+                else "",
                 "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
                 "truth_log": truth_path.name if truth_path else "", "run_id": run_id, "split_cycles": str(n_split)},
     }
@@ -232,7 +249,8 @@ def run(args: argparse.Namespace) -> int:
             reason, message = StopReason.LOG_ERROR, result.log_error
         print(f"hil run: log: {result.log_error}", file=sys.stderr)
     summary = summarise(cfg, result.stats, budget, log_path, truth_path, reason, message, result.identities,
-                        result.warnings, split=n_split > 0)
+                        result.warnings, split=n_split > 0,
+                        plant_differs=differing_keys(cfg.plant, emulated_plant(cfg)) if args.emulate else ())
     print_summary(summary)
     if args.candump is not None and log_path is not None:
         n = export_candump(log_path if n_split == 0 else part_path(log_path, 1), args.candump)

@@ -7,6 +7,7 @@ The one configuration loader of the project; ``sim_plant`` imports it too, so it
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from pathlib import Path
 from typing import Any
@@ -27,13 +28,19 @@ from hil.config.model import (
     EmulatorCpu,
     EmulatorMode,
     EncoderConfig,
+    FitOptions,
+    FrfExperiment,
+    FrictionExperiment,
+    IdentifyConfig,
     LinkConfig,
     LogConfig,
     LoopConfig,
     ObserverConfig,
+    PlantSource,
     SafetyConfig,
     TrajectoryConfig,
     TrajectoryKind,
+    ValidationExperiment,
     WaitStrategy,
 )
 from hil.config.pdo import parse_pdo
@@ -46,26 +53,81 @@ from observer.params import PlantParams
 INTERFACES = tuple(i.value for i in BusInterface)  # the python-can interfaces this project supports
 
 
+# Every key of ``plant:`` with its dimension and bound (positive: > 0; nonneg: >= 0); mu_k is a plain number in
+# (0, 1). One table for the full section, the partial ones (``emulator.plant``, ``--plant FILE``) and the docs.
+PLANT_KEYS: dict[str, tuple[str, str]] = {
+    "J_m": ("inertia", "positive"), "J_l": ("inertia", "positive"), "D": ("damping", "nonneg"),
+    "k1": ("stiffness", "positive"), "k2": ("cubic_stiffness", "nonneg"), "theta_B": ("angle", "positive"),
+    "f_v": ("damping", "nonneg"), "f_c": ("torque", "nonneg"), "mu_k": ("dimensionless", "open_unit"),
+    "alpha": ("inverse_speed", "positive"), "beta": ("inverse_speed", "nonneg"), "mgl": ("torque", "nonneg"),
+}
+PLANT_DEFAULTS = {"mgl": "0 N*m"}
+
+
+def _plant_value(s: Section, name: str) -> float:
+    dim, bound = PLANT_KEYS[name]
+    if bound == "open_unit":
+        value = s.number(name)
+        if not 0.0 < value < 1.0:
+            s.fail(s.key(name), f"must be in (0, 1), got {value}")
+        return value
+    return s.quantity(name, dim, default=PLANT_DEFAULTS.get(name), positive=bound == "positive",
+                      nonneg=bound == "nonneg")
+
+
 def _plant(s: Section) -> PlantParams:
-    mu_k = s.number("mu_k")
-    if not 0.0 < mu_k < 1.0:
-        s.fail(s.key("mu_k"), f"must be in (0, 1), got {mu_k}")
-    p = PlantParams(
-        J_m=s.quantity("J_m", "inertia", positive=True),
-        J_l=s.quantity("J_l", "inertia", positive=True),
-        D=s.quantity("D", "damping", nonneg=True),
-        k1=s.quantity("k1", "stiffness", positive=True),
-        k2=s.quantity("k2", "cubic_stiffness", nonneg=True),
-        theta_B=s.quantity("theta_B", "angle", positive=True),
-        f_v=s.quantity("f_v", "damping", nonneg=True),
-        f_c=s.quantity("f_c", "torque", nonneg=True),
-        mu_k=mu_k,
-        alpha=s.quantity("alpha", "inverse_speed", positive=True),
-        beta=s.quantity("beta", "inverse_speed", nonneg=True),
-        mgl=s.quantity("mgl", "torque", default="0 N*m", nonneg=True),
-    )
+    p = PlantParams(**{name: _plant_value(s, name) for name in PLANT_KEYS})
     s.done()
     return p
+
+
+def plant_overrides(s: Section) -> tuple[tuple[str, float], ...]:
+    """A partial ``plant:`` section (``emulator.plant``, the ``plant:`` of ``--plant FILE``): the keys it sets, in
+    SI units, checked as the full section checks them."""
+    out = []
+    for name in s.data:
+        if name not in PLANT_KEYS:
+            hint = difflib.get_close_matches(str(name), list(PLANT_KEYS), n=1)
+            s.fail(s.key(str(name)), "unknown plant key" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+        out.append((str(name), _plant_value(s, str(name))))
+    s.done()
+    return tuple(out)
+
+
+def merged_plant(base: PlantParams, overrides: tuple[tuple[str, float], ...]) -> PlantParams:
+    """``base`` with the keys of a partial plant section replaced."""
+    return dataclasses.replace(base, **dict(overrides)) if overrides else base
+
+
+def emulated_plant(cfg: Config) -> PlantParams:
+    """The plant the emulator simulates: ``plant:`` with ``emulator.plant``'s keys over it (the observers keep
+    ``plant:``)."""
+    return merged_plant(cfg.plant, cfg.emulator.plant)
+
+
+def differing_keys(a: PlantParams, b: PlantParams) -> tuple[str, ...]:
+    """The plant keys whose values differ between ``a`` and ``b``, in the table's order."""
+    return tuple(k for k in PLANT_KEYS if getattr(a, k) != getattr(b, k))
+
+
+def with_plant_file(cfg: Config, path: str | Path) -> Config:
+    """``--plant FILE``: the configuration with the ``plant:`` section of FILE (e.g. ``hil identify``'s
+    ``identified.yaml``, partial or whole) merged over its own. The emulated plant does not change: with no
+    ``emulator.plant`` the emulator keeps simulating the file's own ``plant:``."""
+    src = str(path)
+    data = _read_yaml(path)
+    top = Section(src, "", data)
+    keys = plant_overrides(top.section("plant"))
+    for name in top.data:
+        if name != "plant":
+            top.used.add(str(name))  # identified.yaml also says where it came from: only plant: is merged
+    if not keys:
+        raise ConfigError(f"{src}: plant: sets no key")
+    emulator = cfg.emulator
+    if not emulator.plant:  # the emulator keeps what it simulated (the plant: of the file it reads)
+        emulator = dataclasses.replace(emulator, plant=tuple((k, getattr(cfg.plant, k)) for k in PLANT_KEYS))
+    return dataclasses.replace(cfg, plant=merged_plant(cfg.plant, keys), emulator=emulator,
+                               plant_file=PlantSource(src, keys))
 
 
 def _trajectory(s: Section, unit_dim: str) -> TrajectoryConfig:
@@ -241,7 +303,14 @@ def parse_config(data: object, source: str = "<config>") -> Config:
                               drive_profile=s.choice("drive_profile", DriveProfile, "project"),
                               rt_priority=s.integer("rt_priority", default=20, lo=0, hi=99),
                               cpu=s.choice("cpu", EmulatorCpu, "loop"),
-                              reply_time=s.quantity("reply_time", "time", "250 us", positive=True))
+                              reply_time=s.quantity("reply_time", "time", "250 us", positive=True),
+                              plant=plant_overrides(s.section("plant", {})),
+                              torque_noise=s.quantity("torque_noise", "torque", "0 N*m", nonneg=True))
+    if emulator.plant:
+        try:
+            merged_plant(plant, emulator.plant)
+        except (TypeError, ValueError) as exc:  # pragma: no cover - the keys are checked above
+            s.fail(s.key("plant"), str(exc))
     if not drives.sample_latency < emulator.reply_time < loop.tpdo_deadline:
         s.fail(s.key("reply_time"), f"{emulator.reply_time * 1e6:g} us must lie after drives.sample_latency "
                                     f"({drives.sample_latency * 1e6:g} us: a drive answers once it has sampled) and "
@@ -255,8 +324,70 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         s.fail(s.key("split"), str(exc))
     log = LogConfig(split_time, split_size, bits_to_bytes(s.quantity("min_free", "data size", "64 MB", nonneg=True)))
     s.done()
+    identify = _identify(top.section("identify", {}), loop.rate, controller.torque_limit)
     top.done()
-    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator, sensors, log)
+    return Config(source, plant, encoder, observer, loop, controller, safety, bus, drives, emulator, sensors, log,
+                  identify)
+
+
+def _identify(s: Section, rate: float, torque_limit: float) -> IdentifyConfig:
+    """``identify:``: the experiments of ``hil identify``, every key optional."""
+    d = IdentifyConfig()
+    limit = s.quantity("torque_limit", "torque", f"{torque_limit} N*m", positive=True)
+    if limit > torque_limit:
+        s.fail(s.key("torque_limit"), f"{limit:g} N*m exceeds controller.torque_limit ({torque_limit:g} N*m)")
+    f, df = s.section("friction", {}), d.friction
+    friction = FrictionExperiment(
+        speed_min=f.quantity("speed_min", "speed", f"{df.speed_min} rad/s", positive=True),
+        speed_max=f.quantity("speed_max", "speed", f"{df.speed_max} rad/s", positive=True),
+        levels=f.integer("levels", df.levels, lo=2, hi=64),
+        plateau=f.quantity("plateau", "time", f"{df.plateau} s", positive=True),
+        settle=f.quantity("settle", "time", f"{df.settle} s", nonneg=True),
+        acceleration=f.quantity("acceleration", "acceleration", f"{df.acceleration} rad/s^2", positive=True),
+        bandwidth=f.quantity("bandwidth", "frequency", f"{df.bandwidth} Hz", positive=True))
+    if friction.bandwidth >= 0.1 * rate:
+        f.fail(f.key("bandwidth"), f"must be below a tenth of loop.rate ({0.1 * rate:g} Hz)")
+    if not friction.speed_min < friction.speed_max:
+        f.fail(f.key("speed_min"), f"must be below speed_max ({friction.speed_max:g} rad/s)")
+    if not friction.settle < friction.plateau:
+        f.fail(f.key("settle"), f"must be shorter than the plateau ({friction.plateau:g} s)")
+    f.done()
+    r, dr = s.section("frf", {}), d.frf
+    frf = FrfExperiment(
+        band_low=r.quantity("band_low", "frequency", f"{dr.band_low} Hz", positive=True),
+        band_high=r.quantity("band_high", "frequency", f"{min(dr.band_high, 0.45 * rate):g} Hz", positive=True),
+        resolution=r.quantity("resolution", "frequency", f"{dr.resolution} Hz", positive=True),
+        periods=r.integer("periods", dr.periods, lo=2, hi=1000),
+        amplitude=r.quantity("amplitude", "torque", f"{dr.amplitude} N*m", positive=True),
+        drift=r.quantity("drift", "speed", f"{dr.drift} rad/s", nonneg=True),
+        settle=r.quantity("settle", "time", f"{dr.settle} s", positive=True),
+        kp=r.quantity("kp", "stiffness", f"{dr.kp} N*m/rad", nonneg=True),
+        kd=r.quantity("kd", "damping", f"{dr.kd} N*m*s/rad", nonneg=True))
+    if not frf.resolution <= frf.band_low < frf.band_high <= 0.5 * rate:
+        r.fail(r.key("band_high"), f"needs resolution <= band_low < band_high <= Nyquist ({0.5 * rate:g} Hz), got "
+                                   f"{frf.resolution:g}, {frf.band_low:g}, {frf.band_high:g} Hz")
+    period = rate / frf.resolution
+    if abs(period - round(period)) > 1e-9 * period:
+        r.fail(r.key("resolution"), f"the multisine's period (1/{frf.resolution:g} Hz) must be a whole number of "
+                                    f"loop periods at {rate:g} Hz")
+    r.done()
+    v, dv = s.section("validation", {}), d.validation
+    validation = ValidationExperiment(
+        duration=v.quantity("duration", "time", f"{dv.duration} s", positive=True),
+        amplitude=v.quantity("amplitude", "angle", f"{dv.amplitude} rad", positive=True))
+    v.done()
+    t, dt = s.section("fit", {}), d.fit
+    fit = FitOptions(segment=t.quantity("segment", "time", f"{dt.segment} s", positive=True),
+                     starts=t.integer("starts", dt.starts, lo=1, hi=50),
+                     max_interval=t.quantity("max_interval", "dimensionless", f"{100 * dt.max_interval:g} %",
+                                             positive=True))
+    t.done()
+    out = IdentifyConfig(window=s.quantity("window", "angle", f"{d.window} rad", positive=True),
+                         torque_limit=limit, friction=friction, frf=frf, validation=validation, fit=fit)
+    if out.validation.amplitude >= out.window:
+        v.fail(v.key("amplitude"), f"must lie inside identify.window ({out.window:g} rad)")
+    s.done()
+    return out
 
 
 def with_bus(cfg: Config, *, interface: str | None = None, channel: str | None = None,
@@ -366,8 +497,8 @@ def _gain(s: Section) -> tuple[float, float, float, float]:
     return (out[0], out[1], out[2], out[3])
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a YAML configuration file (``yaml.safe_load`` only)."""
+def _read_yaml(path: str | Path) -> object:
+    """``yaml.safe_load`` of a file, every failure a one-line ConfigError naming it."""
     src = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -376,12 +507,16 @@ def load_config(path: str | Path) -> Config:
     except UnicodeDecodeError:
         raise ConfigError(f"{src}: not a UTF-8 text file") from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{src}: not valid YAML{where}") from None
-    return parse_config(data, src)
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a YAML configuration file (``yaml.safe_load`` only)."""
+    return parse_config(_read_yaml(path), str(path))
 
 
 def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | None = None,

@@ -156,6 +156,11 @@ class EmulatorConfig:
     # s after a SYNC by which an emulated drive's answer is on the wire, however late the process sends it
     # (wall-clock; sim_plant.emulator, drivers.bus.UdpWireBus)
     reply_time: float = 250e-6
+    # ``emulator.plant``: keys of ``plant:`` the emulated rig has other values of (SI), the observers keeping
+    # ``plant:`` (hil.config.loader.emulated_plant); empty: the emulator simulates ``plant:`` itself
+    plant: tuple[tuple[str, float], ...] = ()
+    # N m: standard deviation of a white disturbance on each enabled drive's applied torque, drawn per period
+    torque_noise: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +170,72 @@ class LogConfig:
     split_time: float = 0.0  # s of run per part (0: not by time)
     split_size: float = 0.0  # bytes of run log per part (0: not by size), turned into cycles by hil.log.space
     min_free: float = 64e6  # bytes the run-log writer keeps free on its filesystem (below: the run stops)
+
+
+@dataclass(frozen=True, slots=True)
+class FrictionExperiment:
+    """``identify.friction``: constant-velocity plateaus of the motor, log-spaced, each speed both ways."""
+
+    speed_min: float = 0.02  # rad/s: the creep speed
+    speed_max: float = 30.0  # rad/s: the top speed
+    levels: int = 14
+    plateau: float = 1.5  # s: the longest plateau (shorter where the window is the limit)
+    settle: float = 0.3  # s: dropped at the start of each plateau
+    acceleration: float = 500.0  # rad/s^2 between plateaus
+    bandwidth: float = 8.0  # Hz: the PD loop the plateaus run under (gains from the configured J_m + J_l)
+
+
+@dataclass(frozen=True, slots=True)
+class FrfExperiment:
+    """``identify.frf``: a Schroeder multisine torque on a PD position loop that moves the motor back and forth at
+    ``drift`` (so that its friction stays on one side of zero speed while a period is measured)."""
+
+    band_low: float = 2.0  # Hz
+    band_high: float = 450.0  # Hz (at most 0.45 of the loop rate)
+    resolution: float = 1.0  # Hz: the line spacing, the inverse of the multisine's period
+    periods: int = 8  # averaged, one per leg of the back-and-forth motion
+    amplitude: float = 0.5  # N m: RMS of the multisine torque
+    drift: float = 15.0  # rad/s: the speed of each leg (0: the motor held at its start)
+    settle: float = 0.5  # s: of each leg before its measured period
+    kp: float = 10.0  # N m/rad: the position loop
+    kd: float = 0.05  # N m s/rad
+
+
+@dataclass(frozen=True, slots=True)
+class ValidationExperiment:
+    """``identify.validation``: a record no fit uses (a multisine position reference under the run's PID)."""
+
+    duration: float = 10.0  # s
+    amplitude: float = 1.0  # rad: the reference's largest excursion
+
+
+@dataclass(frozen=True, slots=True)
+class FitOptions:
+    """``identify.fit``: the grey-box fit."""
+
+    segment: float = 0.02  # s: each segment is simulated from its start (angles measured, speeds fitted)
+    starts: int = 3  # least-squares starts (the first from the FRF, the others scattered around it)
+    max_interval: float = 0.1  # the largest relative 95 % half-interval of a parameter that is written
+
+
+@dataclass(frozen=True, slots=True)
+class IdentifyConfig:
+    """``identify:`` — the experiments of ``hil identify`` and their safety envelope."""
+
+    window: float = 30.0  # rad: the motor stays within this of where the experiment starts
+    torque_limit: float = 0.0  # N m: the experiments' torque limit (0: controller.torque_limit)
+    friction: FrictionExperiment = FrictionExperiment()
+    frf: FrfExperiment = FrfExperiment()
+    validation: ValidationExperiment = ValidationExperiment()
+    fit: FitOptions = FitOptions()
+
+
+@dataclass(frozen=True, slots=True)
+class PlantSource:
+    """Where ``plant:`` was merged from (``--plant FILE``): the file and the keys it set (SI)."""
+
+    path: str
+    keys: tuple[tuple[str, float], ...]
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,3 +252,5 @@ class Config:
     emulator: EmulatorConfig
     sensors: SensorsConfig = NO_SENSORS
     log: LogConfig = LogConfig()
+    identify: IdentifyConfig = IdentifyConfig()
+    plant_file: PlantSource | None = None  # --plant FILE

@@ -54,13 +54,17 @@ class RecordPipe:
         lost (events).
     cpus : set of int, optional
         CPUs for the child (:func:`hil.timing.place`).
+    lossless : bool
+        A full buffer waits for the writer instead of refusing the record: for a loop that waits on nothing else
+        (lockstep), where a dropped record is lost for nothing.
 
     Raises :class:`LogError` (the child's message) when the child cannot open its file.
     """
 
     def __init__(self, module: str, header: dict[str, Any], limit: int, reserve: int = 0,
-                 cpus: frozenset[int] | None = None) -> None:
+                 cpus: frozenset[int] | None = None, lossless: bool = False) -> None:
         self.path = Path(header["path"])
+        self.lossless = lossless
         self.limit = min(PIPE_MAX, max(4096, int(limit)))
         self.reserve = int(reserve)
         self.buf = bytearray()
@@ -75,10 +79,36 @@ class RecordPipe:
     def add(self, rec: bytes, reserved: bool = False) -> bool:
         """Append a record to the buffer; False (refused) when the buffer is full or the writer has failed."""
         limit = self.limit + (self.reserve if reserved else 0)
-        if self.error is not None or self.closed or len(self.buf) + len(rec) > limit:
+        if self.error is not None or self.closed:
             return False
+        if len(self.buf) + len(rec) > limit:
+            if not self.lossless:
+                return False
+            self._drain()
+            if self.error is not None:
+                return False
         self.buf += rec
         return True
+
+    def _drain(self) -> None:
+        """Write the whole buffer, waiting for the writer (``lossless``)."""
+        stdin = self._proc.stdin
+        assert stdin is not None
+        fd = stdin.fileno()
+        try:
+            os.set_blocking(fd, True)
+            view = memoryview(self.buf)
+            done = 0
+            while done < len(view):
+                done += os.write(fd, view[done:])
+            view.release()
+            self.buf.clear()
+        except OSError:
+            self.buf.clear()
+            self.error = self._failure(self._status_line())
+        finally:
+            with contextlib.suppress(OSError):
+                os.set_blocking(fd, False)
 
     def handover(self, now: bool = False) -> None:
         """One non-blocking write of the buffer, every ``HANDOVER_EVERY`` calls, at ``HANDOVER_BYTES`` or when

@@ -114,6 +114,8 @@ class RunLog:
         Written into every part (``split`` metadata) so that parts of different runs are never joined.
     min_free : int
         Bytes the writer keeps free on its filesystem (0: no watch); see :attr:`disk_low`.
+    lossless : bool
+        Wait for the writer when its pipe is full instead of dropping records (a lockstep run: nothing else waits).
     """
 
     def __init__(self, path: Path, observers: Sequence[str], metadata: Mapping[str, Mapping[str, str]], *,
@@ -121,7 +123,7 @@ class RunLog:
                  can_channel: str = "", frames: Sequence[FrameSpec] = (), live: LiveOptions | None = None,
                  chunk_size: int = 64 * 1024, flush_interval: float = 0.5, queue_size: int = 65536,
                  overwrite: bool = False, cpus: frozenset[int] | None = None, split_cycles: int = 0,
-                 run_id: str = "", min_free: int = 0) -> None:
+                 run_id: str = "", min_free: int = 0, lossless: bool = False) -> None:
         self.path = Path(path)
         if chunk_size < 1024 or queue_size < 1 or not flush_interval > 0:
             raise LogError(f"{self.path}: need chunk_size >= 1024, queue_size >= 1, flush_interval > 0")
@@ -149,7 +151,8 @@ class RunLog:
                   "library": f"elastic-joint-hil {vers['elastic-joint-hil']}",
                   "metadata": {META_VERSIONS: vers, META_HOST: host(), **meta},
                   "split": {"cycles": int(split_cycles), "run_id": str(run_id)}, "min_free": int(min_free)}
-        self._pipe = RecordPipe("hil.log.writer", header, 256 * int(queue_size), _EVENT_RESERVE, cpus)
+        # lossless: a lockstep loop waits for its writer rather than drop records (hil.log.pipe.RecordPipe)
+        self._pipe = RecordPipe("hil.log.writer", header, 256 * int(queue_size), _EVENT_RESERVE, cpus, lossless)
 
     # ---------------------------------------------------------------- producer side (the loop thread)
 

@@ -6,6 +6,7 @@ Pure Python floats: one :meth:`Pid.update` is a handful of float operations in t
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from hil.config import ControllerConfig
 from hil.run.trajectory import Trajectory, make_trajectory
@@ -19,7 +20,7 @@ class Pid:
 
         ė_k = (e_k − e_{k−1}) / Δt      (0 on the first update after construction or :meth:`reset`)
         I*  = I_{k−1} + e_k·Δt
-        u   = kp·e_k + ki·I* + kd·ė_k
+        u   = kp·e_k + ki·I* + kd·ė_k + u_ff
         if |u| ≤ u_max:  I_k = I*                         (integrate)
         else:            I_k = I_{k−1},  u = u_max·sign(u)   (clamp: freeze the integral while saturated)
 
@@ -69,8 +70,9 @@ class Pid:
         self._integral = 0.0
         self._e_prev = None
 
-    def update(self, reference: float, measured: float) -> float:
-        """Torque command u [N m] for reference r and measured motor position y [rad]."""
+    def update(self, reference: float, measured: float, feedforward: float = 0.0) -> float:
+        """Torque command u [N m] for reference r and measured motor position y [rad], plus a feed-forward torque
+        u_ff [N m] (``hil identify``'s excitation) inside the same limit."""
         e = reference - measured
         if not math.isfinite(e):
             return 0.0
@@ -78,7 +80,7 @@ class Pid:
         de = 0.0 if self._e_prev is None else (e - self._e_prev) / dt
         self._e_prev = e
         trial = self._integral + e * dt
-        u = self.kp * e + self.ki * trial + self.kd * de
+        u = self.kp * e + self.ki * trial + self.kd * de + feedforward
         lim = self.torque_limit
         if abs(u) <= lim:
             self._integral = trial
@@ -89,3 +91,25 @@ class Pid:
 def make_load_torque(cfg: ControllerConfig) -> Trajectory:
     """The load-motor torque profile τ_l(t) [N m] of ``controller.load_torque`` (a constant 0 for kind NONE)."""
     return make_trajectory(cfg.load_torque)
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """The bounds of an identification experiment (``hil identify``): the motor stays within ``window`` [rad] of
+    its position at the first cycle, and the controller's demand never reaches ``torque_limit`` [N m] (the PID's
+    limit in such a run). Leaving either is a safe stop (:attr:`hil.run.loop.StopReason.ENVELOPE`)."""
+
+    window: float
+    torque_limit: float
+
+
+@dataclass(frozen=True, slots=True)
+class Experiment:
+    """What an identification experiment changes in a session (:func:`hil.run.session.run_session`): its own
+    controller and reference, a feed-forward torque added to the controller's output, and its envelope. The
+    loop, the master and the log are those of any run."""
+
+    pid: Pid
+    reference: Trajectory
+    feedforward: Trajectory
+    envelope: Envelope

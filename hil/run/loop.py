@@ -31,7 +31,7 @@ from drivers.sensor import SensorSample
 from hil.config import Config
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.run.accelerometer import make_sensor_input
-from hil.run.controller import Pid
+from hil.run.controller import Envelope, Pid
 from hil.run.metrics import ErrorStats, LatencyHistogram
 from hil.run.pipeline import EstimationPipeline, Gap, make_lowpass
 from hil.run.trajectory import Trajectory
@@ -58,6 +58,7 @@ class StopReason(enum.IntEnum):
     LOG_ERROR = 7
     DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
     DISK_FULL = 9  # the log's filesystem fell below log.min_free: stopped while the log can still be finished
+    ENVELOPE = 10  # an identification experiment left its motion window or reached its torque limit
 
 
 class SafeStop(HilError):
@@ -155,8 +156,11 @@ class HilLoop:
     def __init__(self, cfg: Config, master: Master, observers: Sequence[tuple[str, Observer]], pid: Pid,
                  reference: Trajectory, load_torque: Trajectory, log: RunLog | NullLog, *, lockstep: bool,
                  stop_requested: Callable[[], StopReason | None], settle: float = 1.0,
-                 progress: Callable[[float, int, int], None] | None = None) -> None:
+                 progress: Callable[[float, int, int], None] | None = None,
+                 feedforward: Trajectory | None = None, envelope: Envelope | None = None) -> None:
         self.cfg = cfg
+        self.feedforward = feedforward
+        self.envelope = envelope
         self.master = master
         self.observers = tuple(observers)
         self.pid = pid
@@ -204,6 +208,9 @@ class HilLoop:
         t0 = clock() + period_ns
         reschedule_ns = round(RESCHEDULE_AFTER * period_ns)
         record = stats.record
+        ff = self.feedforward
+        env = self.envelope
+        start_m: float | None = None
         for k in cycles:
             deadline = t0 + k * period_ns
             woke = clock() if self.lockstep else wait_until(deadline, wait, margin_ns)
@@ -274,9 +281,12 @@ class HilLoop:
             if abs(ref - theta_c) > following:
                 raise SafeStop(StopReason.FOLLOWING_ERROR,
                                f"following error {ref - theta_c:+.4f} rad exceeds {following:.4f} rad at t={t:.3f} s")
-            tau = self.pid.update(ref, theta_c)
+            tau = self.pid.update(ref, theta_c) if ff is None else self.pid.update(ref, theta_c, ff.value(t))
             if tau == limit or tau == -limit:
                 stats.at_limit += 1
+            if env is not None:
+                start_m = theta_m if start_m is None else start_m
+                self._check_envelope(env, theta_m - start_m, tau, t)
             pm, _pl = self.master.command(tau, self.load_torque.value(t))
             tau_sent = sm.permille_to_torque(pm)
             pipeline.commanded(tau_sent)
@@ -290,6 +300,15 @@ class HilLoop:
                       (sample.sync_wire, wire_late * 1e-3, h, int(gap),
                        *((counts_a, pipeline.encoder_acc) if sensor_extra else ())))
         return StopReason.COMPLETED
+
+    @staticmethod
+    def _check_envelope(env: Envelope, moved: float, tau: float, t: float) -> None:
+        if abs(moved) > env.window:
+            raise SafeStop(StopReason.ENVELOPE, f"the motor moved {moved:+.4f} rad from its start, outside the "
+                                                f"experiment's window of {env.window:g} rad, at t={t:.3f} s")
+        if abs(tau) >= env.torque_limit:
+            raise SafeStop(StopReason.ENVELOPE, f"the torque demand reached the experiment's limit of "
+                                                f"{env.torque_limit:g} N m at t={t:.3f} s")
 
     def _anomaly(self, sample: CycleSample, k: int) -> None:
         """Count and log TPDOs that were late, duplicated, of a wrong DLC, or frames from unknown nodes."""

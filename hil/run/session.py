@@ -26,7 +26,7 @@ from hil.log.live import LiveOptions
 from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.log.space import split_cycles
 from hil.run.accelerometer import SENSOR_FIELDS, make_sensor_input
-from hil.run.controller import Pid, make_load_torque
+from hil.run.controller import Experiment, Pid, make_load_torque
 from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
 from hil.run.pipeline import build_observers
 from hil.run.signals import SignalGuard, StopRequested
@@ -59,7 +59,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                 progress: Callable[[float, int, int], None] | None = None,
                 announce: Callable[[str], None] | None = None,
                 helper_cpus: frozenset[int] | None = None, sync_echo: bool = False, clock: RunClock | None = None,
-                live: LiveOptions | None = None, log: RunLog | NullLog | None = None, run_id: str = "") -> SessionResult:
+                live: LiveOptions | None = None, log: RunLog | NullLog | None = None, run_id: str = "",
+                experiment: Experiment | None = None) -> SessionResult:
     """Log, bring-up, loop, safe shutdown on an open bus — the body of ``hil run``, also run in-process by tests.
 
     On every exit path the drives get zero torque on the next SYNC, are disabled and NMT-stopped
@@ -69,6 +70,8 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     timestamp is the SYNC's wire time, the sample instant of the estimation. ``clock`` is the run's (default: started
     now); ``live`` serves the run from the log's writer process.
     ``log`` replaces the run log at ``log_path`` (``hil study`` keeps the cycle records in memory).
+    ``experiment`` replaces the configured reference with its own, adds its feed-forward torque and bounds the run
+    by its envelope (``hil identify``).
     With ``log.split`` the log writer cuts the run log into parts named after ``log_path``
     (:mod:`hil.log.split`), each carrying ``run_id``.
     """
@@ -82,7 +85,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                            can_channel=channel_name(cfg.bus.interface, cfg.bus.channel),
                            frames=config_frames(cfg.drives, cfg.encoder.resolution), live=live,
                            overwrite=overwrite, cpus=helper_cpus, split_cycles=split_cycles(cfg), run_id=run_id,
-                           min_free=round(cfg.log.min_free)))
+                           min_free=round(cfg.log.min_free), lossless=lockstep))
 
     def sink(r: FrameRecord) -> None:
         # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
@@ -94,9 +97,15 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
                     frame_sink=None if isinstance(log, NullLog) else sink, lockstep=lockstep, sync_echo=sync_echo,
                     sensor=cfg.sensors.accelerometer)
-    loop = HilLoop(cfg, master, observers, Pid.from_config(cfg.controller, dt),
-                   make_trajectory(cfg.controller.trajectory), make_load_torque(cfg.controller), log,
-                   lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress)
+    if experiment is None:
+        pid = Pid.from_config(cfg.controller, dt)
+        reference = make_trajectory(cfg.controller.trajectory)
+    else:
+        pid, reference = experiment.pid, experiment.reference
+    loop = HilLoop(cfg, master, observers, pid, reference, make_load_torque(cfg.controller), log,
+                   lockstep=lockstep, stop_requested=lambda: signal_reason(guard.received), progress=progress,
+                   feedforward=None if experiment is None else experiment.feedforward,
+                   envelope=None if experiment is None else experiment.envelope)
     reason, message = StopReason.COMPLETED, ""
     logged = False
     acc = cfg.sensors.accelerometer

@@ -191,6 +191,30 @@ class Trapezoid(Trajectory):
         return self._phase(t)[1]
 
 
+@dataclass(frozen=True, slots=True)
+class Sampled(Trajectory):
+    """r(t) from a table of samples r_k = r(k Δt) (``hil identify``'s designed references and excitations): the
+    loop asks at t = kΔt, so the table is the signal exactly, with no per-cycle arithmetic. Past its end the table
+    repeats (``periodic``) or holds its last value; ṙ is the backward difference.
+    """
+
+    dt: float
+    values: tuple[float, ...]
+    periodic: bool = False
+
+    def _index(self, t: float) -> int:
+        k = round(t / self.dt)
+        n = len(self.values)
+        return k % n if self.periodic else min(max(k, 0), n - 1)
+
+    def value(self, t: float) -> float:
+        return self.values[self._index(t)]
+
+    def velocity(self, t: float) -> float:
+        k = self._index(t)
+        return 0.0 if k == 0 else (self.values[k] - self.values[k - 1]) / self.dt
+
+
 def make_trajectory(cfg: TrajectoryConfig) -> Trajectory:
     """The trajectory a :class:`TrajectoryConfig` describes (see its docstring for the kinds).
 

@@ -28,7 +28,7 @@ import numpy as np
 from drivers.budget import BusLoadWarning, check_budget
 from drivers.units import TWO_PI, format_si, parse_quantity
 from hil.analysis.scoring import SETTLE
-from hil.config import Config, EmulatorMode, parse_config, with_overrides
+from hil.config import Config, EmulatorMode, emulated_plant, parse_config, with_overrides
 from hil.study.spec import GAIN_AXIS, Draw, DrawAt, DrawKind, StudySpec
 from observer.errors import ConfigError
 
@@ -118,12 +118,15 @@ class Builder:
                     if emulated_doc is observed_doc:
                         emulated_doc = copy.deepcopy(observed_doc)
                     set_path(emulated_doc, key, value)
+                    if key[len("plant."):] in ((emulated_doc.get("emulator") or {}).get("plant") or {}):
+                        set_path(emulated_doc, f"emulator.{key}", value)  # the study's value, not emulator.plant's
                 else:
                     set_path(observed_doc, key, value)
                     if emulated_doc is not observed_doc:
                         set_path(emulated_doc, key, value)
             observed = parse_config(observed_doc, src)
-            plant = parse_config(emulated_doc, src).plant if emulated_doc is not observed_doc else observed.plant
+            # the emulated rig: plant: with emulator.plant over it (hil.config.emulated_plant), the study's keys on top
+            plant = emulated_plant(parse_config(emulated_doc, src) if emulated_doc is not observed_doc else observed)
             observed = with_overrides(observed, rate=rate, duration=self.spec.duration, mode=EmulatorMode.LOCKSTEP)
             if self.spec.observers is not None:
                 observed = dataclasses.replace(
@@ -135,7 +138,8 @@ class Builder:
             msg = str(exc)
             raise ConfigError(msg if msg.startswith(self.spec.source) else f"{src}: {msg}") from None
         values = tuple((k, v if k == GAIN_AXIS else si_value(v)) for k, v in settings)
-        return Case(name, kind, settings, values, observed, dataclasses.replace(observed, plant=plant))
+        return Case(name, kind, settings, values, observed,
+                    dataclasses.replace(observed, plant=plant, emulator=dataclasses.replace(observed.emulator, plant=())))
 
     def check_unit(self, key: str, value: Any, where: str) -> None:
         """A value for a key the configuration writes with a unit must have a unit of the same dimension."""

@@ -25,8 +25,9 @@ import logging
 import math
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import can
@@ -36,11 +37,13 @@ from hil.analysis.scoring import SETTLE, score_blocks
 from hil.config import Config
 from hil.log.columns import BLOCK
 from hil.log.columns_read import Columns
-from hil.log.runlog import NullLog
+from hil.log.runlog import NullLog, RunLog
 from hil.log.schemas import CYCLE_HEAD
 from hil.log.truth import FIELDS as TRUTH_FIELDS
+from hil.log.truth import TruthSink
+from hil.run.controller import Experiment
 from hil.run.loop import TIMING_FIELDS, StopReason
-from hil.run.session import run_session
+from hil.run.session import SessionResult, run_session
 from hil.run.signals import SignalGuard
 from sim_plant.emulator import Emulator
 
@@ -236,19 +239,22 @@ class LockstepResult:
         return self.reason is StopReason.COMPLETED
 
 
-def run_lockstep(observed: Config, emulated: Config, transport: Transport = Transport.LINK) -> LockstepResult:
-    """One lockstep run: the observers and controller configured by ``observed``, the rig by ``emulated``.
-
-    The two differ only in ``plant`` (a model mismatch); the emulator takes its rate from ``observed``.
-    """
+def _tolerant(observed: Config) -> Config:
+    """``observed`` with the stall tolerance of an in-process run (see :data:`STALL_TOLERANCE`)."""
     d = observed.drives
-    cfg = dataclasses.replace(observed, drives=dataclasses.replace(  # see STALL_TOLERANCE
+    return dataclasses.replace(observed, drives=dataclasses.replace(
         d, heartbeat_timeout=max(d.heartbeat_timeout, STALL_TOLERANCE), sdo_timeout=max(d.sdo_timeout, STALL_TOLERANCE),
         state_timeout=max(d.state_timeout, STALL_TOLERANCE), boot_timeout=max(d.boot_timeout, STALL_TOLERANCE)))
+
+
+def session_in_process(observed: Config, emulated: Config, log_path: Path | None,
+                       metadata: Mapping[str, Mapping[str, str]], *, log: RunLog | NullLog | None = None,
+                       truth: TruthSink | None = None, experiment: Experiment | None = None,
+                       transport: Transport = Transport.LINK, overwrite: bool = False) -> SessionResult:
+    """:func:`hil.run.session.run_session` in lockstep against the emulator of ``emulated`` in this process: the
+    run log at ``log_path`` (or ``log``), the truth to ``truth``; ``experiment`` as ``hil identify`` gives it."""
+    cfg = _tolerant(observed)
     master_end, emulator_end = link_pair() if transport is Transport.LINK else virtual_pair()
-    truth = TruthRecords()
-    cycles = CycleRecords(cfg.observer.run)
-    t0 = time.perf_counter()
     emu = Emulator(emulated, emulator_end, truth_sink=truth, rate=cfg.loop.rate)
     link = LockstepLink(master_end, emulator_end, emu)
     bringup_log = logging.getLogger("drivers.bringup")
@@ -257,16 +263,28 @@ def run_lockstep(observed: Config, emulated: Config, transport: Transport = Tran
     # on a worker's stderr they would only bury the study's progress.
     bringup_log.setLevel(logging.ERROR)
     try:
-        result = run_session(cfg, link, None, {}, SignalGuard(), lockstep=True, tpdo_deadline=STALL_TOLERANCE,
-                             log=cycles)
+        return run_session(cfg, link, log_path, metadata, SignalGuard(), lockstep=True,
+                           tpdo_deadline=STALL_TOLERANCE, log=log, experiment=experiment, overwrite=overwrite)
     finally:
         bringup_log.setLevel(level)
         emu.close()
         link.shutdown()
+
+
+def run_lockstep(observed: Config, emulated: Config, transport: Transport = Transport.LINK) -> LockstepResult:
+    """One lockstep run: the observers and controller configured by ``observed``, the rig by ``emulated``.
+
+    The two differ only in ``plant`` (a model mismatch); the emulator takes its rate from ``observed``.
+    """
+    truth = TruthRecords()
+    cycles = CycleRecords(observed.observer.run)
+    t0 = time.perf_counter()
+    result = session_in_process(observed, emulated, None, {}, log=cycles, truth=truth, transport=transport)
     wall = time.perf_counter() - t0
-    s = score_blocks(cycles.blocks(), cfg.observer.run, SETTLE, truth.theta_l())
+    names = observed.observer.run
+    s = score_blocks(cycles.blocks(), names, SETTLE, truth.theta_l())
     # against the encoder: the loop's own running errors, as hil run's summary (bit for bit the same figure)
     return LockstepResult(result.reason, result.message, result.stats.cycles,
-                          {n: result.stats.vs_encoder[n].rmse for n in cfg.observer.run},
-                          {n: s.vs_truth[n].rmse for n in cfg.observer.run}, wall, result.stats.held_over,
+                          {n: result.stats.vs_encoder[n].rmse for n in names},
+                          {n: s.vs_truth[n].rmse for n in names}, wall, result.stats.held_over,
                           result.stats.late, result.warnings)
