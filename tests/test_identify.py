@@ -251,7 +251,10 @@ def test_table1_stiffness_is_named_not_determined_with_numbers() -> None:
     rec = _plant_record(p, 2000, 2)
     verdicts = {v.name: v for v in structural([rec], p, None, 1000.0)}
     assert not verdicts["k1"].determined
-    assert "the resonance (8.6 kHz) is above Nyquist (500 Hz)" in verdicts["k1"].reason
+    assert "the resonance (8.6 kHz, the configured model's: the FRF has none below Nyquist) is above Nyquist (500 Hz)" \
+        in verdicts["k1"].reason
+    assert not verdicts["D"].determined and "D/k1 = 0.4 ms against a period of 1 ms" in verdicts["D"].reason
+    assert not verdicts["J_m/J_l"].determined
     assert "counts: k1 is known to ±" in verdicts["k1"].reason
     assert not verdicts["k2"].determined and "of the shaft torque" in verdicts["k2"].reason
     assert not verdicts["theta_B"].determined

@@ -190,7 +190,7 @@ class FrfExperiment:
     """``identify.frf``: a Schroeder multisine torque on a PD position loop that moves the motor back and forth at
     ``drift`` (so that its friction stays on one side of zero speed while a period is measured)."""
 
-    band_low: float = 2.0  # Hz
+    band_low: float = 5.0  # Hz: above the position loop's crossover (below it the loop cancels the excitation)
     band_high: float = 450.0  # Hz (at most 0.45 of the loop rate)
     resolution: float = 1.0  # Hz: the line spacing, the inverse of the multisine's period
     periods: int = 8  # averaged, one per leg of the back-and-forth motion

@@ -36,6 +36,7 @@ from sim_plant.plant import Tolerance
 from sim_plant.simulate import simulate_segments
 
 DYNAMIC = ("J_m", "J_l", "D", "k1", "k2", "theta_B")
+SUM = "J_m+J_l"  # a free parameter that scales both inertias by one factor (a shaft too rigid to split them)
 # Looser than the emulator's own (1e-9 rad, 1e-10 rad, 1e-6 rad/s): 2x faster, its error 1e-8 rad over a segment
 # is 1 % of a count, and the finite-difference steps (1e-3 in log p) move the angles far more than it.
 FIT_TOLERANCE = Tolerance(theta=1e-8, deflection=1e-9, omega=1e-5)
@@ -112,7 +113,7 @@ class _Problem:
         self.seg = seg
         self.base = base
         self.free = free
-        self.p0 = np.array([max(getattr(base, k), 1e-12) for k in free])
+        self.p0 = np.array([max(base.J_m + base.J_l if k == SUM else getattr(base, k), 1e-12) for k in free])
         n_res = 2 * seg.samples
         rows = np.concatenate([np.arange(s, s + n) for s, n in zip(np.cumsum(np.r_[0, seg.lengths[:-1]]),
                                                                   seg.lengths, strict=True)])
@@ -130,7 +131,13 @@ class _Problem:
 
     def params(self, x: np.ndarray) -> PlantParams:
         values = self.p0 * np.exp(x[:len(self.free)])
-        return dataclasses.replace(self.base, **{k: float(v) for k, v in zip(self.free, values, strict=True)})
+        out = {}
+        for k, v, v0 in zip(self.free, values, self.p0, strict=True):
+            if k == SUM:
+                out["J_m"], out["J_l"] = self.base.J_m * v / v0, self.base.J_l * v / v0
+            else:
+                out[k] = float(v)
+        return dataclasses.replace(self.base, **out)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         seg = self.seg
@@ -165,7 +172,7 @@ def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, s
                           jac_sparsity=prob.sparsity[:, nk:], diff_step=DIFF_STEP, x_scale="jac", max_nfev=20)
         nfev += v.nfev
         r = least_squares(prob.residuals, np.concatenate([z, v.x]), method="trf", jac_sparsity=prob.sparsity,
-                          diff_step=DIFF_STEP, x_scale="jac", max_nfev=60, xtol=1e-10, ftol=1e-10)
+                          diff_step=DIFF_STEP, x_scale="jac", max_nfev=100)
         nfev += r.nfev
         if best is None or r.cost < best.cost:
             best = r
@@ -184,7 +191,7 @@ def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, s
     cov = cluster_covariance(jtj, np.asarray(scores))
     ests = []
     for i, k in enumerate(free):
-        value = getattr(params, k)
+        value = params.J_m + params.J_l if k == SUM else getattr(params, k)
         ests.append(Estimate(k, value, float(value * math.sqrt(max(cov[i, i], 0.0)))))
     rms = float(np.sqrt(np.mean(res**2)))
     return GreyBoxFit(params, tuple(ests), free, rms, int(seg.starts.shape[0]), seg.samples, starts,

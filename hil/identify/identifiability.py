@@ -27,6 +27,7 @@ from observer.params import PlantParams
 MIN_DEFLECTION_COUNTS = 100  # below: half a count is more than 0.5 % of the largest deflection
 MIN_CUBIC_SHARE = 0.01  # of the shaft torque (RMS), in the record where it is largest
 MIN_BREAK_SHARE = 0.05  # of the samples on each side of θ_B
+SPLIT = "J_m/J_l"  # the verdict on the inertias' split (the grey-box fit then fits their sum, hil.identify.greybox.SUM)
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,15 +51,25 @@ def structural(records: Sequence[Record], prior: PlantParams, resonance: float |
     deltas = [d - d[0] for d in deltas if d.shape[0]]  # both encoders read 0 at rest: a mounting offset is not a twist
     largest = max(float(np.abs(d).max()) for d in deltas) / q
     nyquist = 0.5 * rate
+    seen = resonance is not None
     f_r = resonance if resonance is not None else math.sqrt(prior.k1 * (1 / prior.J_m + 1 / prior.J_l)) / (2 * math.pi)
+    which = "the FRF's" if seen else "the configured model's: the FRF has none below Nyquist"
     out = []
     if f_r > nyquist and largest < MIN_DEFLECTION_COUNTS:
-        out.append(Verdict("k1", False, f"the resonance ({_hz(f_r)}) is above Nyquist ({_hz(nyquist)}) and the largest "
+        out.append(Verdict("k1", False, f"the resonance ({_hz(f_r)}, {which}) is above Nyquist ({_hz(nyquist)}) and the largest "
                                         f"deflection was {largest:.0f} counts: k1 is known to ±{50 / max(largest, 0.5):.1f} % "
                                         f"at best (half a count of {largest:.0f})"))
+        # a shaft this rigid to the records hides what acts only through its twist
+        relax = prior.D / prior.k1
+        out.append(Verdict("D", False, f"the shaft is rigid to these records (k1): D acts on a twist of at most "
+                                       f"{largest:.0f} counts, whose mode relaxes in D/k1 = {relax * 1e3:.2g} ms against a "
+                                       f"period of {1e3 / rate:.3g} ms"))
+        out.append(Verdict(SPLIT, False, "the shaft is rigid to these records (k1): the motor and the link move as one, "
+                                         "so only J_m + J_l is determined; both are scaled by one factor (the "
+                                         "configured split kept)"))
     else:
         where = "below" if f_r <= nyquist else "above"
-        out.append(Verdict("k1", True, f"the resonance ({_hz(f_r)}) is {where} Nyquist ({_hz(nyquist)}); the largest "
+        out.append(Verdict("k1", True, f"the resonance ({_hz(f_r)}, {which}) is {where} Nyquist ({_hz(nyquist)}); the largest "
                                        f"deflection was {largest:.0f} counts"))
     shares = []
     for d in deltas:

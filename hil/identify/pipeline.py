@@ -19,7 +19,7 @@ from hil.identify.design import ExperimentKind, design
 from hil.identify.frf import Features, FrequencyResponse, estimate, features
 from hil.identify.friction import NAMES as FRICTION_NAMES
 from hil.identify.friction import FrictionFit, fit_friction, friction_map
-from hil.identify.identifiability import Verdict, statistical, structural
+from hil.identify.identifiability import SPLIT, Verdict, statistical, structural
 from hil.identify.record import Record
 from hil.identify.stats import Estimate
 from observer.errors import ConfigError, HilError
@@ -106,8 +106,14 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
     verdicts.extend(struct)
     free = ["J_m", "J_l", "D"]
     for v in struct:
+        if v.name == SPLIT:  # only the sum: one factor on both inertias
+            free = [greybox.SUM if k == "J_m" else k for k in free if k != "J_l"]
+            continue
+        if v.name in free and not v.determined:
+            free.remove(v.name)
         if v.determined:
-            free.append(v.name)
+            if v.name not in free:
+                free.append(v.name)
         else:
             kept[v.name] = v.reason
             start = dataclasses.replace(start, **{v.name: getattr(prior, v.name)})
@@ -116,10 +122,11 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
     fit = greybox.fit(seg, start, tuple(free), opts.starts)
     stat = statistical(fit.estimates, opts.max_interval)
     undetermined = [v for v in stat if not v.determined]
-    if undetermined and fit.converged:
+    if undetermined:  # (a first fit with a flat direction may stop at its evaluation limit: the refit decides)
         for v in undetermined:
             kept[v.name] = v.reason
-            start = dataclasses.replace(start, **{v.name: getattr(prior, v.name)})
+            names = ("J_m", "J_l") if v.name == greybox.SUM else (v.name,)
+            start = dataclasses.replace(start, **{k: getattr(prior, k) for k in names})
         free = [k for k in free if k not in kept]
         first = fit
         fit = greybox.fit(seg, start, tuple(free), opts.starts) if free else first
@@ -129,7 +136,12 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
         raise FitError(f"the grey-box fit did not converge ({fit.message}; residual {fit.rms_counts:.3g} counts RMS "
                        f"over {fit.samples} samples): nothing written")
     for e in fit.estimates:
-        if e.name not in kept:
+        if e.name == greybox.SUM and e.name not in kept:  # the sum only: neither inertia is written
+            for k in ("J_m", "J_l"):
+                kept[k] = (f"only J_m + J_l = {e.value:.6g} kg m^2 (95 %: ±{100 * e.relative:.2g} %) is determined (the "
+                           "shaft is rigid to these records): set the two so that they sum to it")
+            start = dataclasses.replace(start, J_m=prior.J_m, J_l=prior.J_l)
+        elif e.name not in kept:
             written[e.name] = e
     identified = dataclasses.replace(prior, **{k: e.value for k, e in written.items()})
     val = _validate(cfg, records.get(ExperimentKind.VALIDATION), identified, prior)
