@@ -143,3 +143,43 @@ def test_bad_input_and_safe_stops(identified: tuple[Path, Path, subprocess.Compl
     assert stop.returncode == 1, stop.stderr
     assert "safe stop: ENVELOPE: the torque demand reached the experiment's limit of 1 N m" in stop.stderr
     assert (tmp_path / "s" / "friction.mcap").exists() and not (tmp_path / "s" / "identified.yaml").exists()
+
+
+def test_on_a_bus_it_asks_first_and_runs_on_the_clock(tmp_path: Path) -> None:
+    """Without --emulate: a sim-plant started by hand on the config's port stands in for the rig. No terminal and
+    no --yes: refused before anything moves; with --yes: the confirmation is printed and the experiment runs."""
+    import selectors
+    import signal
+
+    from hil.run.emulate import free_udp_port
+
+    port = free_udp_port()
+    cfg = config(tmp_path, validation={"duration": "1 s"})
+    doc = yaml.safe_load(cfg.read_text(encoding="utf-8"))
+    doc["bus"]["port"] = port
+    doc["emulator"]["mode"] = "wall_clock"
+    doc["safety"]["tpdo_holdover"] = "50 ms"  # this 2-core VM stalls a process now and then (test_wallclock_e2e.py)
+    cfg.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.cli", "--config", str(cfg)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        assert sel.select(timeout=60.0), "sim-plant did not start"
+        assert proc.stdout.readline().strip() == "ready"
+        no = hil("identify", "--config", str(cfg), "--experiment", "validation", "--out", str(tmp_path / "no"),
+                 cwd=tmp_path)
+        assert no.returncode == 2 and "refusing to move a real rig without confirmation" in no.stderr, no.stderr
+        assert not (tmp_path / "no").exists()
+        yes = hil("identify", "--config", str(cfg), "--experiment", "validation", "--yes", "--out",
+                  str(tmp_path / "yes"), cwd=tmp_path)
+        assert yes.returncode == 0, yes.stderr
+        assert "about to identify a real rig: validation, 1 s of motion" in yes.stderr
+        assert "confirmed by --yes" in yes.stderr
+        meta = open_run(tmp_path / "yes" / "validation.mcap").metadata()
+        assert meta["run"]["mode"] == "wall_clock" and meta["identify"]["experiment"] == "validation"
+        assert int(meta["summary"]["cycles"]) >= 990
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15.0)

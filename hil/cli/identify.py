@@ -24,7 +24,6 @@ from hil.identify.design import ExperimentKind, design
 from hil.identify.record import read_records
 from hil.identify.runner import Outcome, rig_seconds, run_experiments
 from hil.run.loop import StopReason
-from hil.run.session import LOCKSTEP_DEADLINE
 from hil.run.signals import SignalGuard
 from observer.errors import ConfigError, ObserverDesignError
 
@@ -130,7 +129,7 @@ def _experiments(cfg: Config, kinds: tuple[ExperimentKind, ...], args: argparse.
         with SignalGuard() as guard:
             guard.raising = True
             try:
-                identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, LOCKSTEP_DEADLINE,
+                identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, cfg.loop.tpdo_deadline,
                                     lockstep=False).prepare()
                 confirm([*describe(cfg, kinds), *(f"  {i.describe()}" for i in identities)], assume_yes=args.yes,
                         interactive=sys.stdin.isatty(), show=lambda line: print(line, file=sys.stderr, flush=True),

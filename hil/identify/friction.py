@@ -27,7 +27,8 @@ The fit is weighted least squares of
 
 over (f_c, f_v, μ_k, α, β) — positive ones on a log scale, μ_k on a logit scale — by ``scipy.optimize.least_squares``
 (trust-region reflective) from the configured values and from ``starts − 1`` points scattered around them; the best
-is kept, with standard errors from (JᵀJ)⁻¹s² (the plateaus are independent).
+is kept, with standard errors from (JᵀJ)⁻¹s² (the plateaus are independent) and Student's t with n − 5 degrees of
+freedom for the interval.
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import t as student_t
 
 from hil.config import Config
 from hil.identify.design import Design
 from hil.identify.record import Record
-from hil.identify.stats import Estimate, covariance
+from hil.identify.stats import Z95, Estimate, covariance
 from observer.errors import ConfigError
 from observer.params import PlantParams
 
@@ -79,6 +81,7 @@ class FrictionFit:
     rms: float  # N m
     starts: int
     converged: bool
+    cov: np.ndarray  # covariance of (f_c, f_v, mu_k, alpha, beta) [their units], as NAMES (no Student widening)
 
     def value(self, name: str) -> float:
         return next(e.value for e in self.estimates if e.name == name)
@@ -92,9 +95,10 @@ def friction_curve(p: PlantParams | dict[str, float], omega: np.ndarray) -> np.n
     return g("f_v") * w + g("f_c") * (g("mu_k") + (1 - g("mu_k")) * sech) * np.tanh(g("alpha") * w)
 
 
-def friction_map(rec: Record, d: Design, cfg: Config) -> FrictionMap:
-    """Speed, friction torque and standard error of each plateau of the friction experiment."""
-    j_sum = cfg.plant.J_m + cfg.plant.J_l
+def friction_map(rec: Record, d: Design, cfg: Config, j_sum: float | None = None) -> FrictionMap:
+    """Speed, friction torque and standard error of each plateau of the friction experiment; ``j_sum`` [kg m^2] for
+    the momentum balance (default: the configured J_m + J_l; ``hil.identify.pipeline`` maps again with the fitted)."""
+    j_sum = cfg.plant.J_m + cfg.plant.J_l if j_sum is None else j_sum
     dt = rec.dt
     speeds, torques, ses, ripples, samples = [], [], [], [], []
     for pl in d.plateaus:
@@ -169,11 +173,14 @@ def fit_friction(fmap: FrictionMap, prior: PlantParams, starts: int, seed: int =
     assert best is not None
     n, k = speed.shape[0], len(NAMES)
     cov_z = covariance(best.jac, best.fun, n - k)
+    # s² has n − k degrees of freedom: the interval is Student's, written as a standard error that Z95 scales to it
+    widen = float(student_t.ppf(0.975, max(1, n - k))) / Z95
     p = _to_params(best.x)
     # d p / d z: exp for the log-scaled ones, μ(1 − μ) for the logit
     grad = np.array([p["f_c"], p["f_v"], p["mu_k"] * (1 - p["mu_k"]), p["alpha"], p["beta"]])
-    ests = tuple(Estimate(name, p[name], float(grad[i] * math.sqrt(max(cov_z[i, i], 0.0))))
+    ests = tuple(Estimate(name, p[name], float(widen * grad[i] * math.sqrt(max(cov_z[i, i], 0.0))))
                  for i, name in enumerate(NAMES))
     fitted = fmap.model(p)
     res = fmap.torque - fitted
-    return FrictionFit(fmap, ests, res, float(np.sqrt(np.mean(res**2))), starts, bool(best.success))
+    cov = grad[:, None] * cov_z * grad[None, :]
+    return FrictionFit(fmap, ests, res, float(np.sqrt(np.mean(res**2))), starts, bool(best.success), cov)

@@ -11,10 +11,18 @@ friction would. The residuals are
 over every sample of every segment, q one encoder count. ``scipy.optimize.least_squares`` (trust-region reflective)
 minimises them over the plant parameters that are free — J_m, J_l, D, k1, k2, θ_B, each on a log scale around its
 start — and the segments' speeds, with the Jacobian's sparsity given (a segment's speeds move its residuals only),
-from the FRF's estimate and from ``starts − 1`` points scattered ×U(0.7, 1.4) around it; friction is held at the
-friction map's fit. The standard errors are the cluster-robust sandwich over segments
+from the FRF's estimate and then from up to ``starts − 1`` points scattered ×U(0.7, 1.4) around it, until one ends
+no lower than the best (by ``AGREE``): that start confirms the basin; friction is held at the friction map's fit.
+The standard errors are the cluster-robust sandwich over segments
 (:func:`hil.identify.stats.cluster_covariance`): within a segment the simulation error persists from sample to
-sample, between segments (each from its own measured start) it does not.
+sample, between segments (each from its own measured start) it does not. The held friction is itself an estimate
+(covariance Σ_φ): its share is added as in a two-step estimator (Murphy and Topel),
+
+.. math:: V_\theta \leftarrow V_\theta + G\,\Sigma_\varphi G^T,\qquad
+          G = -(J^TJ)^{-1}J^T J_\varphi,
+
+J_φ = ∂r/∂φ by central differences at the optimum (two simulations per friction parameter). Without it the
+intervals of J_l and D held the truth in 16 of 20 seeds of torque noise (bench/identify.py --part coverage).
 """
 
 from __future__ import annotations
@@ -41,6 +49,8 @@ SUM = "J_m+J_l"  # a free parameter that scales both inertias by one factor (a s
 # is 1 % of a count, and the finite-difference steps (1e-3 in log p) move the angles far more than it.
 FIT_TOLERANCE = Tolerance(theta=1e-8, deflection=1e-9, omega=1e-5)
 DIFF_STEP = 1e-3
+HELD_STEP = 1e-3  # relative central-difference step in a held parameter (as DIFF_STEP in log p)
+AGREE = 0.01  # a further start whose cost is not this share below the best one's ends the starts
 MAX_SAMPLES = 10_000  # of all segments together: the fit's cost is linear in them
 
 
@@ -154,8 +164,10 @@ class _Problem:
         return np.concatenate([z, self.seg.omega0.ravel()])
 
 
-def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, seed: int = 0) -> GreyBoxFit:
-    """Fit the ``free`` dynamic parameters (see the module docstring); the others stay as in ``start``."""
+def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, seed: int = 0,
+        held: tuple[tuple[str, ...], np.ndarray] | None = None) -> GreyBoxFit:
+    """Fit the ``free`` dynamic parameters (see the module docstring); the others stay as in ``start``.
+    ``held``: names of held parameters that are estimates themselves, and their covariance (their units)."""
     t0 = time.process_time()
     prob = _Problem(seg, start, free)
     rng = np.random.default_rng(seed)
@@ -174,8 +186,10 @@ def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, s
         r = least_squares(prob.residuals, np.concatenate([z, v.x]), method="trf", jac_sparsity=prob.sparsity,
                           diff_step=DIFF_STEP, x_scale="jac", max_nfev=100)
         nfev += r.nfev
-        if best is None or r.cost < best.cost:
-            best = r
+        if best is not None and r.cost > best.cost * (1.0 - AGREE):
+            best = r if r.cost < best.cost else best
+            break  # a scattered start that ends no lower confirms the basin: the further ones would too
+        best = r
     assert best is not None
     params = prob.params(best.x)
     jac = best.jac.tocsr() if hasattr(best.jac, "tocsr") else best.jac
@@ -189,6 +203,9 @@ def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, s
         scores.append(np.asarray(jac[rows].T @ res[rows]).ravel())
         pos += n
     cov = cluster_covariance(jtj, np.asarray(scores))
+    if held is not None and held[0]:
+        g = _held_sensitivity(seg, start, free, best.x, jac, jtj, held[0])
+        cov[:nk, :nk] += g @ held[1] @ g.T
     ests = []
     for i, k in enumerate(free):
         value = params.J_m + params.J_l if k == SUM else getattr(params, k)
@@ -198,9 +215,29 @@ def fit(seg: Segments, start: PlantParams, free: tuple[str, ...], starts: int, s
                       bool(best.status > 0), str(best.message), time.process_time() - t0, nfev)
 
 
+def _held_sensitivity(seg: Segments, start: PlantParams, free: tuple[str, ...], x: np.ndarray, jac,  # type: ignore[no-untyped-def]
+                      jtj: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """G = d x̂ / d φ of the free parameters (log scale) for the held ``names`` φ: −(JᵀJ)⁻¹ Jᵀ J_φ."""
+    cols = []
+    for name in names:
+        v = getattr(start, name)
+        h = HELD_STEP * max(abs(v), 1e-12)
+        plus = _Problem(seg, dataclasses.replace(start, **{name: v + h}), free).residuals(x)
+        minus = _Problem(seg, dataclasses.replace(start, **{name: v - h}), free).residuals(x)
+        cols.append((plus - minus) / (2 * h))
+    j_phi = np.stack(cols, axis=1)
+    dx = -np.linalg.pinv(jtj) @ np.asarray(jac.T @ j_phi)
+    return dx[:len(free)]
+
+
 def simulate(seg: Segments, p: PlantParams) -> np.ndarray:
-    """(θl, θm) simulated from each segment's start, speeds from central differences (the validation's)."""
-    x0s = np.stack([seg.theta_l[seg.starts], seg.omega0[:, 0], seg.theta_m[seg.starts], seg.omega0[:, 1]], axis=1)
+    """(θl, θm) simulated from each segment's start with the plant ``p`` held: the start angles as measured, the
+    start speeds estimated (as MATLAB's ``compare`` estimates initial conditions; the parameters are not touched)."""
+    prob = _Problem(seg, p, ())
+    r = least_squares(prob.residuals, prob.x0(), method="trf", jac_sparsity=prob.sparsity, diff_step=DIFF_STEP,
+                      x_scale="jac", max_nfev=30)
+    w = r.x.reshape(-1, 2)
+    x0s = np.stack([seg.theta_l[seg.starts], w[:, 0], seg.theta_m[seg.starts], w[:, 1]], axis=1)
     out, _ = simulate_segments(p, seg.starts, seg.lengths, x0s, seg.tau_m, np.zeros_like(seg.tau_m), seg.dt,
                                FIT_TOLERANCE)
     return out

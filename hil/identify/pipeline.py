@@ -25,7 +25,9 @@ from hil.identify.stats import Estimate
 from observer.errors import ConfigError, HilError
 from observer.params import PlantParams
 
-VALIDATION_SEGMENT = 1.0  # s: the validation record is simulated in segments this long from the measured states
+# s: the validation record is simulated in segments this long, each from its measured angles and estimated speeds (at
+# 1 s, a stick-slip phase of f_c x 1.5 made the simulation from central-difference speeds diverge: fit -50 %)
+VALIDATION_SEGMENT = 0.2
 EXCITED = 0.05  # |S_ur|/S_rr below this on a line: the applied torque did not carry the excitation there
 
 
@@ -119,7 +121,8 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
             start = dataclasses.replace(start, **{v.name: getattr(prior, v.name)})
     # 4. the grey-box fit; what its intervals do not determine goes back to the configured value, and it runs again
     seg = greybox.segments(dyn, opts.segment)
-    fit = greybox.fit(seg, start, tuple(free), opts.starts)
+    held = _held_friction(ffit, written)
+    fit = greybox.fit(seg, start, tuple(free), opts.starts, held=held)
     stat = statistical(fit.estimates, opts.max_interval)
     undetermined = [v for v in stat if not v.determined]
     if undetermined:  # (a first fit with a flat direction may stop at its evaluation limit: the refit decides)
@@ -129,12 +132,13 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
             start = dataclasses.replace(start, **{k: getattr(prior, k) for k in names})
         free = [k for k in free if k not in kept]
         first = fit
-        fit = greybox.fit(seg, start, tuple(free), opts.starts) if free else first
+        fit = greybox.fit(seg, start, tuple(free), opts.starts, held=held) if free else first
         stat = [*undetermined, *statistical(fit.estimates, opts.max_interval)]
     verdicts.extend(stat)
     if not fit.converged:
         raise FitError(f"the grey-box fit did not converge ({fit.message}; residual {fit.rms_counts:.3g} counts RMS "
                        f"over {fit.samples} samples): nothing written")
+    ffit, written, kept = _refit_friction(cfg, records, fit.params, ffit, written, kept, verdicts)
     for e in fit.estimates:
         if e.name == greybox.SUM and e.name not in kept:  # the sum only: neither inertia is written
             for k in ("J_m", "J_l"):
@@ -147,6 +151,33 @@ def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identificati
     val = _validate(cfg, records.get(ExperimentKind.VALIDATION), identified, prior)
     return Identification(prior, identified, written, kept, tuple(verdicts), ffit, fr, feats, fit, val,
                           time.process_time() - t0)
+
+
+def _held_friction(ffit: FrictionFit, written: dict[str, Estimate]) -> tuple[tuple[str, ...], np.ndarray]:
+    """The friction parameters the grey-box fit holds at their estimates, and their covariance."""
+    idx = [i for i, k in enumerate(FRICTION_NAMES) if k in written]
+    return tuple(FRICTION_NAMES[i] for i in idx), ffit.cov[np.ix_(idx, idx)]
+
+
+def _refit_friction(cfg: Config, records: dict[ExperimentKind, Record], fitted: PlantParams, first: FrictionFit,
+                    written: dict[str, Estimate], kept: dict[str, str], verdicts: list[Verdict]
+                    ) -> tuple[FrictionFit, dict[str, Estimate], dict[str, str]]:
+    """The friction map again with the fitted J_m + J_l in its momentum balance (the first used the configured one,
+    which may be 40 % off: the plateaus' residual accelerations then bias the map), and its fit again."""
+    fmap = friction_map(records[ExperimentKind.FRICTION], design(cfg, ExperimentKind.FRICTION), cfg,
+                        j_sum=fitted.J_m + fitted.J_l)
+    ffit = fit_friction(fmap, dataclasses.replace(cfg.plant, **{e.name: e.value for e in first.estimates}),
+                        cfg.identify.fit.starts)
+    written = {k: v for k, v in written.items() if k not in FRICTION_NAMES}
+    kept = {k: v for k, v in kept.items() if k not in FRICTION_NAMES}
+    verdicts[:] = [v for v in verdicts if v.name not in FRICTION_NAMES]
+    for v, e in zip(statistical(ffit.estimates, cfg.identify.fit.max_interval), ffit.estimates, strict=True):
+        verdicts.append(v)
+        if v.determined and ffit.converged:
+            written[e.name] = e
+        else:
+            kept[e.name] = v.reason if ffit.converged else "the friction fit did not converge"
+    return ffit, written, kept
 
 
 def _torque_share(rec: Record, d, fr: FrequencyResponse) -> np.ndarray:  # type: ignore[no-untyped-def]
