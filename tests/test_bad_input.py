@@ -84,7 +84,8 @@ def test_bad_config_on_the_command_line(capsys: pytest.CaptureFixture[str], tmp_
 
 def test_rate_the_bus_cannot_carry(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     line = run_bad(capsys, tmp_path, PAPER, "--rate", "3000")
-    assert "3000" in line or "bus" in line.lower(), line
+    assert line == ("hil run: bus budget exceeded: 515 bits/cycle x 3000 Hz = 1545000 bit/s = 154.5 % of 1e+06 bit/s "
+                    "(100 % at 1942 Hz)"), line
 
 
 @pytest.mark.parametrize("argv", [["run", "--config", str(PAPER), "--bogus"], ["run"], ["nope"]])

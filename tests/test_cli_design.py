@@ -33,8 +33,14 @@ def test_certify_json(capsys: pytest.CaptureFixture[str]) -> None:
     obj = json.loads(capsys.readouterr().out)
     assert obj["method"] == "certify" and obj["certified"] is True and obj["margin"] > 0
     assert obj["gain"] == [324.77, 302.86, 160.21, 667.88]
-    eig = sorted(complex(re, im).real for re, im in obj["eigenvalues"])
-    np.testing.assert_allclose(eig, [-5.82e5, -2.32e3, -351, -0.935], rtol=5e-3)  # REFERENCE.md
+    # A − LC of (6) with C = [0 0 1 0], written out here from Table 1 (k1, D, J_m) and Table 2's L
+    k1, d, jm = 1.5e6, 600.0, 0.001027
+    l1, l2, l3, l4 = obj["gain"]
+    a_lc = np.array([[0, 1, -l1, 0], [0, 0, -l2, 0], [0, 0, -l3, 1], [k1 / jm, d / jm, -k1 / jm - l4, -d / jm]])
+    want = sorted(np.linalg.eigvals(a_lc), key=lambda z: z.real)
+    got = sorted((complex(re, im) for re, im in obj["eigenvalues"]), key=lambda z: z.real)
+    np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-9)
+    assert [round(z.real, 3) for z in got] == [-581715.823, -2318.61, -350.743, -0.935]
 
 
 def test_structured_json_soft_shaft(capsys: pytest.CaptureFixture[str]) -> None:

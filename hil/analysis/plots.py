@@ -8,6 +8,9 @@
   their own beside it, on a scale of their own.
 - ``lateness.png``: wake lateness and compute time of every cycle of the run, in µs, each with the period drawn
   as a line; a lockstep run has no lateness panel (the loop does not wait: zero by construction), and says so.
+
+The whole-run traces are drawn decimated to their pixel columns (:mod:`hil.analysis.decimate`: each column's
+minimum and maximum), the enlarged windows in full.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from drivers.units import ARCSEC_PER_RAD
+from hil.analysis.decimate import minmax
 from hil.analysis.replay import ReplayResult
 
 COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
@@ -39,11 +43,11 @@ def zoom_centres(duration: float) -> tuple[float, float]:
 
 def _estimates(ax: plt.Axes, a: dict[str, np.ndarray], names: tuple[str, ...], sel: np.ndarray) -> None:
     t = a["t"][sel]
-    ax.plot(t, a["encoder"][sel], color="black", lw=2.0, label="load encoder")
+    ax.plot(*minmax(t, a["encoder"][sel]), color="black", lw=2.0, label="load encoder")
     if np.isfinite(a["truth"][sel]).any():
-        ax.plot(t, a["truth"][sel], color="grey", lw=1.0, ls=":", label="true link angle")
+        ax.plot(*minmax(t, a["truth"][sel]), color="grey", lw=1.0, ls=":", label="true link angle")
     for n in names:
-        ax.plot(t, a[n][sel], color=COLOURS.get(n), lw=1.0, ls="--", label=n)
+        ax.plot(*minmax(t, a[n][sel]), color=COLOURS.get(n), lw=1.0, ls="--", label=n)
 
 
 def write_plots(res: ReplayResult, out: Path) -> list[Path]:
@@ -98,7 +102,7 @@ def error_figure(res: ReplayResult) -> plt.Figure:
         for col, group in enumerate(groups):
             ax = axes[row, col]
             for n in group:
-                ax.plot(a["t"], (a[n] - ref) * ARCSEC_PER_RAD, color=COLOURS.get(n), lw=0.8, label=n)
+                ax.plot(*minmax(a["t"], (a[n] - ref) * ARCSEC_PER_RAD), color=COLOURS.get(n), lw=0.8, label=n)
             ax.axvspan(res.window[0], res.window[1], color="yellow", alpha=0.08, label="scored window")
             what = " vs ".join(group) if col == 0 else "other observers: " + ", ".join(group)
             ax.set(ylabel="θ̂l − θl [arcsec]", title=f"{what} — error against the {title}")
@@ -120,11 +124,11 @@ def timing_figure(res: ReplayResult) -> plt.Figure:
     title = f"loop timing — {res.loop.cycles} cycles, {res.loop.missed} missed"
     for ax, panel in zip(axes[:, 0], panels, strict=True):
         if panel == "late":
-            ax.plot(k, late, lw=0.6, color="tab:orange")
+            ax.plot(*minmax(k, late), lw=0.6, color="tab:orange")
             ax.axhline(period, color="red", ls="--", lw=0.8, label=f"one period, {period:.0f} µs (missed beyond)")
             ax.set(ylabel="wake lateness [µs]")
         else:
-            ax.plot(k, comp, lw=0.6, color="tab:blue")
+            ax.plot(*minmax(k, comp), lw=0.6, color="tab:blue")
             ax.axhline(period, color="red", ls="--", lw=0.8, label=f"the period, {period:.0f} µs")
             ax.set(ylabel="compute time [µs]")
         ax.legend(loc="upper right", fontsize=8)

@@ -36,7 +36,15 @@ def test_three_nodes_and_the_sensor_in_every_cycle(tmp_path: Path) -> None:
     truth = o.truth_records()
     alpha = np.array([r["alpha_l"] for r in truth[200:len(cycles)]])
     assert np.sqrt(np.mean((acc - alpha) ** 2)) < 5 * 0.39 + 0.1 * np.sqrt(np.mean(alpha**2))
-    assert np.sqrt(np.mean((enc - alpha) ** 2)) < np.sqrt(np.mean(alpha**2))
+    # acc_l_encoder is the load encoder's second difference, recomputed here from the logged theta_l (lockstep:
+    # uniform Δt), to the float rounding of θ/Δt² (≈ 1e-9 rad/s²) — a column scaled or shifted by one cycle fails
+    theta = np.array([c["theta_l"] for c in cycles])
+    dt = 1.0 / cfg.loop.rate
+    np.testing.assert_allclose(np.array([c["acc_l_encoder"] for c in cycles])[2:],
+                               (theta[2:] - 2.0 * theta[1:-1] + theta[:-2]) / dt**2, rtol=0.0, atol=1e-6)
+    # and against the truth it is the encoder's rounding through the second difference, σ_q·√6/Δt² = 0.53 rad/s²
+    sigma = 2 * math.pi / 2**23 / math.sqrt(12) * math.sqrt(6) / dt**2
+    assert np.sqrt(np.mean((enc - alpha) ** 2)) < 1.5 * sigma + 0.05 * np.sqrt(np.mean(alpha**2))
     assert math.isfinite(cycles[-1]["proposed_theta_l"])
     assert replay_ok(o, tmp_path / "replay") == 0
     import json
