@@ -20,6 +20,7 @@ from drivers.bus import open_bus
 from hil.config import INTERFACES, EmulatorMode, load_config, with_bus
 from hil.config.faults import parse_faults
 from hil.log.errors import LogError
+from hil.log.schemas import dist_version
 from hil.timing import freeze_the_heap
 from observer.errors import ConfigError, HilError
 from sim_plant.emulator import Emulator
@@ -34,6 +35,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Emulated CiA 402 two-drive elastic-joint rig on a CAN bus.")
+    p.add_argument("--version", action="version", version=f"{PROG} {dist_version()}")
     p.add_argument("--config", required=True, type=Path, help="YAML configuration (plant, drives, encoder, loop)")
     # python-can's tools spell them -i/-c/-b; --can-* are the older names, kept
     p.add_argument("-i", "--interface", "--can-interface", dest="interface", choices=INTERFACES,

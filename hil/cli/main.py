@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from hil.cli.exitcodes import exit_code
+from hil.log.schemas import dist_version
 from observer.errors import HilError
 
 
@@ -21,6 +22,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hil", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"hil {dist_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     from hil.cli import design as cmd_design
     from hil.cli import doctor as cmd_doctor

@@ -216,7 +216,11 @@ def event_doc(epoch_ns: int, t_ns: int, kind: EventKind, message: str, name: str
 # ---------------------------------------------------------------- metadata records
 
 
-def _version(dist: str) -> str:
+DISTRIBUTION = "elastic-joint-hil"  # this project, as pip knows it
+
+
+def dist_version(dist: str = DISTRIBUTION) -> str:
+    """An installed distribution's version, from its metadata ("unknown" in a source tree never installed)."""
     try:
         return importlib_metadata.version(dist)
     except importlib_metadata.PackageNotFoundError:
@@ -226,9 +230,9 @@ def _version(dist: str) -> str:
 def versions() -> dict[str, str]:
     """Versions of Python and of the libraries that shape the run (a metadata record)."""
     out = {"python": sys.version.split()[0], "implementation": platform.python_implementation()}
-    for dist in ("elastic-joint-hil", "numpy", "scipy", "numba", "python-can", "mcap", "zstandard", "cvxpy",
+    for dist in (DISTRIBUTION, "numpy", "scipy", "numba", "python-can", "mcap", "zstandard", "cvxpy",
                  "clarabel"):
-        out[dist] = _version(dist)
+        out[dist] = dist_version(dist)
     return out
 
 
