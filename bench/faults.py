@@ -54,6 +54,19 @@ IN_PROCESS: list[Case] = [
     ("drive heartbeat stops", lambda t: run_in_process(t, campaign_config(2.5, tpdo_holdover=0.010), ["silent:node=2,at=0.3"])),
     ("drive boots in fault", lambda t: run_in_process(t, campaign_config(0.5), ["boot_in_fault:node=1"])),
     ("CAN bus raises", lambda t: run_in_process(t, campaign_config(1.0), wrap_bus=lambda b: FailingBus(b, 1500))),
+    # the real bus's own faults: error frames, bus-off, a full transmit queue; a drive that reboots or quick-stops
+    ("error frames 100 Hz (passive)", lambda t: run_in_process(t, campaign_config(1.0),
+                                                               ["error_frames:at=0.3,rate=100Hz,class=passive"])),
+    ("error frames (wall, 100 Hz)", _wall(["error_frames:at=0.3,rate=100Hz,class=warning"])),
+    ("bus-off", lambda t: run_in_process(t, campaign_config(1.0), ["bus_off:at=0.5"])),
+    ("bus-off (wall, 100 Hz)", _wall(["bus_off:at=0.5"])),
+    ("tx queue full 0.3 ms", lambda t: run_in_process(t, campaign_config(1.0), ["tx_full:at=0.5,duration=0.3ms"])),
+    ("tx queue full 20 ms", lambda t: run_in_process(t, campaign_config(1.0), ["tx_full:at=0.5,duration=20ms"])),
+    ("tx queue full 50 ms (wall, 100 Hz)", _wall(["tx_full:at=0.5,duration=50ms"])),
+    ("drive reboots", lambda t: run_in_process(t, campaign_config(1.0), ["reboot:node=2,at=0.5"])),
+    ("drive reboots (wall, 100 Hz)", _wall(["reboot:node=2,at=0.5"])),
+    ("drive quick-stops on its own", lambda t: run_in_process(t, campaign_config(1.0), ["quick_stop:node=1,at=0.5"])),
+    ("drive quick-stops (wall, 100 Hz)", _wall(["quick_stop:node=1,at=0.5"])),
 ]
 
 
@@ -74,6 +87,10 @@ PROCESSES: list[Case] = [
 
 def describe(name: str, o: Outcome) -> tuple[str, str, str, str]:
     reaction = f"{o.result.reason.name} (exit {o.exit_code})" if o.result is not None else f"exit {o.exit_code}"
+    bus = o.result.stats.bus if o.result is not None else {}
+    counted = [f"{k.replace('_', ' ')} {n}" for k, n in bus.items() if n and k in ("error_frames", "tx_retries",
+                                                                                    "tx_missed")]
+    reaction += f"; {', '.join(counted)}" if counted else ""
     try:
         frames, truth = o.frames(), o.truth_records()
         on_wire = any(not f.rx and f.id in (0x201, 0x202) and f.data[:2] == b"\x06\x00" for f in frames)

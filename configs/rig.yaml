@@ -46,6 +46,7 @@ controller:                        # the paper's "pre-installed PID" on motor po
 safety:
   following_error: 0.2 rad
   tpdo_holdover: 5 ms              # the longest an axis may go without a fresh TPDO, in whole periods (5 at 1 kHz)
+  tx_full_cycles: 3               # cycles in a row whose SYNC or RPDO a full transmit queue (ENOBUFS) held back: a safe stop
 
 bus:
   interface: socketcan

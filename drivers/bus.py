@@ -54,7 +54,7 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
     try:  # a plain "udp_multicast" must get hop_limit=0 as surely as the enum member does
         interface = BusInterface(cfg.interface)
     except ValueError:
-        raise BusError(f"unknown CAN interface {cfg.interface!r} (one of {', '.join(BusInterface)})") from None
+        raise BusError(f"unknown CAN interface {str(cfg.interface)!r} (one of {', '.join(BusInterface)})") from None
     ids = (*can_ids, SYNC_ID) if sync_echo and can_ids else tuple(can_ids)
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids] or None
     kwargs: dict[str, object] = {"interface": cfg.interface, "channel": cfg.channel}
@@ -72,7 +72,8 @@ def open_bus(cfg: BusConfig, port: int | None = None, can_ids: Sequence[int] = (
         else:
             bus = can.Bus(can_filters=filters, **kwargs)  # type: ignore[arg-type]
     except (can.CanError, OSError, ImportError, ValueError) as exc:
-        raise BusError(f"cannot open CAN interface {cfg.interface!r} channel {cfg.channel!r}: {exc}") from exc
+        # the interface as a user types it ('socketcan'), not the enum's repr
+        raise BusError(f"cannot open CAN interface {str(interface)!r} channel {cfg.channel!r}: {exc}") from exc
     if interface is BusInterface.UDP_MULTICAST:
         # the bus's own socket, through a duplicate of its descriptor (python-can has no option for it)
         with socket.socket(fileno=socket.dup(bus.fileno())) as sock:
@@ -130,7 +131,9 @@ class UdpWireBus(UdpMulticastBus):
                 raise can.CanOperationError("could not unpack received message") from exc
             if not 0.0 < msg.timestamp < stamp:
                 msg.timestamp = stamp
-            if self._matches_filters(msg) and (self._can_protocol is can.CanProtocol.CAN_FD or not msg.is_fd):
+            # error frames pass whatever the filters, as SocketCAN delivers them (CAN_RAW_ERR_FILTER, not the id's)
+            if ((msg.is_error_frame or self._matches_filters(msg))
+                    and (self._can_protocol is can.CanProtocol.CAN_FD or not msg.is_fd)):
                 return msg, True
             if end is not None:
                 left = max(0.0, end - time.monotonic())

@@ -31,7 +31,13 @@ discarded; found while draining before SYNC k, it is flagged on sample k). Witho
 the SYNC's echo a frame for SYNC k−1 that arrives inside window k cannot be told from the answer to SYNC k: it is
 taken as such, and the real answer then counts as a duplicate. Frames from unknown nodes and TPDOs with a wrong
 DLC are counted and ignored. Heartbeat and EMCY go to the :class:`Monitor`
-(which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault`.
+(which raises in the cyclic phase); a statusword other than *operation enabled* raises :class:`DriveFault` naming
+the CiA 402 state it shows (*quick stop active*, *fault reaction active*, *fault* …), in the cycle of that TPDO.
+The statusword's warning (bit 7) and internal limit active (bit 11) are noted for ``/hil/events`` when they change.
+
+A SYNC that the transmit queue does not take within the cycle's slack (``tx_slack_ns`` from the transaction's
+start: :class:`drivers.monitor.Port` retries it) leaves the cycle without a sample (both axes missing) and sets
+``tx_failed``, which the master counts (``Master.command``).
 
 "TPDO1" stands for the cyclic TPDO of ``drives.pdo`` (TPDO1 by default); its COB-ID and layout come from
 :func:`drivers.pdo.cyclic_layout`.
@@ -50,8 +56,8 @@ from drivers.codec import (
     decode_statusword,
     make_sync,
 )
-from drivers.errors import DriveFault
-from drivers.monitor import Monitor, Port
+from drivers.errors import DriveFault, TxQueueFullError
+from drivers.monitor import Monitor, NoteLevel, Port
 from drivers.pdo import CyclicLayout, cyclic_layout
 from drivers.sensor import Reception, SensorReceiver, SensorSample
 from drivers.settings import PdoConfig
@@ -93,7 +99,7 @@ class CycleSample(NamedTuple):
 class _Axis:
     """Receive state of one axis."""
 
-    __slots__ = ("counts", "data", "duplicate", "got", "late", "node", "position", "rx_ns", "size", "stamp",
+    __slots__ = ("counts", "data", "duplicate", "flags", "got", "late", "node", "position", "rx_ns", "size", "stamp",
                  "statusword", "torque", "unpack", "unwrap")
 
     def __init__(self, node: int, layout: CyclicLayout) -> None:
@@ -102,6 +108,7 @@ class _Axis:
         self.unpack = layout.unpack
         self.unwrap = CountUnwrapper()
         self.counts = self.position = self.statusword = self.torque = self.rx_ns = 0
+        self.flags = 0  # the statusword's warning and internal-limit bits as last seen
         self.got = self.late = self.duplicate = False
         self.data = bytearray()  # this cycle's TPDO, decoded once the window is closed (the unwrapper sees it once)
         self.stamp = 0.0  # its bus timestamp [s]
@@ -126,6 +133,9 @@ _TPDO, _HEARTBEAT, _EMCY, _ECHO, _SENSOR = 1, 2, 3, 4, 5
 # older)
 ECHO_SLACK = 50e-6
 _ENABLED_MASK, _ENABLED_VALUE = 0x6F, 0x27
+_WARNING, _INTERNAL_LIMIT = 0x0080, 0x0800
+_FLAGS = _WARNING | _INTERNAL_LIMIT
+TX_SLACK = 0.9  # of the period from a transaction's start: its frames must be out by then (the next SYNC is due)
 
 
 class CycleCollector:
@@ -133,8 +143,10 @@ class CycleCollector:
 
     def __init__(self, port: Port, monitor: Monitor, motor_node: int, load_node: int, tpdo_deadline_ns: int,
                  pdo: PdoConfig | None = None, sync_echo: bool = False,
-                 sensor: SensorReceiver | None = None) -> None:
+                 sensor: SensorReceiver | None = None, period_ns: int = 1_000_000) -> None:
         self.port = port
+        self.tx_slack_ns = round(TX_SLACK * period_ns)
+        self.tx_failed = False  # a frame of this cycle did not go out (a full transmit queue)
         self.sync_echo = sync_echo  # wait for the echo of the SYNC too (the bus delivers the master's own frames)
         self._wire = math.nan  # bus timestamp of this cycle's SYNC echo
         self._sent_rt = 0.0  # the bus clock (time.time) just before this cycle's SYNC was handed over
@@ -227,11 +239,11 @@ class CycleCollector:
         ref = self._sent_rt if math.isnan(self._wire) else self._wire
         return ref <= stamp <= ref + self._deadline_s
 
-    def transaction(self, supervise: bool = True) -> CycleSample:
+    def transaction(self, supervise: bool = True, tx_patience_ns: int = 0) -> CycleSample:
         """Drain, SYNC, collect until both TPDO1 are in or the deadline passes; see the module docstring.
 
         ``supervise=False`` (shutdown) skips the heartbeat and statusword checks: a dead drive must not keep
-        the other one from being disabled.
+        the other one from being disabled. ``tx_patience_ns`` replaces the cycle's slack for the SYNC (shutdown).
         """
         port, motor, load = self.port, self.motor, self.load
         motor.late = motor.duplicate = load.late = load.duplicate = False
@@ -245,10 +257,17 @@ class CycleCollector:
             sensor.got = sensor.valid = False
         self._wire = math.nan
         echo = not self.sync_echo  # True: not waited for
-        self._sent_rt = rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's
-        t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
-        deadline = t_sync + self.deadline_ns
         clock = port.clock
+        port.tx_until_ns = clock() + (tx_patience_ns or self.tx_slack_ns)
+        self.tx_failed = False
+        self._sent_rt = rt = time.time()  # the bus clock (that of the echo's stamp) beside the master's
+        try:
+            t_sync = port.send(_SYNC.arbitration_id, _SYNC.data)
+            deadline = t_sync + self.deadline_ns
+        except TxQueueFullError as exc:  # no SYNC, no answers: a cycle without a sample
+            self.tx_failed = True
+            port.health.notes.append((clock(), NoteLevel.WARNING, f"cycle {self.cycle}: SYNC not sent: {exc}"))
+            t_sync = deadline = clock()
         while not (motor.got and load.got and echo and (sensor is None or sensor.got)):
             remaining = deadline - clock()
             if remaining <= 0:
@@ -277,14 +296,27 @@ class CycleCollector:
         if supervise:
             self.monitor.check_heartbeats(clock())
             for ax in (motor, load):
-                if ax.got and ax.statusword & _ENABLED_MASK != _ENABLED_VALUE:
-                    self._left_enabled(ax)
+                if ax.got:
+                    if ax.statusword & _ENABLED_MASK != _ENABLED_VALUE:
+                        self._left_enabled(ax)
+                    if ax.statusword & _FLAGS != ax.flags:
+                        self._flags_changed(ax)
         mon = self.monitor
         wire = self._wire
         wire_ns = t_sync if math.isnan(wire) else t_sync + round((wire - rt) * 1e9)
         return CycleSample(self.cycle, t_sync, wire, wire_ns, motor.sample(), load.sample(), self.missing, self.late,
                            self.duplicate, mon.unknown_frames, mon.wrong_dlc,
                            None if sensor is None else sensor.sample())
+
+    def _flags_changed(self, ax: _Axis) -> None:
+        new = ax.statusword & _FLAGS
+        changed = [f"{name} {'set' if new & bit else 'cleared'}" for bit, name in
+                   ((_WARNING, "warning (bit 7)"), (_INTERNAL_LIMIT, "internal limit active (bit 11)"))
+                   if (new ^ ax.flags) & bit]
+        ax.flags = new
+        self.port.health.notes.append((self.port.clock(), NoteLevel.WARNING if new else NoteLevel.INFO,
+                                       f"node {ax.node}: statusword 0x{ax.statusword:04X} in cycle {self.cycle}: "
+                                       f"{', '.join(changed)}"))
 
     def _left_enabled(self, ax: _Axis) -> None:
         state = decode_statusword(ax.statusword)

@@ -26,8 +26,26 @@ class DriveFault(DriveError):
         self.error_register = error_register
 
 
+class DriveResetError(DriveError, ConnectionResetError):
+    """A drive left NMT *operational* during the run: it rebooted (boot-up message) or its heartbeat shows another
+    state. It restarts pre-operational with its factory PDOs and ignores the RPDOs."""
+
+    def __init__(self, message: str, node: int) -> None:
+        super().__init__(message)
+        self.node = node
+
+
 class BusError(DriveError, OSError):
     """The CAN interface itself failed (python-can raised, or the interface does not exist)."""
+
+
+class BusOffError(BusError):
+    """The CAN controller reported bus-off (an error frame): nothing it sends reaches the drives."""
+
+
+class TxQueueFullError(BusError):
+    """The transmit queue stayed full (ENOBUFS) past a frame's deadline; raised by the master after
+    ``safety.tx_full_cycles`` cycles in a row with such a frame."""
 
 
 class SdoAbortError(DriveError):

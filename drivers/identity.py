@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.errors import DriveError
-from drivers.od import U32, Obj
+from drivers.od import PRODUCT_CODE, U8, U32, VENDOR_ID, EmulatorClock, Obj
 from drivers.sdo_client import SdoClient
 
 CIA402_PROFILE = 0x0192  # device type bits 0–15: the device profile number
@@ -62,6 +62,18 @@ def read_identity(sdo: SdoClient) -> DriveIdentity:
     return DriveIdentity(sdo.node, device_type, vendor, product, revision, serial,
                          sdo.read_text(Obj.DEVICE_NAME, 0), sdo.read_text(Obj.HARDWARE_VERSION, 0),
                          sdo.read_text(Obj.SOFTWARE_VERSION, 0))
+
+
+def emulator_clock(sdo: SdoClient, identity: DriveIdentity) -> EmulatorClock:
+    """How the far end keeps time: 0x2F00, read only from a node whose identity is the emulator's (vendor
+    :data:`drivers.od.VENDOR_ID`, product :data:`drivers.od.PRODUCT_CODE`); ``UNKNOWN`` for every other drive."""
+    if identity.vendor_id != VENDOR_ID or identity.product_code != PRODUCT_CODE:
+        return EmulatorClock.UNKNOWN
+    value = sdo.read_optional(Obj.EMULATOR_CLOCK, 0, U8)
+    try:
+        return EmulatorClock(value or 0)
+    except ValueError:
+        return EmulatorClock.UNKNOWN
 
 
 def check_cia402(identity: DriveIdentity) -> None:

@@ -34,9 +34,10 @@ from drivers import bringup
 from drivers import sensor as sensor_link
 from drivers.codec import ControlWord, FunctionCode, NmtCommand, cob_id, make_sync
 from drivers.cycle import AxisSample, CycleCollector, CycleSample
-from drivers.errors import DriveError
-from drivers.identity import DriveIdentity, read_identity
-from drivers.monitor import FrameRecord, FrameSink, Monitor, Port
+from drivers.errors import DriveError, TxQueueFullError
+from drivers.identity import DriveIdentity, emulator_clock, read_identity
+from drivers.monitor import FrameRecord, FrameSink, Monitor, Note, NoteLevel, Port
+from drivers.od import EmulatorClock
 from drivers.pdo import cyclic_layout
 from drivers.sdo_client import SdoClient
 from drivers.sensor import SensorIdentity, SensorReceiver
@@ -56,6 +57,7 @@ _SHUTDOWN_STEPS = (ControlWord.ENABLE_OPERATION, ControlWord.SHUTDOWN, ControlWo
 
 
 _SYNC = make_sync()
+SHUTDOWN_TX_PATIENCE_NS = 100_000_000  # a full transmit queue is waited for this long per shutdown frame
 
 
 class Phase(enum.IntEnum):
@@ -106,12 +108,18 @@ class Master:
     sensor : AccelerometerConfig, optional
         An accelerometer node on the bus: brought up with the drives (:mod:`drivers.sensor`), its TPDO collected
         in every transaction (``CycleSample.sensor``), its heartbeat consumed like theirs.
+    tx_full_cycles : int
+        Cycles in a row with a frame the full transmit queue did not take in time (retried within the cycle's
+        slack, :class:`drivers.monitor.Port`) before :meth:`command` raises :class:`TxQueueFullError`.
+
+    What the run should log besides its cycles (error frames, retries, statusword bits) collects in
+    :attr:`notes`; the loop empties it.
     """
 
     def __init__(self, bus: can.BusABC, drives: DrivesConfig, resolution: int, rate: float, tpdo_deadline: float,
                  *, clock: Callable[[], int] = time.monotonic_ns, frame_sink: FrameSink | None = None,
                  lockstep: bool = False, sync_echo: bool = False,
-                 sensor: AccelerometerConfig | None = None) -> None:
+                 sensor: AccelerometerConfig | None = None, tx_full_cycles: int = 3) -> None:
         if not rate > 0:
             raise ConfigError(f"master: loop rate must be positive, got {rate!r} Hz")
         if not (tpdo_deadline > 0 and (lockstep or tpdo_deadline < 1.0 / rate)):
@@ -121,6 +129,10 @@ class Master:
             raise ConfigError(f"master: motor and load share node ID {drives.motor.node_id}")
         if resolution < 1:
             raise ConfigError(f"master: encoder resolution must be >= 1, got {resolution}")
+        if tx_full_cycles < 1:
+            raise ConfigError(f"master: tx_full_cycles must be >= 1, got {tx_full_cycles}")
+        self.tx_full_cycles = tx_full_cycles
+        self._tx_bad = 0  # cycles in a row with a frame not sent
         self.drives = drives
         self.resolution = resolution
         self.period_ns = seconds_to_ns(1.0 / rate)
@@ -136,7 +148,7 @@ class Master:
         self.sensor_identity: SensorIdentity | None = None
         self.collector = CycleCollector(self.port, self.monitor, nodes[0], nodes[1], seconds_to_ns(tpdo_deadline),
                                         drives.pdo, sync_echo,
-                                        None if sensor is None else SensorReceiver(sensor.node_id))
+                                        None if sensor is None else SensorReceiver(sensor.node_id), self.period_ns)
         self._rpdo = tuple((layout.rpdo_cob, layout.pack_rpdo) for layout in (cyclic_layout(drives.pdo, n)
                                                                                for n in nodes))
         self.rate = rate
@@ -187,6 +199,19 @@ class Master:
         self.monitor.start_consuming(port.clock())
         self.phase = Phase.CYCLIC
 
+    def far_end_clocks(self) -> dict[int, EmulatorClock]:
+        """After :meth:`prepare`: per drive, how the far end keeps time — the emulator's 0x2F00, asked of a node
+        whose identity is the emulator's only; ``UNKNOWN`` for any other drive (no SDO is sent to it). Only when
+        both say ``LOCKSTEP`` may a master run in lockstep without ``--emulate``."""
+        if self.phase is not Phase.PREPARED:
+            raise DriveError(f"master: far_end_clocks() in phase {self.phase.name}, expected PREPARED")
+        return {sdo.node: emulator_clock(sdo, self.report.identities[sdo.node]) for sdo in self._sdo}
+
+    @property
+    def notes(self) -> list[Note]:
+        """Error frames, transmit retries and statusword bits noted since the caller last emptied this list."""
+        return self.port.health.notes
+
     @property
     def scale_motor(self) -> AxisScale:
         return self._scale(0)
@@ -219,13 +244,31 @@ class Master:
         assert self._scales is not None
         pm = self._scales[0].torque_to_permille(tau_motor)
         pl = self._scales[1].torque_to_permille(tau_load)
-        self._send_rpdos(ControlWord.ENABLE_OPERATION, pm, pl)
         self._await_command = False
+        col = self.collector
+        try:
+            self._send_rpdos(ControlWord.ENABLE_OPERATION, pm, pl)
+        except TxQueueFullError as exc:
+            col.tx_failed = True
+            self.notes.append((self.port.clock(), NoteLevel.WARNING, f"cycle {col.cycle}: RPDO missed: {exc}"))
+        if col.tx_failed:
+            self._tx_bad += 1
+            if self._tx_bad >= self.tx_full_cycles:
+                raise TxQueueFullError(f"the CAN transmit queue stayed full (ENOBUFS) for {self._tx_bad} cycles in "
+                                       f"a row (safety.tx_full_cycles {self.tx_full_cycles}): SYNC or RPDOs not "
+                                       f"sent since cycle {col.cycle - self._tx_bad + 1}")
+        else:
+            self._tx_bad = 0
         return pm, pl
 
     def _send_rpdos(self, controlword: ControlWord, permille_motor: int, permille_load: int) -> None:
+        """Both RPDOs; the second is tried even when the queue refused the first (then the first's error)."""
         (cob_m, pack_m), (cob_l, pack_l) = self._rpdo
-        self.port.send(cob_m, pack_m(controlword, permille_motor))
+        try:
+            self.port.send(cob_m, pack_m(controlword, permille_motor))
+        except TxQueueFullError:
+            self.port.send(cob_l, pack_l(controlword, permille_load))
+            raise
         self.port.send(cob_l, pack_l(controlword, permille_load))
 
     # ---- shutdown --------------------------------------------------------------------------------------------
@@ -248,12 +291,13 @@ class Master:
         silent = False
         try:
             for cw in _SHUTDOWN_STEPS:
+                self.port.tx_until_ns = clock() + SHUTDOWN_TX_PATIENCE_NS  # a full queue: zero torque still first
                 self._send_rpdos(cw, 0, 0)
                 if silent:  # nobody answered the last SYNC: do not wait a whole window per step for a dead peer
                     t_sync = self.port.send(_SYNC.arbitration_id, _SYNC.data)
                     self._sleep_until(t_sync + self.period_ns, clock)
                     continue
-                sample = self.collector.transaction(supervise=False)
+                sample = self.collector.transaction(supervise=False, tx_patience_ns=SHUTDOWN_TX_PATIENCE_NS)
                 silent = sample.motor.missing and sample.load.missing
                 self._sleep_until(sample.sync_time_ns + self.period_ns, clock)
         except HilError as exc:

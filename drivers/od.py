@@ -114,6 +114,7 @@ class Obj(enum.IntEnum):
     TORQUE_ACTUAL = 0x6077
     ENCODER_RESOLUTION = 0x608F
     INTERPOLATION_PERIOD = 0x60C2  # :01 u8 value, :02 i8 power of ten (s)
+    EMULATOR_CLOCK = 0x2F00  # manufacturer-specific (vendor VENDOR_ID only): how the emulator keeps time
     AI_STATUS = 0x6150  # CiA 404 analogue input status (the accelerometer, drivers.sensor_codec)
     AI_PROCESS_VALUE = 0x9130  # CiA 404 analogue input process value
 
@@ -218,6 +219,15 @@ PRODUCT_CODE = 0x00000402
 DEVICE_TYPE_SERVO = 0x00020192  # CiA 402 drive, servo (0x0192 profile, 0x0002 servo type)
 
 
+class EmulatorClock(enum.IntEnum):
+    """0x2F00 of the emulator's drives (vendor :data:`VENDOR_ID`): whether it waits for each SYNC (lockstep) or keeps
+    the bus's time. A master reads it only from a node whose identity is the emulator's (no other drive has it)."""
+
+    UNKNOWN = 0
+    LOCKSTEP = 1
+    WALL_CLOCK = 2
+
+
 class DriveProfile(enum.IntEnum):
     """Which dictionary (and, in the emulator, which behaviour) a drive has; see the module docstring."""
 
@@ -319,6 +329,7 @@ def build_dictionary(rated_torque_mnm: int, max_torque_permille: int, resolution
                     pdo_mappable=True),
         ObjectEntry(Obj.RATED_TORQUE, 0, "Motor rated torque", U32, Access.RW, rated_torque_mnm, 1, None),
         ObjectEntry(Obj.TORQUE_ACTUAL, 0, "Torque actual value", I16, Access.RO, 0, pdo_mappable=True),
+        ObjectEntry(Obj.EMULATOR_CLOCK, 0, "Emulator clock (sim_plant)", U8, Access.RO, EmulatorClock.UNKNOWN),
     ]
     if profile is DriveProfile.PROJECT:
         entries += [

@@ -20,7 +20,9 @@ Behaviour chosen where CiA 402 leaves options (documented here, tested in ``test
 - torque is decided at each SYNC and held over the period (state changes between SYNCs act from the next one);
 - only 0x6060 ∈ {0, 10} is accepted; 0x6060, 0x6076 and 0x608F are locked while enabled; torque acts in the mode
   that 0x6061 shows; the PDOs follow CiA 301 (:mod:`sim_plant.pdo`), configurable in pre-operational;
-- no EMCY and no SDO in *stopped*; a *silent* drive sends nothing at all and applies no torque.
+- no EMCY and no SDO in *stopped*; a *silent* drive sends nothing at all and applies no torque;
+- injected faults: ``reboot`` is a power-on reset (boot-up message, pre-operational, factory dictionary, torque
+  0), ``quick_stop`` enters *quick stop active* from *operation enabled* as the drive's own input would.
 
 The profile ``CIA402_DEFAULT`` (``emulator.drive_profile``) plays an off-the-shelf drive: see :mod:`sim_plant.quirks`.
 """
@@ -39,7 +41,7 @@ from drivers.codec import (
     OperationMode,
     SdoAbort,
 )
-from drivers.od import DriveProfile, Obj, ObjectEntry, build_dictionary
+from drivers.od import DriveProfile, EmulatorClock, Obj, ObjectEntry, build_dictionary
 from drivers.settings import DriveConfig
 from drivers.units import (
     INT32_MAX,
@@ -76,8 +78,10 @@ class DriveNode:
     """One emulated drive. Times: ``now_ns`` monotonic ns (heartbeat, delays); ``t`` plant seconds (faults)."""
 
     def __init__(self, cfg: DriveConfig, resolution: int, encoder: Encoder, watchdog_cycles: int,
-                 faults: NodeFaults, profile: DriveProfile = DriveProfile.PROJECT) -> None:
+                 faults: NodeFaults, profile: DriveProfile = DriveProfile.PROJECT,
+                 clock: EmulatorClock = EmulatorClock.UNKNOWN) -> None:
         self.node = cfg.node_id
+        self.clock = clock  # 0x2F00: how the emulator keeps time (a master reads it to know it may run lockstep)
         self.cfg = cfg
         self.resolution = resolution
         self.encoder = encoder
@@ -116,6 +120,7 @@ class DriveNode:
             if key in keys.COB_KEYS:
                 value += self.node
             self.values[key] = value
+        self.values[(Obj.EMULATOR_CLOCK, 0)] = self.clock
         self.pdos.invalidate()
         self._scale = None
 
@@ -380,6 +385,10 @@ class DriveNode:
                     self.encoder.glitch(spec.counts)
                 elif spec.kind is FaultKind.LEAVE_ENABLED and self.state is S.OPERATION_ENABLED:
                     self._set_state(S.SWITCH_ON_DISABLED)
+                elif spec.kind is FaultKind.QUICK_STOP and self.state is S.OPERATION_ENABLED:
+                    self._set_state(S.QUICK_STOP_ACTIVE)  # its own limit switch or quick-stop input: torque 0
+                elif spec.kind is FaultKind.REBOOT:  # a power dip or the drive's watchdog: it starts from scratch
+                    self._emit += self.boot(now_ns)
             out = [Outgoing(f) for f in self._emit if f is not None]
         scale = self.encoder.scale = self.scale()
         self.values[keys.K_POSITION] = self.encoder.sample(theta)

@@ -43,7 +43,7 @@ import numpy as np
 
 from drivers.codec import Frame, FunctionCode
 from drivers.errors import BusError
-from drivers.od import DriveProfile
+from drivers.od import DriveProfile, EmulatorClock
 from drivers.units import AxisScale
 from hil.config import Config, EmulatorMode, emulated_plant
 from hil.config.faults import FaultSpec
@@ -53,7 +53,7 @@ from observer.errors import ConfigError
 from sim_plant.accel_model import AccelerometerModel
 from sim_plant.drive import DriveNode
 from sim_plant.encoder import Encoder
-from sim_plant.faults import NodeFaults, Outgoing
+from sim_plant.faults import BusFaults, NodeFaults, Outgoing
 from sim_plant.plant import Plant, PlantError, PlantSnapshot, Tolerance
 from sim_plant.sensor import AccelerometerNode
 
@@ -124,7 +124,7 @@ class Emulator:
         acc = cfg.sensors.accelerometer
         ids = (cfg.drives.motor.node_id, cfg.drives.load.node_id, *(() if acc is None else (acc.node_id,)))
         for s in specs:
-            if s.node not in ids:
+            if not s.on_bus and s.node not in ids:
                 raise ConfigError(f"fault {s.text!r}: node {s.node} is not on the bus (nodes "
                                   f"{', '.join(map(str, ids))})")
         seeds = np.random.SeedSequence(cfg.emulator.seed).spawn(7)  # child i does not depend on the count
@@ -136,8 +136,11 @@ class Emulator:
             node_faults = NodeFaults([s for s in specs if s.node == dcfg.node_id],
                                      np.random.default_rng(seeds[2 * i + 1]))
             self.drives.append(DriveNode(dcfg, cfg.encoder.resolution, encoder, cfg.drives.watchdog_cycles,
-                                         node_faults, profile))
+                                         node_faults, profile,
+                                         EmulatorClock.LOCKSTEP if self.mode is EmulatorMode.LOCKSTEP
+                                         else EmulatorClock.WALL_CLOCK))
         self.motor, self.load = self.drives
+        self.bus_faults = BusFaults(specs)  # the master's controller's error frames (tx_full is the master's seam)
         # The accelerometer (sim_plant.sensor): its low-pass is integrated with the plant, its noise seeded here.
         self.sensor: AccelerometerNode | None = None
         if acc is not None:
@@ -207,6 +210,15 @@ class Emulator:
         except can.CanError as exc:
             raise BusError(f"emulator: cannot send 0x{frame.arbitration_id:03X}: {exc}") from exc
 
+    def _send_error(self, frame: Frame) -> None:
+        """An error frame, as the master's controller would report it (``Message.is_error_frame``)."""
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
+                          is_error_frame=True)
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            raise BusError(f"emulator: cannot send an error frame: {exc}") from exc
+
     def _send_later(self, frame: Frame, due_ns: int) -> None:
         self._seq += 1
         heapq.heappush(self._delayed, (due_ns, self._seq, frame))
@@ -270,6 +282,9 @@ class Emulator:
         # drives' are on the wire), everything else after them. On the clock each answer is on the wire
         # emulator.reply_time after its SYNC's stamp at the latest, however late this process sends it.
         wire = stamp + self._reply_s if self.mode is EmulatorMode.WALL_CLOCK and stamp > 0.0 else 0.0
+        if self.bus_faults.pending:  # ahead of the answers: the master sees them in this SYNC's window
+            for frame in self.bus_faults.frames(t):
+                self._send_error(frame)
         self._reply(motor.sample(th_m, w_m, t, now_ns) + load.sample(th_l, w_l, t, now_ns), now_ns, wire)
         if self.sensor is not None:
             self._reply(self.sensor.sync(self.plant.filtered_acceleration, t,

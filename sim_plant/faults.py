@@ -1,15 +1,18 @@
-"""Per-node injection of the parsed fault specs (:mod:`hil.config.faults`) into the emulated drives."""
+"""Injection of the parsed fault specs (:mod:`hil.config.faults`): per node into the emulated drives
+(:class:`NodeFaults`), and the bus's error frames (:class:`BusFaults`)."""
 
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 
 from drivers.codec import Frame
-from hil.config.faults import FaultKind, FaultSpec
+from drivers.errframe import BUS_OFF_FRAME, ERROR_FRAMES
+from hil.config.faults import UNLIMITED, FaultKind, FaultSpec
 
 
 class TpdoAction(enum.IntFlag):
@@ -22,7 +25,8 @@ class TpdoAction(enum.IntFlag):
     DUPLICATE = 8
 
 
-_ONE_SHOT = frozenset({FaultKind.SILENT, FaultKind.EMCY, FaultKind.ENCODER_GLITCH, FaultKind.LEAVE_ENABLED})
+_ONE_SHOT = frozenset({FaultKind.SILENT, FaultKind.EMCY, FaultKind.ENCODER_GLITCH, FaultKind.LEAVE_ENABLED,
+                       FaultKind.REBOOT, FaultKind.QUICK_STOP})
 _TPDO_FLAG = {FaultKind.DROP_TPDO: TpdoAction.DROP, FaultKind.DELAY_TPDO: TpdoAction.DELAY,
               FaultKind.WRONG_DLC: TpdoAction.WRONG_DLC, FaultKind.DUPLICATE_TPDO: TpdoAction.DUPLICATE}
 
@@ -80,6 +84,37 @@ class NodeFaults:
                 self._left[i] -= 1
             action |= flag
         return action
+
+
+MAX_BURST = 10  # error frames per SYNC at most (after a long gap between SYNCs, not a burst of the whole gap)
+
+
+class BusFaults:
+    """The error frames the master's controller reports (``error_frames``, ``bus_off``), stepped once per SYNC
+    with its plant time: ``error_frames`` sends one frame per 1/rate since ``at`` (the first at ``at``)."""
+
+    def __init__(self, specs: Sequence[FaultSpec]) -> None:
+        self.specs = tuple(s for s in specs if s.kind in (FaultKind.ERROR_FRAMES, FaultKind.BUS_OFF))
+        self._sent = [0] * len(self.specs)
+        self.pending = bool(self.specs)
+
+    def frames(self, t: float) -> list[Frame]:
+        out: list[Frame] = []
+        for i, s in enumerate(self.specs):
+            if t < s.at - 1e-12:
+                continue
+            if s.kind is FaultKind.BUS_OFF:
+                due = 1
+            else:
+                due = math.floor((t - s.at) * s.rate + 1e-9) + 1
+                if s.count != UNLIMITED:
+                    due = min(due, s.count)
+            n = min(due - self._sent[i], MAX_BURST)
+            if n > 0:
+                frame = BUS_OFF_FRAME if s.kind is FaultKind.BUS_OFF else ERROR_FRAMES[s.error_class]
+                out += [frame] * n
+                self._sent[i] = due
+        return out
 
 
 class Outgoing(NamedTuple):

@@ -19,7 +19,7 @@ def test_every_entry_is_described() -> None:
     parser.optionxform = str  # type: ignore[assignment,method-assign]
     parser.read(eds.DEFAULT_PATH, encoding="utf-8")
     entries = build_dictionary(eds.RATED_TORQUE_MNM, eds.MAX_TORQUE_PERMILLE, eds.RESOLUTION)
-    listed = {int(v, 16) for s in ("MandatoryObjects", "OptionalObjects") for k, v in parser[s].items()
+    listed = {int(v, 16) for s in ("MandatoryObjects", "OptionalObjects", "ManufacturerObjects") for k, v in parser[s].items()
               if k != "SupportedObjects"}
     assert listed == {i for i, _ in entries}
     for (index, sub), e in entries.items():

@@ -246,10 +246,31 @@ def test_silent_emcy_glitch_leave_enabled() -> None:
     ("emcy:node=1,at=2.0,code=0x2300", FaultSpec(FaultKind.EMCY, 1, at=2.0, code=0x2300)),
     ("encoder_glitch:node=2,at=1.5,counts=-1000", FaultSpec(FaultKind.ENCODER_GLITCH, 2, at=1.5, counts=-1000)),
     (" boot_in_fault:node=1 ", FaultSpec(FaultKind.BOOT_IN_FAULT, 1)),
+    ("error_frames:at=1,rate=100Hz", FaultSpec(FaultKind.ERROR_FRAMES, 0, at=1.0, count=UNLIMITED, rate=100.0,
+                                               error_class="warning")),
+    ("error_frames:rate=5,class=passive,count=3", FaultSpec(FaultKind.ERROR_FRAMES, 0, count=3, rate=5.0,
+                                                            error_class="passive")),
+    ("bus_off:at=2", FaultSpec(FaultKind.BUS_OFF, 0, at=2.0)),
+    ("tx_full:at=2,duration=20ms", FaultSpec(FaultKind.TX_FULL, 0, at=2.0, duration=0.02)),
+    ("tx_full:at=2,duration=300us", FaultSpec(FaultKind.TX_FULL, 0, at=2.0, duration=300e-6)),
+    ("reboot:node=2,at=2", FaultSpec(FaultKind.REBOOT, 2, at=2.0)),
+    ("quick_stop:node=1,at=2", FaultSpec(FaultKind.QUICK_STOP, 1, at=2.0)),
 ])
 def test_parse_fault(spec: str, expected: FaultSpec) -> None:
     import dataclasses
     assert parse_fault(spec) == dataclasses.replace(expected, text=spec.strip())
+
+
+def test_bad_bus_fault_spec_names_the_key() -> None:
+    for spec, message in (("bus_off:node=1,at=2", "bus_off is the bus's, not a node's"),
+                          ("tx_full:at=2", "tx_full needs duration=<time> > 0"),
+                          ("tx_full:at=2,duration=20", "duration='20' needs a unit (s, ms, us)"),
+                          ("error_frames:at=1", "error_frames needs rate=<Hz> > 0"),
+                          ("error_frames:rate=10Hz,class=loud", "class='loud' is not one of bus_error, warning, passive"),
+                          ("reboot:at=2", "missing node")):
+        with pytest.raises(ConfigError) as err:
+            parse_fault(spec)
+        assert message in str(err.value) and repr(spec) in str(err.value) and "\n" not in str(err.value), err.value
 
 
 @pytest.mark.parametrize(("spec", "message"), [

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from drivers.errors import DriveError, DriveFault, DriveTimeoutError
+from drivers.errors import DriveError, DriveFault, DriveResetError, DriveTimeoutError
 from tests.test_master_peer import (
     RESOLUTION,
     Step,
@@ -109,7 +109,10 @@ def test_missing_then_late_tpdo() -> None:
         m.command(0.0, 0.0)
     assert peer.errors == []
     assert s1.motor.missing and not s1.load.missing and s1.missing_count == 1
-    assert 20e6 <= waited < 20e6 + 15e6 and s1.sync_time_ns >= t0  # waited for the deadline, not beyond
+    assert waited >= 20e6 and s1.sync_time_ns >= t0  # waited for the deadline …
+    # … and not beyond: had it still been reading when node 1's answer came (40 ms), that answer would be flagged
+    # late on this sample; it is found only by the next transaction's drain (whatever the machine's load)
+    assert not s1.motor.late and s1.late_count == 0
     assert s2.motor.late and not s2.motor.missing and s2.motor.counts == 5 and s2.late_count == 1
 
 
@@ -159,7 +162,8 @@ def test_heartbeat_consumer_times_out_silent_node() -> None:
 
 def test_heartbeat_reporting_pre_operational_raises() -> None:
     steps = [*bringup_script(), sync((0x701, "7F"), tpdo(1, "27 02", "03 00 00 00"))]
-    with pytest.raises(DriveFault, match=r"node 1: heartbeat reports NMT PRE_OPERATIONAL"), \
+    with pytest.raises(DriveResetError, match=r"node 1 left NMT OPERATIONAL: its heartbeat 0x701 \[7f\] shows "
+                                              r"PRE_OPERATIONAL"), \
             session(steps) as (m, _peer):
         m.bring_up()
         m.sync_collect()

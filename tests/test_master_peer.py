@@ -28,6 +28,9 @@ def hexb(text: str) -> bytes:
     return bytes.fromhex(text)
 
 
+CAN_ERR_FLAG = 0x2000_0000  # linux/can.h: a reply with it set is sent as an error frame
+
+
 @dataclass(frozen=True)
 class Step:
     """Expect one frame from the master (``expect`` = (id, hex) or None), then send ``replies`` after ``delay``."""
@@ -66,8 +69,10 @@ class ScriptedPeer:
                         return
                 if step.delay:
                     time.sleep(step.delay)
-                for aid, data in step.replies:
-                    self.bus.send(can.Message(arbitration_id=aid, data=hexb(data), is_extended_id=False))
+                for aid, data in step.replies:  # CAN_ERR_FLAG in the id: an error frame (its class bits)
+                    err = bool(aid & CAN_ERR_FLAG)
+                    self.bus.send(can.Message(arbitration_id=aid & ~CAN_ERR_FLAG, data=hexb(data),
+                                              is_extended_id=False, is_error_frame=err))
             self.done.set()
             while not self._stop.is_set():
                 msg = self.bus.recv(0.05)

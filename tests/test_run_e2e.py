@@ -69,8 +69,11 @@ def test_summary_json_scores_equal_the_json_records(run: Run) -> None:
     s = json.loads(log.with_name("summary.json").read_text(encoding="utf-8"))
     assert set(s) == {"stop", "message", "cycles", "missed", "held_over", "rate_hz", "bus_load", "late_us",
                       "compute_us", "log", "errors", "truth_log", "drives", "warnings", "acceleration",
-                      "at_limit", "at_limit_share", "emulated_plant_differs"}
+                      "at_limit", "at_limit_share", "emulated_plant_differs", "bus"}
     assert s["emulated_plant_differs"] == []  # the emulator simulates the configured plant
+    # a clean bus: every health count present, every one zero
+    assert s["bus"] == {k: 0 for k in ("error_frames", "error_warning", "error_passive", "bus_off", "tx_retries",
+                                       "tx_missed")}
     assert s["cycles"] == CYCLES and s["log"] == str(log) and s["truth_log"] == str(truth)
     assert [(d["role"], d["node"], d["name"]) for d in s["drives"]] == [("motor", "1", "sim_plant CiA 402 drive"),
                                                                        ("load", "2", "sim_plant CiA 402 drive")]

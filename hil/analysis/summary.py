@@ -53,6 +53,7 @@ class RunSummary:
     log_parts: tuple[Path, ...] = ()  # a split log's files (``log`` is the first)
     at_limit: int = 0  # cycles with the torque command at the controller's limit
     plant_differs: tuple[str, ...] = ()  # the emulated plant's keys that differ from the observers' model
+    bus: tuple[tuple[str, int], ...] = ()  # error frames and transmit retries (drivers.monitor.BusHealth.as_dict)
 
     def as_json(self) -> dict[str, Any]:
         """The ``--summary-json`` document (``log`` "None" without a log; ``truth_log`` only with a readable log,
@@ -64,7 +65,7 @@ class RunSummary:
             "drives": list(self.drives), "warnings": list(self.warnings),
             "acceleration": self.acceleration, "at_limit": self.at_limit,
             "at_limit_share": self.at_limit / self.cycles if self.cycles else 0.0,
-            "emulated_plant_differs": list(self.plant_differs),
+            "emulated_plant_differs": list(self.plant_differs), "bus": dict(self.bus),
         }
         if self.log_parts:
             out["log_parts"] = [str(p) for p in self.log_parts]
@@ -92,7 +93,8 @@ def summarise(cfg: Config, stats: LoopStats, budget: Budget, log_path: Path | No
         "drives": tuple({"role": roles.get(d.node, ""), **d.as_record()} for d in drives),
         "drive_lines": tuple(f"{roles.get(d.node, '?')} {d.describe()}" for d in drives),
         "acceleration": describe_source(cfg),
-        "warnings": tuple(warnings), "at_limit": stats.at_limit, "plant_differs": tuple(plant_differs)}
+        "warnings": tuple(warnings), "at_limit": stats.at_limit, "plant_differs": tuple(plant_differs),
+        "bus": tuple(stats.bus.items())}
     errors: ErrorTable = {"vs_load_encoder": {n: e.as_dict(per_rad) for n, e in stats.vs_encoder.items()}}
     truth = part_path(truth_path, 1) if split and truth_path is not None else truth_path
     if log is None or truth is None or not truth.exists() or not log.exists():
@@ -130,6 +132,8 @@ def print_summary(s: RunSummary) -> None:
     period_us = 1e6 / s.rate_hz
     print(f"run: {s.stop.lower()}  cycles {s.cycles}  missed {s.missed}  held-over TPDOs {s.held_over}  "
           f"rate {s.rate_hz:.0f} Hz  bus load {100 * s.bus_load:.1f} %")
+    if any(n for _k, n in s.bus):
+        print("CAN bus  " + "  ".join(f"{k.replace('_', ' ')} {n}" for k, n in s.bus))
     if s.cycles == 0:
         print("wake lateness  no samples (no cycle ran)\ncompute time   no samples (no cycle ran)")
     else:

@@ -26,6 +26,9 @@ EXIT_CODES = {
     StopReason.DRIVE_LOST: FAULT,
     StopReason.DISK_FULL: FAULT,
     StopReason.ENVELOPE: FAULT,
+    StopReason.DRIVE_RESET: FAULT,
+    StopReason.BUS_OFF: FAULT,
+    StopReason.TX_QUEUE_FULL: FAULT,
 }
 
 

@@ -23,7 +23,9 @@ import can
 
 from drivers.budget import check_budget
 from drivers.bus import open_bus
+from drivers.faultbus import FullQueueBus
 from drivers.master import Master, master_can_ids
+from drivers.od import EmulatorClock
 from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
 from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
@@ -39,7 +41,7 @@ from hil.config import (
     with_overrides,
     with_plant_file,
 )
-from hil.config.faults import FaultSpec, parse_faults
+from hil.config.faults import FaultKind, FaultSpec, parse_faults
 from hil.log import space
 from hil.log.candump import export_candump
 from hil.log.errors import LogError
@@ -117,11 +119,11 @@ def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
     nodes = (cfg.drives.motor.node_id, cfg.drives.load.node_id)
     extra = parse_faults(tuple(args.fault or ()))  # here, not in the child
     for spec in cfg.emulator.faults + extra:
-        if spec.node not in nodes:
+        if not spec.on_bus and spec.node not in nodes:
             raise ConfigError(f"--fault {spec.text!r}: node {spec.node} is not a drive (nodes {nodes[0]}, {nodes[1]})")
     mode = args.mode
-    if not args.emulate and cfg.bus.interface is BusInterface.SOCKETCAN:  # a real rig runs on its deadlines
-        mode = EmulatorMode.WALL_CLOCK
+    if not args.emulate:  # emulator.mode is the emulator's: a far end it did not start keeps its own time
+        mode = EmulatorMode.WALL_CLOCK if args.mode is None or cfg.bus.interface is BusInterface.SOCKETCAN else mode
     return with_overrides(cfg, rate=args.rate, duration=args.duration, mode=mode, faults=extra,
                           split=args.split), extra
 
@@ -299,8 +301,12 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
                        master_can_ids(cfg.drives, cfg.sensors.accelerometer), sync_echo=True)
         stack.callback(bus.shutdown)
+        full = [(f.at, f.duration) for f in cfg.emulator.faults if f.kind is FaultKind.TX_FULL]
+        if emulator is not None and full:  # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
+            bus = FullQueueBus(bus, full, cfg.loop.rate)
         if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
-            _confirm(args, cfg, bus, guard, lockstep)
+            lockstep = _confirm(args, cfg, bus, guard)
+            metadata = {**metadata, "run": {**metadata["run"], "mode": "lockstep" if lockstep else "wall_clock"}}
         # In lockstep the plant waits for each SYNC, so a slow CPU delays frames but never loses them: a long
         # collection window keeps the run deterministic.
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=lockstep,
@@ -313,17 +319,29 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
     return result
 
 
-def _confirm(args: argparse.Namespace, cfg: Config, bus: can.BusABC, guard: SignalGuard, lockstep: bool) -> None:
+def _confirm(args: argparse.Namespace, cfg: Config, bus: can.BusABC, guard: SignalGuard) -> bool:
     """Bring-up's first steps (boot-up, NMT pre-operational, identity: nothing moves) by a master of its own, then
-    the operator's go-ahead. Ctrl-C at the prompt ends the run here (StopRequested)."""
+    the operator's go-ahead. Ctrl-C at the prompt ends the run here (StopRequested).
+
+    Returns whether the run goes in lockstep: only against a ``sim-plant`` whose drives say (0x2F00, read from the
+    emulator's identity only) that they wait for each SYNC, and not with ``--wall-clock``; ``--lockstep`` against
+    any other far end is refused (ConfigError, exit 2) before anything moves.
+    """
     guard.raising = True
     try:
-        identities = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate,
-                            LOCKSTEP_DEADLINE if lockstep else cfg.loop.tpdo_deadline, lockstep=lockstep).prepare()
+        master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, cfg.loop.tpdo_deadline)
+        identities = master.prepare()
+        clocks = master.far_end_clocks()
+        peer = all(c is EmulatorClock.LOCKSTEP for c in clocks.values())
+        if args.mode is EmulatorMode.LOCKSTEP and not peer:
+            seen = ", ".join(f"node {n} {c.name.lower()}" for n, c in clocks.items())
+            raise ConfigError(f"--lockstep: the far end is not a lockstep emulator (0x2F00 clock: {seen}); a rig or "
+                              f"a wall-clock sim-plant runs on the clock (leave out --lockstep)")
         confirm(describe(cfg, identities), assume_yes=args.yes, interactive=sys.stdin.isatty(),
                 show=lambda line: print(line, file=sys.stderr, flush=True), ask=input)
     finally:
         guard.raising = False
+    return peer and args.mode is not EmulatorMode.WALL_CLOCK
 
 
 def _announce(phase: str) -> None:

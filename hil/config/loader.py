@@ -252,7 +252,8 @@ def parse_config(data: object, source: str = "<config>") -> Config:
 
     s = top.section("safety")
     safety = SafetyConfig(following_error=s.quantity("following_error", "angle", positive=True),
-                          tpdo_holdover=_holdover(s, loop.rate))
+                          tpdo_holdover=_holdover(s, loop.rate),
+                          tx_full_cycles=s.integer("tx_full_cycles", default=3, lo=1, hi=1000))
     s.done()
 
     s = top.section("bus")

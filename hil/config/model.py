@@ -141,6 +141,7 @@ class ControllerConfig:
 class SafetyConfig:
     following_error: float  # rad
     tpdo_holdover: float  # s: the longest an axis may go without a fresh TPDO, in whole loop periods
+    tx_full_cycles: int = 3  # cycles in a row whose SYNC or RPDO a full transmit queue (ENOBUFS) kept back: a stop
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,7 +195,7 @@ class FrfExperiment:
     band_high: float = 450.0  # Hz (at most 0.45 of the loop rate)
     resolution: float = 1.0  # Hz: the line spacing, the inverse of the multisine's period
     periods: int = 8  # averaged, one per leg of the back-and-forth motion
-    amplitude: float = 0.5  # N m: RMS of the multisine torque
+    amplitude: float = 0.15  # N m: RMS of the multisine torque (more makes k2 harden the shaft at its resonance)
     drift: float = 15.0  # rad/s: the speed of each leg (0: the motor held at its start)
     settle: float = 0.5  # s: of each leg before its measured period
     kp: float = 10.0  # N m/rad: the position loop

@@ -27,6 +27,7 @@ from typing import Generic, TypeVar
 
 from drivers.cycle import AxisSample
 from drivers.master import CycleSample, Master
+from drivers.monitor import Note, NoteLevel
 from drivers.sensor import SensorSample
 from hil.config import Config
 from hil.log.runlog import EventKind, NullLog, RunLog
@@ -59,6 +60,9 @@ class StopReason(enum.IntEnum):
     DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
     DISK_FULL = 9  # the log's filesystem fell below log.min_free: stopped while the log can still be finished
     ENVELOPE = 10  # an identification experiment left its motion window or reached its torque limit
+    DRIVE_RESET = 11  # a drive rebooted (boot-up message) or its heartbeat left NMT operational
+    BUS_OFF = 12  # the CAN controller reported bus-off (an error frame)
+    TX_QUEUE_FULL = 13  # the transmit queue (ENOBUFS) held back a SYNC or RPDO for safety.tx_full_cycles cycles
 
 
 class SafeStop(HilError):
@@ -87,6 +91,7 @@ class LoopStats:
     lateness: LatencyHistogram = field(default_factory=LatencyHistogram)  # wake lateness [ns]
     compute: LatencyHistogram = field(default_factory=LatencyHistogram)  # compute time [ns]
     vs_encoder: dict[str, ErrorStats] = field(default_factory=dict)  # in the order of the loop's estimates
+    bus: dict[str, int] = field(default_factory=dict)  # the bus's health at the end (drivers.monitor.BusHealth)
 
     def record(self, late_ns: int, compute_ns: int, estimates: Sequence[Estimate] | None, theta_l: float) -> None:
         """One cycle's bookkeeping (all of it, in the loop): timing, and with ``estimates`` (the cycle is scored)
@@ -211,6 +216,7 @@ class HilLoop:
         ff = self.feedforward
         env = self.envelope
         start_m: float | None = None
+        notes = self.master.notes
         for k in cycles:
             deadline = t0 + k * period_ns
             woke = clock() if self.lockstep else wait_until(deadline, wait, margin_ns)
@@ -229,6 +235,8 @@ class HilLoop:
 
             sample: CycleSample = self.master.sync_collect()
             got = clock()  # compute time runs from here: waiting for the drives is not computation
+            if notes:
+                log_notes(self.log, notes)
             if sample.sync_time_ns - deadline > reschedule_ns and not self.lockstep:
                 t0 = sample.sync_time_ns - k * period_ns  # the next SYNC one period after this one, not at once
                 self.log.event(got, EventKind.OVERRUN,
@@ -320,6 +328,16 @@ class HilLoop:
         st.wrong_dlc, st.unknown = sample.wrong_dlc_count, sample.unknown_count
         text = ", ".join(f"{n} {what}" for what, n in new if n)
         self.log.event(sample.sync_time_ns, EventKind.FAULT, f"cycle {k}: ignored {text}")
+
+
+_NOTE_KINDS = {NoteLevel.INFO: EventKind.INFO, NoteLevel.WARNING: EventKind.WARNING, NoteLevel.ERROR: EventKind.FAULT}
+
+
+def log_notes(log: RunLog | NullLog, notes: list[Note]) -> None:
+    """The master's notes (error frames, transmit retries, statusword bits) into ``/hil/events``; empties them."""
+    for t_ns, level, text in notes:
+        log.event(t_ns, _NOTE_KINDS[level], text)
+    notes.clear()
 
 
 def tolerated_age_ns(limit_ns: int, period_ns: int) -> int:

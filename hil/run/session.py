@@ -15,7 +15,7 @@ import can
 from drivers.bringup import BringUpReport
 from drivers.bus import SYNC_ID
 from drivers.dbc import config_frames
-from drivers.errors import DriveError, DriveFault, DriveTimeoutError
+from drivers.errors import BusOffError, DriveError, DriveFault, DriveResetError, DriveTimeoutError, TxQueueFullError
 from drivers.identity import DriveIdentity
 from drivers.master import Master
 from drivers.monitor import FrameRecord
@@ -27,7 +27,7 @@ from hil.log.runlog import EventKind, NullLog, RunLog
 from hil.log.space import split_cycles
 from hil.run.accelerometer import SENSOR_FIELDS, make_sensor_input
 from hil.run.controller import Experiment, Pid, make_load_torque
-from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason
+from hil.run.loop import TIMING_FIELDS, HilLoop, LoopStats, SafeStop, StopReason, log_notes
 from hil.run.pipeline import build_observers
 from hil.run.signals import SignalGuard, StopRequested
 from hil.run.trajectory import make_trajectory
@@ -90,13 +90,13 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     def sink(r: FrameRecord) -> None:
         # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
         # sent (a candump trace shows each frame once); its bus timestamp is the cycle's sync_wire.
-        if not (r.is_rx and r.arbitration_id == SYNC_ID):
+        if not (r.is_rx and r.arbitration_id == SYNC_ID and not r.is_error):
             log.frame(r.t_ns, r, r.is_rx)
 
     # A log that drops the frames (--no-log, a study's case) gets none: a record per frame is ~8 % of a lockstep run.
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
                     frame_sink=None if isinstance(log, NullLog) else sink, lockstep=lockstep, sync_echo=sync_echo,
-                    sensor=cfg.sensors.accelerometer)
+                    sensor=cfg.sensors.accelerometer, tx_full_cycles=cfg.safety.tx_full_cycles)
     if experiment is None:
         pid = Pid.from_config(cfg.controller, dt)
         reference = make_trajectory(cfg.controller.trajectory)
@@ -132,6 +132,12 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         reason, message = exc.reason, str(exc)
     except DriveTimeoutError as exc:
         reason, message = StopReason.DRIVE_LOST, str(exc)
+    except DriveResetError as exc:
+        reason, message = StopReason.DRIVE_RESET, str(exc)
+    except BusOffError as exc:
+        reason, message = StopReason.BUS_OFF, str(exc)
+    except TxQueueFullError as exc:
+        reason, message = StopReason.TX_QUEUE_FULL, str(exc)
     except DriveFault as exc:
         reason, message = StopReason.DRIVE_FAULT, str(exc)
     except DriveError as exc:  # BusError included: python-can raised
@@ -139,6 +145,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     finally:
         guard.raising = False
         master.shutdown()  # zero torque, disable, NMT stop — before logging or anything else
+    log_notes(log, master.notes)  # what the last cycle and the shutdown noted (e.g. the bus-off's error frame)
     if not logged:  # bring-up failed or was interrupted: what it found still goes into the log
         log_bringup(log, master.report, cfg, clock.now())
     code = peer_exit() if peer_exit is not None else None
@@ -160,6 +167,7 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
     except LogError as exc:
         log_error = str(exc)
     report = master.report
+    loop.stats.bus = master.port.health.as_dict()
     return SessionResult(reason, message, loop.stats, log_error, tuple(report.identities.values()),
                          tuple(w for _t, w in report.warnings))
 

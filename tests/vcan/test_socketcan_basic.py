@@ -103,3 +103,33 @@ def test_raw_socket_frame_is_read_by_python_can() -> None:
     finally:
         raw.close()
         rx.shutdown()
+
+
+def test_error_frames_reach_the_master_through_python_cans_socketcan() -> None:
+    """A raw socket writes error frames (CAN_ERR_FLAG in the id, the class bits and linux/can/error.h's data) on
+    vcan0; the master's bus, opened as ``hil run`` opens it (kernel filters for its own ids), gets them past those
+    filters (python-can sets CAN_RAW_ERR_FILTER) and its Port takes them: a warning counted and noted, a bus-off
+    raised."""
+    from drivers.bus import open_bus
+    from drivers.errors import BusOffError
+    from drivers.monitor import Port
+    from drivers.settings import BusConfig, BusInterface
+
+    bus = open_bus(BusConfig(BusInterface.SOCKETCAN, CHANNEL, 1_000_000.0, 0), None, (0x181, 0x182, 0x701, 0x702))
+    raw = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    try:
+        raw.bind((CHANNEL,))
+        port = Port(bus, time.monotonic_ns, None)
+        err = 0x20000000  # CAN_ERR_FLAG
+        raw.send(CAN_FRAME.pack(err | 0x204, 8, bytes([0, 0x08, 0, 0, 0, 0, 96, 0])))  # CRTL|CNT: tx warning
+        raw.send(CAN_FRAME.pack(0x181, 8, bytes(8)))
+        got = port.recv(2.0)
+        assert got is not None and got[0].arbitration_id == 0x181 and not got[0].is_error_frame
+        assert port.health.error_frames == 1 and port.health.warnings == 1
+        assert port.health.last_counters == (96, 0)
+        raw.send(CAN_FRAME.pack(err | 0x040, 8, bytes(8)))  # CAN_ERR_BUSOFF
+        with pytest.raises(BusOffError, match="bus-off"):
+            port.recv(2.0)
+    finally:
+        raw.close()
+        bus.shutdown()
