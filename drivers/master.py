@@ -208,6 +208,12 @@ class Master:
         return {sdo.node: emulator_clock(sdo, self.report.identities[sdo.node]) for sdo in self._sdo}
 
     @property
+    def tx_full_streak(self) -> int:
+        """Cycles in a row whose SYNC or RPDOs the transmit queue refused, the current one included once its SYNC
+        was refused (a cycle without a sample: its TPDOs cannot come)."""
+        return self._tx_bad + int(self._await_command and self.collector.tx_failed)
+
+    @property
     def notes(self) -> list[Note]:
         """Error frames, transmit retries and statusword bits noted since the caller last emptied this list."""
         return self.port.health.notes

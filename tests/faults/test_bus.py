@@ -113,6 +113,17 @@ def test_a_lasting_full_queue_stops_naming_the_transmit_queue(tmp_path: Path, mo
     assert assert_safe_state(o) <= 2
 
 
+def test_a_full_queue_that_outlasts_the_holdover_is_named_as_the_cause(tmp_path: Path) -> None:
+    # a 5 ms hold-over at 100 Hz: the first cycle without its SYNC ends the hold-over before tx_full_cycles (3)
+    # is reached; the stop still names the transmit queue, not a drive's TPDO
+    c = dataclasses.replace(_wall_config(), safety=dataclasses.replace(_wall_config().safety, tpdo_holdover=0.005))
+    o = run_in_process(tmp_path, c, ["tx_full:at=0.4,duration=50ms"], mode=EmulatorMode.WALL_CLOCK, deadline=0.004)
+    assert o.result is not None and o.result.reason is StopReason.TX_QUEUE_FULL and o.exit_code == 1, o.result
+    ev = safe_stop_event(o, StopReason.TX_QUEUE_FULL)
+    assert "TPDO missing for" in ev.message and "the CAN transmit queue stayed full (ENOBUFS)" in ev.message
+    assert assert_safe_state(o) <= 2
+
+
 @pytest.mark.parametrize(("mode", "fault", "reason"), [
     ("--lockstep", "tx_full:at=1,duration=20ms", StopReason.TX_QUEUE_FULL),
     ("--wall-clock", "bus_off:at=1", StopReason.BUS_OFF),
