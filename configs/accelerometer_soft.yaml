@@ -41,7 +41,7 @@ loop:
 controller:                        # the paper's "pre-installed PID" on motor position
   kp: 20 N*m/rad
   ki: 50 N*m/(rad*s)
-  kd: 0.05 N*m*s/rad               # 0.5 chattered at the 10 N*m limit in 84 % of cycles (README: the soft joint)
+  kd: 0.05 N*m*s/rad               # 0.5 chattered at the 10 N*m limit in 84 % of cycles (docs/guide/soft-joint.md)
   torque_limit: 10 N*m
   trajectory: {kind: sine, amplitude: 0.2 rad, frequency: 0.5 Hz}   # |tau| stays well inside the limit
   load_torque: {kind: none}

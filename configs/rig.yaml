@@ -1,4 +1,4 @@
-# The real two-motor rig on SocketCAN. Check the README section "Before the first run on the rig" first.
+# The real two-motor rig on SocketCAN. Read docs/guide/rig.md ("Before the first run") first.
 # Plant and observer as in paper.yaml; bus, drives and limits are the rig's.
 plant:
   J_m: 0.001027 kg*m^2        # Table 1

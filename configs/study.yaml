@@ -4,7 +4,7 @@
 #
 #   hil study --config configs/paper.yaml --spec configs/study.yaml --out studies/paper
 #
-# 18 grid cases + 100 samples of 5 s each (README "Studies" has the headline result).
+# 18 grid cases + 100 samples of 5 s each (docs/guide/studies.md has the headline result).
 duration: 5 s
 grid:
   loop.rate: [500 Hz, 1000 Hz, 1500 Hz]     # 2 kHz would exceed the 1 Mbit/s bus (515 bits a cycle: 1.94 kHz)

@@ -3,7 +3,7 @@
 #
 #   hil study --config configs/accelerometer_soft.yaml --spec configs/study_soft.yaml --out studies/soft
 #
-# 2 grid cases (the matched model) + 20 samples x 2 sources of 10 s each (README "The soft joint" has the table).
+# 2 grid cases (the matched model) + 20 samples x 2 sources of 10 s each (docs/guide/soft-joint.md has the table).
 duration: 10 s
 observers: [proposed, conventional, rigid, luenberger, integrated, link]
 grid:

@@ -112,6 +112,8 @@ class Master:
         Cycles in a row with a frame the full transmit queue did not take in time (retried within the cycle's
         slack, :class:`drivers.monitor.Port`) before :meth:`command` raises :class:`TxQueueFullError`.
 
+    Notes
+    -----
     What the run should log besides its cycles (error frames, retries, statusword bits) collects in
     :attr:`notes`; the loop empties it.
     """

@@ -52,6 +52,8 @@ DIMENSIONS: dict[str, Exponents] = {
     "length": (0, 1, 0, 0, 0, 0, 0),  # an accelerometer's radius
     "linear_acceleration": (0, 1, -2, 0, 0, 0, 0),  # a tangential accelerometer's m/s^2
     "data size": (0, 0, 0, 0, 0, 0, 1),  # in bits (SI value); a byte is 8 of them
+    "torque_rate": (1, 2, -3, 0, 0, 0, 0),  # N·m/s: a load-torque trapezoid's ramp
+    "torque_rate^2": (1, 2, -4, 0, 0, 0, 0),  # N·m/s^2: its ramp's change
 }
 _NAMES = {e: n for n, e in DIMENSIONS.items()}
 
@@ -180,7 +182,8 @@ SI_UNITS: dict[str, str] = {
     "damping": "N*m*s/rad", "integral_gain": "N*m/(rad*s)", "angle": "rad", "speed": "rad/s",
     "acceleration": "rad/s^2", "inverse_speed": "s/rad", "time": "s", "frequency": "1/s", "frequency^2": "1/s^2",
     "bitrate": "bit/s", "counts": "counts", "resolution": "counts/rad", "cycles": "cycles",
-    "length": "m", "linear_acceleration": "m/s^2", "data size": "bit",
+    "length": "m", "linear_acceleration": "m/s^2", "data size": "bit", "torque_rate": "N*m/s",
+    "torque_rate^2": "N*m/s^2",
 }
 
 

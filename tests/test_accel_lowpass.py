@@ -1,7 +1,7 @@
 """The low-pass acceleration option: a linear-phase FIR whose d-sample delay the pipeline accounts for.
 
 The stored 1 kHz Radau run (tests/data) with a 2^23-count encoder is the reference. Finding, asserted below so the
-README stays true: on this rig the plain second difference is better — the observers' link side is its exact
+docs (guide/running.md) stay true: on this rig the plain second difference is better — the observers' link side is its exact
 inverse, and the link acceleration under a per-period torque is real signal, not noise — but with the delay
 accounted for the low-pass is > 10× better than the same filter with its delay ignored.
 """

@@ -274,3 +274,16 @@ def test_emulator_reply_time_default_and_value() -> None:
     assert parse_config(doc, "x.yaml").emulator.reply_time == pytest.approx(400e-6)
     del doc["emulator"]["reply_time"]
     assert parse_config(doc, "x.yaml").emulator.reply_time == 250e-6
+
+
+def test_a_load_torque_trapezoid_ramps_in_torque_units() -> None:
+    """A trapezoid of torque ramps in N*m/s and N*m/s^2 (one of angle in rad/s, rad/s^2); the other is refused."""
+    doc = paper_doc()
+    doc["controller"]["load_torque"] = {"kind": "trapezoid", "distance": "1 N*m", "v_max": "2 N*m/s",
+                                        "a_max": "10 N*m/s^2", "dwell": "0.5 s"}
+    t = parse_config(doc, "x.yaml").controller.load_torque
+    assert (t.kind, t.distance, t.v_max, t.a_max, t.dwell) == (TrajectoryKind.TRAPEZOID, 1.0, 2.0, 10.0, 0.5)
+    doc["controller"]["load_torque"]["v_max"] = "2 rad/s"
+    with pytest.raises(ConfigError, match=r"^x.yaml: controller.load_torque.v_max: unit of '2 rad/s' is a speed, "
+                                          r"expected a torque_rate$"):
+        parse_config(doc, "x.yaml")

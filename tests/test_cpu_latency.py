@@ -60,7 +60,7 @@ def test_the_kernel_holds_the_request_while_the_file_is_open() -> None:
 
 
 def test_the_key_in_si() -> None:
-    assert load_config(CONFIGS / "paper.yaml").loop.cpu_latency is None  # the emulated rig: see the README
+    assert load_config(CONFIGS / "paper.yaml").loop.cpu_latency is None  # the emulated rig: see docs/guide/running.md
     assert load_config(CONFIGS / "rig.yaml").loop.cpu_latency == 0.0
     doc = _doc()
     doc["loop"]["cpu_latency"] = "50 us"

@@ -254,3 +254,28 @@ def test_cantools_decodes_the_candump_export_to_the_cycle_values(run: Run) -> No
     proc = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)], input=head,
                           text=True, capture_output=True, timeout=60)
     assert proc.returncode == 0 and "TPDO1_motor(statusword: " in proc.stdout, proc.stderr
+
+
+def test_the_foxglove_layout_names_only_what_a_run_writes(run: Run) -> None:
+    """configs/foxglove-layout.json: every topic and field its panels name is in the run's two logs."""
+    log, truth, _, _wall = run
+    layout = json.loads((ROOT / "configs/foxglove-layout.json").read_text(encoding="utf-8"))
+    panels = layout["configById"]
+    wanted: dict[str, set[str]] = {}
+    for cfg in panels.values():
+        for p in cfg.get("paths", ()):
+            topic, _, field = p["value"].partition(".")
+            wanted.setdefault(topic, set()).add(field)
+        for key in ("topicPath", "topicToRender"):
+            if key in cfg:
+                wanted.setdefault(cfg[key], set())
+    assert {"/hil/cycle", "/plant/truth", "/plant/observer_err", "/can/frames", "/hil/events"} <= set(wanted)
+    for topic, fields in wanted.items():
+        reader = RunLogReader(truth if topic.startswith("/plant/") else log)
+        first = next(iter(reader.messages(topic)), None)
+        assert first is not None, f"{topic}: no message in {reader}"
+        assert fields <= set(first[1]), (topic, fields - set(first[1]))
+
+    def leaves(node: object) -> list[str]:
+        return [node] if isinstance(node, str) else [x for k in ("first", "second") for x in leaves(node[k])]
+    assert sorted(leaves(layout["layout"])) == sorted(panels)  # every panel placed, none missing

@@ -13,7 +13,7 @@ OK = 0
 FAULT = 1
 BAD_INPUT = 2
 
-# Exit codes of `hil run` per stop reason (documented in the README).
+# Exit codes of `hil run` per stop reason (the docs quote this table: docs/reference/exit-codes.md).
 EXIT_CODES = {
     StopReason.COMPLETED: OK,
     StopReason.SIGINT: 130,

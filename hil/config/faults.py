@@ -56,7 +56,7 @@ BUS = 0  # FaultSpec.node of a bus fault
 UNLIMITED = -1
 
 # Keys each kind accepts besides ``node`` and ``at``.
-_KEYS: dict[FaultKind, frozenset[str]] = {
+KEYS: dict[FaultKind, frozenset[str]] = {
     FaultKind.DROP_TPDO: frozenset({"fraction", "count"}),
     FaultKind.DELAY_TPDO: frozenset({"us", "count"}),
     FaultKind.WRONG_DLC: frozenset({"count"}),
@@ -142,8 +142,8 @@ def parse_fault(spec: str) -> FaultSpec:
         key = key.strip()
         if not eq or not value.strip():
             raise ConfigError(f"fault {spec!r}: expected key=value, got {item!r}")
-        if key not in _KEYS[kind] | {"node", "at"}:
-            allowed = ", ".join(sorted(_KEYS[kind] | {"node", "at"}))
+        if key not in KEYS[kind] | {"node", "at"}:
+            allowed = ", ".join(sorted(KEYS[kind] | {"node", "at"}))
             raise ConfigError(f"fault {spec!r}: unknown key {key!r} for {kind.name.lower()} (allowed: {allowed})")
         if key in values:
             raise ConfigError(f"fault {spec!r}: key {key!r} given twice")

@@ -44,7 +44,7 @@ from hil.config.model import (
     WaitStrategy,
 )
 from hil.config.pdo import parse_pdo
-from hil.config.section import Section
+from hil.config.section import KeyRead, Section
 from hil.config.sensors import parse_sensors
 from observer.errors import ConfigError
 from observer.kinds import ObserverKind
@@ -150,9 +150,11 @@ def _trajectory(s: Section, unit_dim: str) -> TrajectoryConfig:
                              dwell=s.quantity("dwell", "time", positive=True),
                              transition=s.quantity("transition", "time", positive=True))
     else:
+        # a trapezoid of torque ramps in N*m/s (its "speed") and N*m/s^2, one of angle in rad/s and rad/s^2
+        rate, rate2 = ("speed", "acceleration") if unit_dim == "angle" else ("torque_rate", "torque_rate^2")
         t = TrajectoryConfig(kind, offset, distance=s.quantity("distance", unit_dim),
-                             v_max=s.quantity("v_max", "speed", positive=True),
-                             a_max=s.quantity("a_max", "acceleration", positive=True),
+                             v_max=s.quantity("v_max", rate, positive=True),
+                             a_max=s.quantity("a_max", rate2, positive=True),
                              dwell=s.quantity("dwell", "time", nonneg=True))
     s.done()
     return t
@@ -188,9 +190,9 @@ def _link(s: Section) -> LinkConfig:
     return link
 
 
-def parse_config(data: object, source: str = "<config>") -> Config:
-    """Validate an already-parsed YAML document (see :func:`load_config`)."""
-    top = Section(source, "", data)
+def parse_config(data: object, source: str = "<config>", trace: dict[str, KeyRead] | None = None) -> Config:
+    """Validate an already-parsed YAML document (see :func:`load_config`); ``trace`` collects every key read."""
+    top = Section(source, "", data, trace)
     plant = _plant(top.section("plant"))
 
     s = top.section("encoder")

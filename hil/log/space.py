@@ -1,6 +1,6 @@
 """Disk space of a run's logs: what a run will write, whether it fits, and the watch that stops it before it does not.
 
-Rates are bytes per cycle measured on ``configs/paper.yaml`` at 1 kHz in lockstep (README "Long runs"): the
+Rates are bytes per cycle measured on ``configs/paper.yaml`` at 1 kHz in lockstep (docs/guide/long-runs.md): the
 run log (zstd MCAP: /hil/cycle JSON, /hil/columns, five frames a cycle, events) grows with the number of
 observers, the truth log does not, and the candump export (text) is one line per frame. Compression depends on the
 signals, so the check keeps a margin (:data:`MARGIN`) and the writer process watches the real free space

@@ -52,7 +52,7 @@ def emulator_cpu(where: EmulatorCpu, mode: EmulatorMode, helpers: frozenset[int]
 
     On the loop's CPU, above the loop (``emulator.rt_priority``), the emulator answers a SYNC the moment it is
     sent, and a host that takes that CPU away stops the SYNC and its answer alike, as a real bus would see them;
-    on a CPU of its own it went silent for 7–40 ms while the loop ran (README, wall-clock runs).
+    on a CPU of its own it went silent for 7–40 ms while the loop ran (docs/guide/timing.md).
     """
     if where is not EmulatorCpu.LOOP or mode is not EmulatorMode.WALL_CLOCK or not helpers:
         return None

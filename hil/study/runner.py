@@ -29,7 +29,7 @@ _LOOPBACK_ANY_PORT = "127.0.0.1:0"
 # A case holds its worker's CPU for its whole run, and a worker's own housekeeping takes the GIL from it: the
 # statistical profiler walks the case's stack every 10 ms, the event-loop health check runs every 20 ms and the
 # system monitor every 0.5 s. At Dask's defaults a 5 s lockstep run took a median 0.58 s on a worker against 0.49 s in
-# a plain process; with these, 0.49 s (README "Studies"). Only the clusters a study starts get them.
+# a plain process; with these, 0.49 s (docs/guide/studies.md). Only the clusters a study starts get them.
 QUIET_WORKERS: dict[str, object] = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1 s",
