@@ -29,7 +29,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
-import math
 import os
 import select
 import signal
@@ -46,8 +45,10 @@ from mcap.writer import CompressionType, IndexType, Writer
 from drivers.dbc import FrameDecoder, FrameSpec
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil.log.encode import CycleJson, dumps, frame_json
 from hil.log.errors import LogError
 from hil.log.live import LiveView
+from hil.log.mcapfast import FastWriter
 from hil.log.schemas import (
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
@@ -138,7 +139,8 @@ class LogFile:
         self._layout = logwire.cycle_struct(self.fields)
         self._columns = ColumnBuffer(self.fields)
         i_enc = self.fields.index("theta_l")
-        self._errs = tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc) for o in self.observers)
+        self._cycle_json = CycleJson(self.fields, tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc)
+                                                        for o in self.observers))
         self._frames = tuple(FrameSpec.from_dict(d) for d in header["frames"])
         self._decoder = FrameDecoder(self._frames)
         self._last_cycle_ns = 0
@@ -170,8 +172,8 @@ class LogFile:
         except OSError as exc:
             raise LogError(f"{path}: cannot create: {exc.strerror or exc}") from None
         try:
-            # The writer never closes chunks on its own (chunk_size huge): add() does, so that it can flush.
-            writer = Writer(fh, chunk_size=1 << 40, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+            # The writer never closes chunks on its own (an unbounded chunk size): add() does, so that it can flush.
+            writer = FastWriter(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
             writer.start(profile="", library=header["library"])
             ids = {}
             channels = [(TOPIC_CYCLE, "hil.Cycle", cycle_schema(self.fields, self.observers)),
@@ -201,11 +203,7 @@ class LogFile:
         """Write one record; close the chunk when it is full or its oldest message too old."""
         if kind is Kind.CYCLE:
             t_ns, values = logwire.read_cycle(self._layout, payload)
-            doc: dict[str, Any] = {"t_ns": t_ns}
-            doc.update(zip(self.fields, values, strict=True))
-            for name, i_est, i_enc in self._errs:
-                doc[name] = values[i_est] - values[i_enc]
-            data = self._message(TOPIC_CYCLE, "cycles", t_ns, doc)
+            data = self._encoded(TOPIC_CYCLE, "cycles", t_ns, self._cycle_json.encode(t_ns, values))
             if self._live is not None:
                 self._live.cycle(t_ns + self.offset_ns, values[0], data)
             self._columns.append(t_ns, values)
@@ -214,9 +212,8 @@ class LogFile:
                 self._write_columns()
         elif kind is Kind.FRAME:
             t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
-            self._message(TOPIC_FRAMES, "frames", t_ns, {
-                "t": (t_ns - self.t0_ns) * 1e-9, "t_ns": t_ns, "bus_timestamp": ts, "id": can_id, "dlc": dlc,
-                "data": list(data), "is_rx": rx, "is_extended": ext, "is_error": err})
+            self._encoded(TOPIC_FRAMES, "frames", t_ns,
+                          frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err))
             decoded = None if ext or err else self._decoder.decode(can_id, data)
             if decoded is not None and decoded[0].signals:
                 spec, signals = decoded
@@ -276,7 +273,9 @@ class LogFile:
             self._live.close()
 
     def _message(self, topic: str, counter: str, t_ns: int, doc: dict[str, Any]) -> bytes:
-        data = _dumps(doc)
+        return self._encoded(topic, counter, t_ns, dumps(doc))
+
+    def _encoded(self, topic: str, counter: str, t_ns: int, data: bytes) -> bytes:
         log_time = t_ns + self.offset_ns
         self._chunks.add(self._channels[topic], log_time, data, log_time, self.written[counter])
         self.written[counter] += 1
@@ -289,15 +288,6 @@ class LogFile:
         log_time = self._last_cycle_ns + self.offset_ns
         self._chunks.add(self._channels[TOPIC_COLUMNS], log_time, data, log_time, self.written["columns"])
         self.written["columns"] += 1
-
-
-def _dumps(doc: dict[str, Any]) -> bytes:
-    """Compact JSON; NaN/±inf (not JSON) become null."""
-    s = json.dumps(doc, separators=(",", ":"))
-    if "NaN" in s or "Infinity" in s:
-        s = json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in doc.items()},
-                       separators=(",", ":"))
-    return s.encode()
 
 
 def _discard(fh: IO[bytes], path: Path) -> None:

@@ -1,6 +1,6 @@
 """Where a lockstep cycle's time goes, and a replay's: the stdlib profiler's own time grouped by part.
 
-    .venv/bin/python bench/profile.py [--duration 10] [--config configs/paper.yaml] [--replay LOG.mcap]
+    .venv/bin/python bench/breakdown.py [--duration 10] [--config configs/paper.yaml] [--replay LOG.mcap]
 
 1. Lockstep: one in-process lockstep session (``hil.study.inprocess.session_in_process``, the emulator over the
    in-process link, the run log written as ``hil run`` writes it), profiled with ``cProfile``; each function's own
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[0] = str(ROOT)  # bench/*.py must not shadow the standard library
+sys.path[0] = str(ROOT)  # the project, not bench/, first on the path
 
 PARTS = (  # (part, path fragments of its modules), first match wins
     ("master (drivers)", ("/drivers/",)),

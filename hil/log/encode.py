@@ -1,0 +1,75 @@
+"""The JSON of the run log's per-cycle messages, byte for byte what ``json.dumps(doc, separators=(",", ":"))``
+writes, at a fraction of its cost (the writer process encodes six of them a cycle; bench/breakdown.py).
+
+``json.dumps`` writes a float as ``float.__repr__`` and an int as ``int.__repr__``; so does ``%r``. The templates
+below are built once per log from its field names; only a value that is not finite (NaN, ±inf: not JSON) takes
+the slow path, which writes it as ``null`` (:func:`dumps`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from typing import Any
+
+_SEPARATORS = (",", ":")
+_NOT_FINITE = (":nan", ":inf", ":-inf")  # how %r writes them, after a key
+
+
+def dumps(doc: dict[str, Any]) -> bytes:
+    """Compact JSON; NaN/±inf (not JSON) become null."""
+    s = json.dumps(doc, separators=_SEPARATORS)
+    if "NaN" in s or "Infinity" in s:
+        s = json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in doc.items()},
+                       separators=_SEPARATORS)
+    return s.encode()
+
+
+def _finite(text: str) -> bool:
+    return not any(bad in text for bad in _NOT_FINITE)
+
+
+def frame_doc(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
+              err: bool) -> dict[str, Any]:
+    """A ``/can/frames`` message as a document (``hil.CanFrame``)."""
+    return {"t": t, "t_ns": t_ns, "bus_timestamp": ts, "id": can_id, "dlc": dlc, "data": list(data), "is_rx": rx,
+            "is_extended": ext, "is_error": err}
+
+
+def frame_json(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
+               err: bool) -> bytes:
+    """``dumps(frame_doc(...))``, the fast way."""
+    s = (f'{{"t":{t!r},"t_ns":{t_ns!r},"bus_timestamp":{ts!r},"id":{can_id!r},"dlc":{dlc!r},'
+         f'"data":[{",".join(map(str, data))}],"is_rx":{"true" if rx else "false"},'
+         f'"is_extended":{"true" if ext else "false"},"is_error":{"true" if err else "false"}}}')
+    return s.encode() if _finite(s) else dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
+
+
+class CycleJson:
+    """``/hil/cycle`` messages of one log: ``{"t_ns": …, <field>: …, <observer>_err: …}`` in that order.
+
+    Parameters
+    ----------
+    fields : sequence of str
+        The record's fields, in order.
+    errs : sequence of (str, int, int)
+        Each added key with the indices of the two values it is the difference of (estimate − load encoder).
+    """
+
+    def __init__(self, fields: Sequence[str], errs: Sequence[tuple[str, int, int]]) -> None:
+        self.keys = ("t_ns", *fields, *(name for name, _, _ in errs))
+        for k in self.keys:  # the template writes keys as they are: JSON needs nothing escaped in them
+            if json.dumps(k) != f'"{k}"':
+                raise ValueError(f"cycle field {k!r} needs escaping in JSON")
+        self._template = "{" + ",".join(f'"{k}":%r' for k in self.keys) + "}"
+        self._errs = tuple((i, j) for _, i, j in errs)
+
+    def doc(self, t_ns: int, values: Sequence[Any]) -> dict[str, Any]:
+        """The message as a document (what the live view and the slow path use)."""
+        return dict(zip(self.keys, (t_ns, *values, *(values[i] - values[j] for i, j in self._errs)), strict=True))
+
+    def encode(self, t_ns: int, values: Sequence[Any]) -> bytes:
+        """``dumps(self.doc(t_ns, values))``, the fast way."""
+        s = self._template % (t_ns, *values, *[values[i] - values[j] for i, j in self._errs])
+        return s.encode() if _finite(s) else dumps(self.doc(t_ns, values))

@@ -1,0 +1,86 @@
+"""The run log writer's fast paths write exactly what the slow ones did: the per-cycle JSON byte for byte as
+``json.dumps`` (NaN and ±inf as null), and :class:`hil.log.mcapfast.FastWriter` the stock mcap writer's file."""
+
+from __future__ import annotations
+
+import io
+import json
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, IndexType, Writer
+
+from hil.log.encode import CycleJson, dumps, frame_doc, frame_json
+from hil.log.mcapfast import UNBOUNDED_CHUNK, FastWriter, supported
+
+floats = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, -0.0, 1e-300, 1.5e16, 0.1])
+ints = st.integers(min_value=-(2**63), max_value=2**63 - 1)
+
+
+def _reference(doc: dict) -> bytes:
+    """What the writer wrote before: compact json.dumps, non-finite floats as null."""
+    clean = {k: None if isinstance(v, float) and v != v or v in (float("inf"), float("-inf")) else v
+             for k, v in doc.items()}
+    return json.dumps(clean, separators=(",", ":")).encode()
+
+
+@settings(max_examples=300, deadline=None)
+@given(floats, ints, floats, st.integers(0, 0x1FFFFFFF), st.integers(0, 15), st.binary(max_size=8), st.booleans(),
+       st.booleans(), st.booleans())
+def test_frame_json_is_json_dumps(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool,
+                                  ext: bool, err: bool) -> None:
+    doc = frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err)
+    got = frame_json(t, t_ns, ts, can_id, dlc, data, rx, ext, err)
+    assert got == dumps(doc) == _reference(doc)
+    assert json.loads(got)["data"] == list(data)
+
+
+FIELDS = ("cycle", "t", "theta_l", "gap", "proposed_theta_l", "rigid_theta_l", "sync_wire")
+
+
+@settings(max_examples=300, deadline=None)
+@given(ints, ints, floats, floats, ints, floats, floats, floats)
+def test_cycle_json_is_json_dumps(t_ns: int, cycle: int, t: float, theta: float, gap: int, prop: float, rigid: float,
+                                  wire: float) -> None:
+    enc = CycleJson(FIELDS, (("proposed_err", 4, 2), ("rigid_err", 5, 2)))
+    values = (cycle, t, theta, gap, prop, rigid, wire)
+    doc = enc.doc(t_ns, values)
+    assert list(doc) == ["t_ns", *FIELDS, "proposed_err", "rigid_err"]
+    assert doc["proposed_err"] == prop - theta or doc["proposed_err"] != doc["proposed_err"]
+    assert enc.encode(t_ns, values) == dumps(doc) == _reference(doc)
+
+
+def _file(writer_cls: type, messages: list[tuple[int, int, bytes]]) -> bytes:
+    out = io.BytesIO()
+    if writer_cls is FastWriter:
+        w = FastWriter(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+        assert w._fast
+    else:
+        w = Writer(out, chunk_size=UNBOUNDED_CHUNK, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+    w.start(profile="", library="test")
+    sid = w.register_schema("s", SchemaEncoding.JSONSchema, b"{}")
+    channels = [w.register_channel(f"/c{i}", MessageEncoding.JSON, sid) for i in range(3)]
+    w.add_metadata("m", {"k": "v"})
+    for i, (ch, t, data) in enumerate(messages):
+        w.add_message(channels[ch], t, data, t, i)
+        if i % 7 == 6:
+            w.flush()  # a chunk closed, as the writer process's Chunks does
+    w.finish()
+    return out.getvalue()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2**63 - 1), st.binary(max_size=64)), max_size=40))
+def test_the_fast_writer_writes_the_stock_writers_file(messages: list[tuple[int, int, bytes]]) -> None:
+    fast, stock = _file(FastWriter, messages), _file(Writer, messages)
+    assert fast == stock
+    read = [(m.channel_id, m.log_time, m.data) for _s, _c, m in make_reader(io.BytesIO(fast)).iter_messages(
+        log_time_order=False)]
+    assert [(t, d) for _c, t, d in read] == [(t, d) for _ch, t, d in messages]
+
+
+def test_the_stock_state_is_where_the_fast_writer_reads_it() -> None:
+    w = Writer(io.BytesIO(), chunk_size=UNBOUNDED_CHUNK)
+    assert supported(w)
