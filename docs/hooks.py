@@ -62,7 +62,7 @@ def cli_reference() -> str:
 
 def exit_codes() -> str:
     from hil.cli.exitcodes import EXIT_CODES
-    from hil.run.loop import StopReason
+    from hil.run.reasons import StopReason
 
     said = dict(re.findall(r"^\s+([A-Z_]+) = \d+\s+# (.+)$", inspect.getsource(StopReason), re.MULTILINE))
     out = ["| stop reason | exit code | what stopped the run |", "|---|---|---|"]

@@ -19,8 +19,8 @@ from types import FrameType
 from drivers.bus import open_bus
 from hil.config import INTERFACES, EmulatorMode, load_config, with_bus
 from hil.config.faults import parse_faults
+from hil.log.dist import dist_version
 from hil.log.errors import LogError
-from hil.log.schemas import dist_version
 from hil.timing import freeze_the_heap
 from observer.errors import ConfigError, HilError
 from sim_plant.emulator import Emulator

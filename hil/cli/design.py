@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from drivers.units import parse_number
+from hil.cli.commands import help_of
 from hil.config import load_config, with_plant_file
 from hil.config.sensors import observer_noise_std
 from observer.design import DesignMethod, DesignResult, design
@@ -31,7 +32,7 @@ _UNITS = ("1/s", "1/s^2", "1/s", "1/s^2")
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``design`` on the ``hil`` sub-command parser."""
-    p = sub.add_parser("design", help="design or certify the observer gain (LMI, float64 certificate)",
+    p = sub.add_parser("design", help=help_of("design"),
                        description=__doc__)
     p.add_argument("--config", required=True, help="YAML configuration file")
     p.add_argument("--plant", metavar="FILE",

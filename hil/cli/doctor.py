@@ -25,6 +25,7 @@ from drivers.sdo_client import SdoClient
 from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
 from drivers.units import seconds_to_ns
 from hil.cli.busopts import add_bus_options, bus_from_args
+from hil.cli.commands import help_of
 from hil.cli.exitcodes import FAULT, OK
 from hil.config import Config, load_config
 from observer.errors import ConfigError
@@ -33,7 +34,7 @@ WIDTH = 24  # of the label column
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("doctor", help="check a rig without changing anything (SDO reads only)")
+    p = sub.add_parser("doctor", help=help_of("doctor"))
     p.add_argument("--config", required=True, type=Path, help="YAML configuration")
     add_bus_options(p)
     p.add_argument("--scan", action="store_true", help="also list every node ID 1-127 answering an SDO read of 0x1000")

@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 from hil.log.errors import BadLogError
-from hil.run.loop import StopReason
+from hil.run.reasons import StopReason
 from observer.errors import ConfigError
 
 OK = 0

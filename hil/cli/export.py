@@ -14,12 +14,13 @@ import sys
 from pathlib import Path
 
 from drivers.dbc import config_frames, render_dbc
+from hil.cli.commands import help_of
 from hil.config import load_config
 from observer.errors import ConfigError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="export what other tools read: the DBC of the cyclic frames",
+    p = sub.add_parser("export", help=help_of("export"),
                        description=__doc__)
     what = p.add_subparsers(dest="what", required=True, parser_class=type(p))
     dbc = what.add_parser("dbc", help="the CAN database (DBC) of SYNC, RPDO1, TPDO1, heartbeat and EMCY")

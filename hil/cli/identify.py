@@ -17,6 +17,7 @@ from drivers.bus import open_bus
 from drivers.master import Master, master_can_ids
 from drivers.settings import BusInterface
 from hil.cli.busopts import add_bus_options, bus_from_args
+from hil.cli.commands import help_of
 from hil.cli.confirm import confirm
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, differing_keys, emulated_plant, load_config
@@ -31,7 +32,7 @@ CHOICES = ("friction", "frf", "validation", "fit", "all")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="measure the rig: friction map, FRF, grey-box fit, identified.yaml",
+    p = sub.add_parser("identify", help=help_of("identify"),
                        description=__doc__)
     p.add_argument("--config", required=True, type=Path, help="YAML configuration (its plant: is the starting guess)")
     p.add_argument("--emulate", action="store_true", help="identify the emulated rig (emulator.plant: its plant)")

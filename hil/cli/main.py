@@ -7,11 +7,13 @@ Exit codes: 0 ok, 1 run-time fault or infeasible design, 2 bad input. Errors are
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
+from hil.cli.commands import COMMANDS
 from hil.cli.exitcodes import exit_code
-from hil.log.schemas import dist_version
+from hil.log.dist import dist_version
 from observer.errors import HilError
 
 
@@ -20,31 +22,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser; with ``only``, the arguments of that command alone (the others by name and help: their
+    modules are not imported)."""
     parser = _Parser(prog="hil", description=__doc__)
     parser.add_argument("--version", action="version", version=f"hil {dist_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    from hil.cli import design as cmd_design
-    from hil.cli import doctor as cmd_doctor
-    from hil.cli import export as cmd_export
-    from hil.cli import identify as cmd_identify
-    from hil.cli import replay as cmd_replay
-    from hil.cli import run as cmd_run
-    from hil.cli import study as cmd_study
-
-    cmd_design.add_parser(sub)
-    cmd_run.add_parser(sub)
-    cmd_replay.add_parser(sub)
-    cmd_doctor.add_parser(sub)
-    cmd_identify.add_parser(sub)
-    cmd_export.add_parser(sub)
-    cmd_study.add_parser(sub)
+    for name, (module, help_text) in COMMANDS.items():
+        if only is None or name == only:
+            importlib.import_module(module).add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    command = next((w for w in words if not w.startswith("-")), None)  # the top level has options only before it
+    parser = build_parser(only=command if command in COMMANDS else "")
+    args = parser.parse_args(words)
     try:
         return int(args.func(args))
     except HilError as exc:

@@ -16,13 +16,14 @@ from hil.analysis.plots import write_plots
 from hil.analysis.replay import Gain, apply_recorded_overrides, check_config, open_log, open_truth, progress_line, replay
 from hil.analysis.report import write_report
 from hil.analysis.summary import INTEGRATED_NOTE
+from hil.cli.commands import help_of
 from hil.config import OBSERVER_NAMES, load_config, with_plant_file
 from hil.run.session import truth_path_for
 from observer.errors import ConfigError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="re-run the observers over a run log; report.json, report.md and plots")
+    p = sub.add_parser("replay", help=help_of("replay"))
     p.add_argument("log", type=Path,
                    help="the run log (MCAP) written by hil run; of a split run: its first part, its directory or a "
                         "glob (quoted) — the parts are replayed as one run")

@@ -30,6 +30,7 @@ from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
 from drivers.settings import BusInterface
 from hil.analysis.summary import print_summary, summarise
 from hil.cli.busopts import add_bus_options, bus_from_args
+from hil.cli.commands import help_of
 from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import (
@@ -67,7 +68,7 @@ from observer.errors import ConfigError, ObserverDesignError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run the HIL loop on the rig or on the emulated rig")
+    p = sub.add_parser("run", help=help_of("run"))
     p.add_argument("--config", required=True, type=Path, help="YAML configuration")
     p.add_argument("--plant", type=Path, metavar="FILE",
                    help="merge FILE's plant: over the configuration's (e.g. hil identify's identified.yaml): the "

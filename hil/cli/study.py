@@ -18,6 +18,7 @@ from pathlib import Path
 
 import yaml
 
+from hil.cli.commands import help_of
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import load_config
 from hil.run.loop import StopReason
@@ -31,7 +32,7 @@ from observer.errors import ConfigError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("study", help="run a study (grid and Monte Carlo of lockstep runs) on Dask",
+    p = sub.add_parser("study", help=help_of("study"),
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", required=True, type=Path, help="YAML configuration (the base of every case)")
     p.add_argument("--spec", required=True, type=Path, help="YAML study spec (grid, random, duration, ...)")

@@ -15,10 +15,10 @@ import platform
 import socket
 import sys
 from collections.abc import Sequence
-from importlib import metadata as importlib_metadata
 
 from drivers.dbc import FrameSpec
 from hil.config import Config
+from hil.log.dist import DISTRIBUTION, dist_version
 
 TOPIC_CYCLE = "/hil/cycle"
 TOPIC_FRAMES = "/can/frames"
@@ -214,17 +214,6 @@ def event_doc(epoch_ns: int, t_ns: int, kind: EventKind, message: str, name: str
 
 
 # ---------------------------------------------------------------- metadata records
-
-
-DISTRIBUTION = "elastic-joint-hil"  # this project, as pip knows it
-
-
-def dist_version(dist: str = DISTRIBUTION) -> str:
-    """An installed distribution's version, from its metadata ("unknown" in a source tree never installed)."""
-    try:
-        return importlib_metadata.version(dist)
-    except importlib_metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def versions() -> dict[str, str]:

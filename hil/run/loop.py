@@ -17,7 +17,6 @@ difference of two wire times — exactly Δt in lockstep. A missing or late TPDO
 
 from __future__ import annotations
 
-import enum
 import itertools
 import math
 import time
@@ -35,6 +34,7 @@ from hil.run.accelerometer import make_sensor_input
 from hil.run.controller import Envelope, Pid
 from hil.run.metrics import ErrorStats, LatencyHistogram
 from hil.run.pipeline import EstimationPipeline, Gap, make_lowpass
+from hil.run.reasons import StopReason
 from hil.run.trajectory import Trajectory
 from hil.timing import wait_until
 from observer.discrete import Estimate, Observer
@@ -44,25 +44,6 @@ S = TypeVar("S", AxisSample, SensorSample)
 
 # of a period: a SYNC sent later than this after its deadline moves the schedule on (module docstring)
 RESCHEDULE_AFTER = 0.5
-
-
-class StopReason(enum.IntEnum):
-    """Why the loop ended; anything but COMPLETED is a safe stop."""
-
-    COMPLETED = 0  # the whole duration ran (then zero torque, drives disabled, NMT stop)
-    SIGINT = 1  # Ctrl-C
-    SIGTERM = 2  # a termination request
-    DRIVE_FAULT = 3  # an EMCY, or a drive left operation enabled (its CiA 402 state named)
-    TPDO_LOST = 4  # an axis (or the accelerometer) without a fresh TPDO for longer than safety.tpdo_holdover
-    FOLLOWING_ERROR = 5  # the motor left the reference by more than safety.following_error
-    BUS_ERROR = 6  # python-can raised
-    LOG_ERROR = 7  # the log could not be written
-    DRIVE_LOST = 8  # a drive's heartbeat stopped (or the emulator process died)
-    DISK_FULL = 9  # the log's filesystem fell below log.min_free: stopped while the log can still be finished
-    ENVELOPE = 10  # an identification experiment left its motion window or reached its torque limit
-    DRIVE_RESET = 11  # a drive rebooted (boot-up message) or its heartbeat left NMT operational
-    BUS_OFF = 12  # the CAN controller reported bus-off (an error frame)
-    TX_QUEUE_FULL = 13  # the transmit queue (ENOBUFS) held back a SYNC or RPDO for safety.tx_full_cycles cycles
 
 
 class SafeStop(HilError):
