@@ -5,18 +5,15 @@ refused with one line and exit 2 before anything moves."""
 
 from __future__ import annotations
 
-import selectors
-import signal
 import subprocess
-import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import yaml
 
 from hil.log.parts import open_run
 from hil.run.emulate import free_udp_port
+from tests import processes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,29 +28,12 @@ def _config(tmp: Path, port: int) -> Path:
     return path
 
 
-@contextmanager
-def _sim_plant(cfg: Path, mode: str) -> Iterator[None]:
-    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.cli", "--config", str(cfg), mode], cwd=cfg.parent,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        assert sel.select(timeout=60.0), "sim-plant did not start"
-        assert proc.stdout.readline().strip() == "ready"
-        yield
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15.0)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+def _sim_plant(cfg: Path, mode: str) -> AbstractContextManager[object]:
+    return processes.sim_plant(cfg, mode, cwd=cfg.parent)
 
 
 def _hil(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "hil.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          stdin=subprocess.DEVNULL, timeout=300)
+    return processes.hil(*args, cwd=cwd)
 
 
 def test_a_wall_clock_sim_plant_runs_on_the_clock_and_refuses_lockstep(tmp_path: Path) -> None:

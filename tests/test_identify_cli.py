@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +13,7 @@ import yaml
 
 from hil.config import load_config, with_plant_file
 from hil.log.parts import open_run
+from tests import processes
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUTH = {"J_m": "0.001027 kg*m^2", "J_l": "0.004108 kg*m^2", "D": "0.02 N*m*s/rad", "k1": "500 N*m/rad",
@@ -27,8 +27,7 @@ SHORT = {"friction": {"levels": 8, "plateau": "0.8 s", "settle": "0.3 s"}, "frf"
 
 
 def hil(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "hil.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          stdin=subprocess.DEVNULL, timeout=600)
+    return processes.hil(*args, cwd=cwd, timeout=600.0)
 
 
 def config(tmp: Path, **identify: object) -> Path:
@@ -148,9 +147,6 @@ def test_bad_input_and_safe_stops(identified: tuple[Path, Path, subprocess.Compl
 def test_on_a_bus_it_asks_first_and_runs_on_the_clock(tmp_path: Path) -> None:
     """Without --emulate: a sim-plant started by hand on the config's port stands in for the rig. No terminal and
     no --yes: refused before anything moves; with --yes: the confirmation is printed and the experiment runs."""
-    import selectors
-    import signal
-
     from hil.run.emulate import free_udp_port
 
     port = free_udp_port()
@@ -160,14 +156,7 @@ def test_on_a_bus_it_asks_first_and_runs_on_the_clock(tmp_path: Path) -> None:
     doc["emulator"]["mode"] = "wall_clock"
     doc["safety"]["tpdo_holdover"] = "50 ms"  # this 2-core VM stalls a process now and then (test_wallclock_e2e.py)
     cfg.write_text(yaml.safe_dump(doc), encoding="utf-8")
-    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.cli", "--config", str(cfg)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        assert sel.select(timeout=60.0), "sim-plant did not start"
-        assert proc.stdout.readline().strip() == "ready"
+    with processes.sim_plant(cfg, cwd=tmp_path):
         no = hil("identify", "--config", str(cfg), "--experiment", "validation", "--out", str(tmp_path / "no"),
                  cwd=tmp_path)
         assert no.returncode == 2 and "refusing to move a real rig without confirmation" in no.stderr, no.stderr
@@ -180,6 +169,4 @@ def test_on_a_bus_it_asks_first_and_runs_on_the_clock(tmp_path: Path) -> None:
         meta = open_run(tmp_path / "yes" / "validation.mcap").metadata()
         assert meta["run"]["mode"] == "wall_clock" and meta["identify"]["experiment"] == "validation"
         assert int(meta["summary"]["cycles"]) >= 990
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15.0)
+

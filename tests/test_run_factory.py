@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import os
 import pty
-import selectors
-import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -20,6 +18,7 @@ import pytest
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.schemas import EventKind
 from hil.run.emulate import free_udp_port
+from tests import processes
 from tests.test_master_factory import FACTORY_WRITES_NODE1
 from tests.test_master_peer import SHUTDOWN_WIRE
 
@@ -41,27 +40,12 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path]]
     """``sim-plant`` on the config's own port (it takes the port from the configuration)."""
     tmp = tmp_path_factory.mktemp("factory")
     cfg = factory_config(tmp, free_udp_port())
-    proc = subprocess.Popen([sys.executable, "-m", "sim_plant.cli", "--config", str(cfg)], cwd=tmp,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        assert sel.select(timeout=60.0), "sim-plant did not start"
-        assert proc.stdout.readline().strip() == "ready"
+    with processes.sim_plant(cfg, cwd=tmp, clean_exit=True):
         yield cfg, tmp
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            assert proc.wait(15.0) == 0, proc.stderr.read() if proc.stderr else ""
-        finally:
-            if proc.poll() is None:
-                proc.kill()
 
 
 def hil(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "hil.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          stdin=subprocess.DEVNULL, timeout=300)
+    return processes.hil(*args, cwd=cwd)
 
 
 def test_doctor_then_run_with_yes(rig: tuple[Path, Path]) -> None:

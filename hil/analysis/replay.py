@@ -223,7 +223,8 @@ def scales(cfg: Config) -> tuple[AxisScale, AxisScale]:
 def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] | None = None,
            gains: Mapping[str, Gain] | None = None, truth: Path | None = None,
            window: tuple[float, float | None] = (1.0, None),
-           progress: Callable[[float, float, float], None] | None = None) -> ReplayResult:
+           progress: Callable[[float, float, float], None] | None = None,
+           opened: tuple[Reader, RecordedRun] | None = None, truth_reader: Reader | None = None) -> ReplayResult:
     """Re-run the observers over ``log`` and score them in ``window`` (observers always run from the start).
 
     Parameters
@@ -241,9 +242,12 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
         Scored interval; ``to`` None: to the end.
     progress : callable(t, duration, wall_s), optional
         Called about twice a second.
+    opened, truth_reader : optional
+        What :func:`open_log` and :func:`open_truth` returned for ``log`` and ``truth`` (the caller checked them
+        already): the summary of a long log takes seconds to parse.
     """
     t_start = time.perf_counter()
-    reader, rec = open_log(log)
+    reader, rec = open_log(log) if opened is None else opened
     cfg = config if config is not None else rec.config
     check_config(cfg, rec)
     names = tuple(observers) if observers is not None else tuple(cfg.observer.run)
@@ -272,7 +276,8 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
     period_us = 1e6 * dt
     missed = 0
     truth_path = truth
-    aligner = TruthByCycle(open_truth(truth_path)) if truth_path is not None else None
+    aligner = (TruthByCycle(truth_reader if truth_reader is not None else open_truth(truth_path))
+               if truth_path is not None else None)
     total = Scores.empty(names, aligner is not None)
     side: dict[str, list[bytes]] = {TOPIC_EVENTS: []}
     k = 0  # cycles replayed

@@ -85,8 +85,7 @@ def run(args: argparse.Namespace) -> int:
     truth = args.truth
     if truth is None and truth_path_for(first).exists():
         truth = truth_path_for(first)
-    if truth is not None:
-        open_truth(truth)  # a bad truth log fails here too
+    truth_reader = open_truth(truth) if truth is not None else None  # a bad truth log fails here too
     out = args.out if args.out is not None else run_name.with_name(run_name.stem + ".replay")
     out.mkdir(parents=True, exist_ok=True)
     if not rec.complete:
@@ -95,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if args.t_from > 0.0:
         print(f"hil replay: scoring from {args.t_from:g} s; the observers run from the first cycle", file=sys.stderr)
     res = replay(args.log, config=cfg, observers=names, gains=gains, truth=truth, window=(args.t_from, args.t_to),
-                 progress=progress_line)
+                 progress=progress_line, opened=(reader, rec), truth_reader=truth_reader)
     sys.stderr.write("\n")
     plots = write_plots(res, out)
     rep = write_report(res, plots, out)

@@ -136,14 +136,20 @@ def head_metadata(path: Path) -> dict[str, dict[str, str]]:
 def _split_record(path: Path) -> dict[str, str] | None:
     """The ``split`` record: at the head where the writers put it, else (a file rewritten by another tool) from the
     index of a complete file."""
+    return _split_and_reader(path)[0]
+
+
+def _split_and_reader(path: Path) -> tuple[dict[str, str] | None, RunLogReader | None]:
+    """:func:`_split_record`, and the reader that read the index for it (None: the head had it, or no reader): the
+    summary of a long log takes seconds to parse, so :func:`open_run` reads with that reader, not a new one."""
     split = head_metadata(path).get(META_SPLIT)
-    if split is None:
-        try:
-            reader = RunLogReader(path)
-            split = reader.metadata().get(META_SPLIT) if reader.complete else None
-        except LogError:
-            return None
-    return split
+    if split is not None:
+        return split, None
+    try:
+        reader = RunLogReader(path)
+        return (reader.metadata().get(META_SPLIT) if reader.complete else None), reader
+    except LogError:
+        return None, None
 
 
 def _run_of(path: Path, split: dict[str, str]) -> Path:
@@ -169,13 +175,18 @@ def resolve(spec: Path | str) -> tuple[list[Path], Path]:
         if not wanted:
             raise BadLogError(f"{text}: no file matches")
         return _one_run(wanted, f"{text}: ")
+    return _resolve_file(path)[:2]
+
+
+def _resolve_file(path: Path) -> tuple[list[Path], Path, RunLogReader | None]:
+    """:func:`resolve` of one file, with the reader that read its index (see :func:`_split_and_reader`)."""
     if not path.is_file() or path.stat().st_size == 0:
-        return [path], path  # RunLogReader / replay say what is wrong with it
-    split = _split_record(path)
+        return [path], path, None  # RunLogReader / replay say what is wrong with it
+    split, reader = _split_and_reader(path)
     if split is None:
-        return [path], path
+        return [path], path, reader
     run = _run_of(path, split)
-    return _check(existing_parts(run), run, split.get("run_id", ""), f"{path}: "), run
+    return _check(existing_parts(run), run, split.get("run_id", ""), f"{path}: "), run, None
 
 
 def _one_run(files: list[Path], where: str) -> tuple[list[Path], Path]:
@@ -217,7 +228,12 @@ Reader = RunLogReader | PartsReader  # what reads one run: a file, or the parts 
 
 def open_run(spec: Path | str) -> Reader:
     """A reader over the whole run ``spec`` names (see :func:`resolve`)."""
-    paths, run = resolve(spec)
+    path = Path(spec)
+    reader = None
+    if path.is_file():
+        paths, run, reader = _resolve_file(path)
+    else:
+        paths, run = resolve(spec)
     if len(paths) == 1 and paths[0] == run:
-        return RunLogReader(paths[0])
+        return reader if reader is not None else RunLogReader(paths[0])
     return PartsReader(paths, run)
