@@ -21,7 +21,7 @@ ints = st.integers(min_value=-(2**63), max_value=2**63 - 1)
 
 def _reference(doc: dict) -> bytes:
     """What the writer wrote before: compact json.dumps, non-finite floats as null."""
-    clean = {k: None if isinstance(v, float) and v != v or v in (float("inf"), float("-inf")) else v
+    clean = {k: None if (isinstance(v, float) and v != v) or v in (float("inf"), float("-inf")) else v
              for k, v in doc.items()}
     return json.dumps(clean, separators=(",", ":")).encode()
 
@@ -84,3 +84,14 @@ def test_the_fast_writer_writes_the_stock_writers_file(messages: list[tuple[int,
 def test_the_stock_state_is_where_the_fast_writer_reads_it() -> None:
     w = Writer(io.BytesIO(), chunk_size=UNBOUNDED_CHUNK)
     assert supported(w)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(floats | ints, min_size=1, max_size=6))
+def test_object_json_is_json_dumps(values: list) -> None:
+    """A decoded frame's signals: fixed keys, ints and floats (NaN and ±inf as null)."""
+    from hil.log.encode import ObjectJson
+
+    keys = tuple(f"signal_{i}" for i in range(len(values)))
+    doc = dict(zip(keys, values, strict=True))
+    assert ObjectJson(keys).encode(values) == dumps(doc) == _reference(doc)

@@ -14,7 +14,6 @@ from collections.abc import Sequence
 from typing import Any
 
 _SEPARATORS = (",", ":")
-_NOT_FINITE = (":nan", ":inf", ":-inf")  # how %r writes them, after a key
 
 
 def dumps(doc: dict[str, Any]) -> bytes:
@@ -27,7 +26,9 @@ def dumps(doc: dict[str, Any]) -> bytes:
 
 
 def _finite(text: str) -> bool:
-    return not any(bad in text for bad in _NOT_FINITE)
+    """No NaN or ±inf written by %r ("nan", "inf"); a key that holds those letters only sends a message down the
+    slow path, never a wrong one out."""
+    return "nan" not in text and "inf" not in text
 
 
 def frame_doc(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
@@ -46,6 +47,21 @@ def frame_json(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: byte
     return s.encode() if _finite(s) else dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
 
 
+class ObjectJson:
+    """A JSON object of fixed keys, in order: ``encode(values)`` is ``dumps(dict(zip(keys, values)))``."""
+
+    def __init__(self, keys: Sequence[str]) -> None:
+        self.keys = tuple(keys)
+        for k in self.keys:  # the template writes keys as they are: JSON needs nothing escaped in them
+            if json.dumps(k) != f'"{k}"':
+                raise ValueError(f"key {k!r} needs escaping in JSON")
+        self._template = "{" + ",".join(f'"{k}":%r' for k in self.keys) + "}"
+
+    def encode(self, values: Sequence[Any]) -> bytes:
+        s = self._template % tuple(values)
+        return s.encode() if _finite(s) else dumps(dict(zip(self.keys, values, strict=True)))
+
+
 class CycleJson:
     """``/hil/cycle`` messages of one log: ``{"t_ns": …, <field>: …, <observer>_err: …}`` in that order.
 
@@ -58,18 +74,14 @@ class CycleJson:
     """
 
     def __init__(self, fields: Sequence[str], errs: Sequence[tuple[str, int, int]]) -> None:
-        self.keys = ("t_ns", *fields, *(name for name, _, _ in errs))
-        for k in self.keys:  # the template writes keys as they are: JSON needs nothing escaped in them
-            if json.dumps(k) != f'"{k}"':
-                raise ValueError(f"cycle field {k!r} needs escaping in JSON")
-        self._template = "{" + ",".join(f'"{k}":%r' for k in self.keys) + "}"
+        self._object = ObjectJson(("t_ns", *fields, *(name for name, _, _ in errs)))
+        self.keys = self._object.keys
         self._errs = tuple((i, j) for _, i, j in errs)
 
     def doc(self, t_ns: int, values: Sequence[Any]) -> dict[str, Any]:
-        """The message as a document (what the live view and the slow path use)."""
+        """The message as a document."""
         return dict(zip(self.keys, (t_ns, *values, *(values[i] - values[j] for i, j in self._errs)), strict=True))
 
     def encode(self, t_ns: int, values: Sequence[Any]) -> bytes:
         """``dumps(self.doc(t_ns, values))``, the fast way."""
-        s = self._template % (t_ns, *values, *[values[i] - values[j] for i, j in self._errs])
-        return s.encode() if _finite(s) else dumps(self.doc(t_ns, values))
+        return self._object.encode((t_ns, *values, *[values[i] - values[j] for i, j in self._errs]))

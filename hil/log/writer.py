@@ -45,7 +45,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from drivers.dbc import FrameDecoder, FrameSpec
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, ColumnBuffer, columns_schema
-from hil.log.encode import CycleJson, dumps, frame_json
+from hil.log.encode import CycleJson, ObjectJson, dumps, frame_json
 from hil.log.errors import LogError
 from hil.log.live import LiveView
 from hil.log.mcapfast import FastWriter
@@ -142,6 +142,7 @@ class LogFile:
         self._cycle_json = CycleJson(self.fields, tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc)
                                                         for o in self.observers))
         self._frames = tuple(FrameSpec.from_dict(d) for d in header["frames"])
+        self._decoded_json: dict[str, ObjectJson] = {}  # /can/decoded/<frame>: its signals' keys, in order
         self._decoder = FrameDecoder(self._frames)
         self._last_cycle_ns = 0
         # latest t_ns of any record: nothing this process writes itself is stamped before it
@@ -217,7 +218,10 @@ class LogFile:
             decoded = None if ext or err else self._decoder.decode(can_id, data)
             if decoded is not None and decoded[0].signals:
                 spec, signals = decoded
-                out = self._message(TOPIC_DECODED + spec.name, "decoded", t_ns, signals)
+                enc = self._decoded_json.get(spec.name)
+                if enc is None:
+                    enc = self._decoded_json[spec.name] = ObjectJson(tuple(signals))
+                out = self._encoded(TOPIC_DECODED + spec.name, "decoded", t_ns, enc.encode(tuple(signals.values())))
                 if self._live is not None:
                     self._live.decoded(spec.name, t_ns + self.offset_ns, out)
         elif kind is Kind.EVENT:
