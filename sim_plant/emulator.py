@@ -181,7 +181,8 @@ class Emulator:
         offset = RunClock.start().offset_ns if clock_offset_ns is None else clock_offset_ns
         if truth_log is not None and truth_sink is not None:
             raise ConfigError("emulator: a truth log file or a truth sink, not both")
-        self.truth: TruthSink | None = (TruthLog(truth_log, offset, split_cycles=truth_split, run_id=run_id)
+        self.truth: TruthSink | None = (TruthLog(truth_log, offset, split_cycles=truth_split, run_id=run_id,
+                                                        lossless=self.mode is EmulatorMode.LOCKSTEP)
                                         if truth_log is not None else truth_sink)
 
     def __enter__(self) -> Self:

@@ -74,6 +74,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="merge FILE's plant: over the configuration's (e.g. hil identify's identified.yaml): the "
                         "model the observers carry; an emulated rig keeps the plant it simulates")
     p.add_argument("--emulate", action="store_true", help="start the emulated rig (sim-plant) on a private bus")
+    p.add_argument("--emulator-process", action="store_true",
+                   help="with --emulate --lockstep: the emulated rig as a process of its own on udp_multicast, as "
+                        "on the clock (default in lockstep: in this process, over an in-process link)")
     p.add_argument("--duration", type=float,
                    help="seconds to run, or inf: until Ctrl-C / SIGTERM (default: loop.duration)")
     p.add_argument("--rate", type=float, help="loop rate in Hz (default: loop.rate)")
@@ -109,6 +112,8 @@ def _resolve(args: argparse.Namespace) -> tuple[Config, tuple[FaultSpec, ...]]:
     reads those of the config file itself)."""
     if args.fault and not args.emulate:
         raise ConfigError("--fault: only with --emulate")
+    if args.emulator_process and not args.emulate:
+        raise ConfigError("--emulator-process: only with --emulate")
     cfg = bus_from_args(load_config(args.config), args)
     if args.plant is not None:
         cfg = with_plant_file(cfg, args.plant)
@@ -223,6 +228,8 @@ def run(args: argparse.Namespace) -> int:
         "run": {"emulate": str(bool(args.emulate)), "mode": cfg.emulator.mode.name.lower(),
                 "emulated_plant_differs": ",".join(differing_keys(cfg.plant, emulated_plant(cfg))) if args.emulate
                 else "",
+                "emulator": ("" if not args.emulate else "process" if args.emulator_process or not lockstep
+                             else "in_process"),
                 "rate_hz": repr(cfg.loop.rate), "bus_load": repr(budget.load),
                 "truth_log": truth_path.name if truth_path else "", "run_id": run_id, "split_cycles": str(n_split)},
     }
@@ -287,6 +294,9 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                        guard: SignalGuard, lockstep: bool, helper_cpus: frozenset[int] | None, clock: RunClock,
                        live: LiveOptions | None, run_id: str) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
+    if args.emulate and lockstep and not args.emulator_process:
+        return _run_in_process(args, cfg, extra_faults, log_path, truth_path, metadata, guard, helper_cpus, clock,
+                               live, run_id)
     with ExitStack() as stack:
         port = cfg.bus.port
         emulator: EmulatorProcess | None = None
@@ -317,6 +327,31 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                              sync_echo=True, clock=clock, live=live, run_id=run_id)
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
+    return result
+
+
+def _run_in_process(args: argparse.Namespace, cfg: Config, extra_faults: tuple[FaultSpec, ...],
+                    log_path: Path | None, truth_path: Path | None, metadata: Mapping[str, Mapping[str, str]],
+                    guard: SignalGuard, helper_cpus: frozenset[int] | None, clock: RunClock,
+                    live: LiveOptions | None, run_id: str) -> SessionResult:
+    """``--emulate --lockstep``: the emulated rig in this process, as a study's case runs it
+    (:func:`hil.study.inprocess.emulator_in_process`): the same frames through the same bus seam, without a
+    socket, a second process or a context switch per frame. The plant waits for each SYNC, so nothing here runs
+    on the clock; the emulator reads the configuration file as ``sim-plant`` would (``--plant`` is the
+    observers' model, not the rig's)."""
+    from hil.study.inprocess import emulator_in_process  # the one module of hil that imports the emulator
+
+    emulated = load_config(args.config)
+    with emulator_in_process(emulated, truth_log=truth_path, faults=extra_faults, rate=cfg.loop.rate, clock=clock,
+                             truth_split=space.split_cycles(cfg), run_id=run_id) as link:
+        bus: can.BusABC = link
+        full = [(f.at, f.duration) for f in cfg.emulator.faults if f.kind is FaultKind.TX_FULL]
+        if full:  # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
+            bus = FullQueueBus(bus, full, cfg.loop.rate)
+        result = run_session(cfg, bus, log_path, metadata, guard, lockstep=True, tpdo_deadline=LOCKSTEP_DEADLINE,
+                             overwrite=args.overwrite, progress=_progress(cfg.loop.duration), announce=_announce,
+                             helper_cpus=helper_cpus, sync_echo=True, clock=clock, live=live, run_id=run_id)
+        sys.stderr.write("\n")
     return result
 
 

@@ -37,6 +37,10 @@ _START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI 
 # busy one 7–10). 64 cycles at 1 kHz is what a crash of the loop's process may lose beyond the writer's own flush.
 HANDOVER_EVERY = 64
 HANDOVER_BYTES = 32 * 1024  # a buffer this full is written at once (a log of wide records, frames before a cycle)
+# A lossless pipe's buffer and kernel pipe, each: a lockstep loop outruns its writer, so the backlog is always
+# full, and what it holds is written after the writer said its disk is low (log.min_free). 128 KiB each: ~700
+# cycles of a 1 kHz run log (~0.4 MB of MCAP), where 1 MiB each had a lockstep run cross 4 MB of min_free by 2.7 MB.
+LOSSLESS_MAX = 128 * 1024
 _NOTICE_EVERY = 128  # hand-overs between two looks at the writer's status pipe (≈ 0.1 s at 1 kHz, ≈ 1 µs a look)
 
 
@@ -65,7 +69,7 @@ class RecordPipe:
                  cpus: frozenset[int] | None = None, lossless: bool = False) -> None:
         self.path = Path(header["path"])
         self.lossless = lossless
-        self.limit = min(PIPE_MAX, max(4096, int(limit)))
+        self.limit = min(LOSSLESS_MAX if lossless else PIPE_MAX, max(4096, int(limit)))
         self.reserve = int(reserve)
         self.buf = bytearray()
         self.error: LogError | None = None

@@ -53,17 +53,18 @@ class TruthSink(Protocol):
 class TruthLog:
     """Hands truth records to its writer process (``hil.log.truthproc``) without blocking the emulator's loop;
     :meth:`close` (idempotent) waits for the file to be finished. Records the pipe cannot take are counted
-    (metadata ``truth.dropped_records``) — never waited for. ``split_cycles`` > 0: the writer writes parts of that
+    (metadata ``truth.dropped_records``) — never waited for, except ``lossless`` (a lockstep emulator: the plant
+    waits for the SYNCs anyway). ``split_cycles`` > 0: the writer writes parts of that
     many SYNCs (``hil.log.split``), ``path`` naming the run."""
 
     def __init__(self, path: Path, clock_offset_ns: int, chunk_size: int = 64 * 1024,
-                 flush_interval: float = 0.5, *, split_cycles: int = 0, run_id: str = "") -> None:
+                 flush_interval: float = 0.5, *, split_cycles: int = 0, run_id: str = "", lossless: bool = False) -> None:
         self.path = Path(path)
         self.dropped = 0
         header = {"path": str(self.path.absolute()), "clock_offset_ns": int(clock_offset_ns),
                   "chunk_size": int(chunk_size), "flush_interval": float(flush_interval), "metadata": {},
                   "split": {"cycles": int(split_cycles), "run_id": str(run_id)}}
-        self._pipe = RecordPipe("hil.log.truthproc", header, PIPE_MAX)
+        self._pipe = RecordPipe("hil.log.truthproc", header, PIPE_MAX, lossless=lossless)
 
     def write(self, t_ns: int, publish_ns: int, values: tuple[float, ...]) -> None:
         """Log one record: plant time ``t_ns``, the run's monotonic clock ``publish_ns``, ``values`` = (t, θl, ωl,

@@ -26,6 +26,7 @@ import math
 import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,8 +34,10 @@ from typing import Any
 import can
 import numpy as np
 
+from drivers.codec import FunctionCode
 from hil.analysis.scoring import SETTLE, score_blocks
-from hil.config import Config
+from hil.config import Config, EmulatorMode
+from hil.config.faults import FaultSpec
 from hil.log.columns import BLOCK
 from hil.log.columns_read import Columns
 from hil.log.runlog import NullLog, RunLog
@@ -45,6 +48,7 @@ from hil.run.controller import Experiment
 from hil.run.loop import TIMING_FIELDS, StopReason
 from hil.run.session import SessionResult, run_session
 from hil.run.signals import SignalGuard
+from hil.timing import RunClock
 from sim_plant.emulator import Emulator
 
 # The emulator answers in the thread that waits for it: a TPDO is there the moment its SYNC has been sent, an SDO
@@ -75,9 +79,10 @@ class LinkEnd(can.BusABC):
     emulator — build a new one for every frame and never touch it again. No filters: :meth:`recv` is direct.
     """
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, echo: frozenset[int] = frozenset()) -> None:
         self._rx: collections.deque[can.Message] = collections.deque()
         self.peer: LinkEnd | None = None
+        self.echo = echo  # the identifiers of the frames this end also receives itself (as a bus echoes them)
         super().__init__(channel=name)
         self.channel_info = f"in-process link {name}"
 
@@ -85,7 +90,10 @@ class LinkEnd(can.BusABC):
         peer = self.peer
         if peer is None:
             raise can.CanOperationError(f"{self.channel_info}: no other end")
-        msg.timestamp = time.time()
+        msg.timestamp = stamp = time.time()
+        if msg.arbitration_id in self.echo:  # first: on a bus the echo is there before any answer to the frame
+            self._rx.append(can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, data=msg.data,
+                                        is_extended_id=msg.is_extended_id, is_rx=True, channel=self.channel_info))
         msg.is_rx = True
         msg.channel = peer.channel_info
         peer._rx.append(msg)
@@ -102,9 +110,9 @@ class LinkEnd(can.BusABC):
         super().shutdown()
 
 
-def link_pair() -> tuple[LinkEnd, LinkEnd]:
-    """(master end, emulator end) of a fresh in-process link."""
-    a, b = LinkEnd("master"), LinkEnd("emulator")
+def link_pair(echo: frozenset[int] = frozenset()) -> tuple[LinkEnd, LinkEnd]:
+    """(master end, emulator end) of a fresh in-process link; the master also receives its own frames of ``echo``."""
+    a, b = LinkEnd("master", echo), LinkEnd("emulator")
     a.peer, b.peer = b, a
     return a, b
 
@@ -269,6 +277,25 @@ def session_in_process(observed: Config, emulated: Config, log_path: Path | None
         bringup_log.setLevel(level)
         emu.close()
         link.shutdown()
+
+
+@contextmanager
+def emulator_in_process(emulated: Config, *, truth_log: Path | None, faults: tuple[FaultSpec, ...], rate: float,
+                        clock: RunClock, truth_split: int = 0, run_id: str = "") -> Iterator[LockstepLink]:
+    """``hil run --emulate --lockstep``'s bus: the emulated rig of ``emulated`` (the configuration file as
+    ``sim-plant`` would read it) in this process, its truth log written at ``truth_log`` on the run's ``clock``.
+
+    The master's own SYNC comes back to it, as the multicast group echoes it (its stamp is the cycle's
+    ``sync_wire``). Leaving the block closes the link and then the emulator: its truth log is complete.
+    """
+    master_end, emulator_end = link_pair(echo=frozenset({int(FunctionCode.SYNC)}))
+    with Emulator(emulated, emulator_end, mode=EmulatorMode.LOCKSTEP, truth_log=truth_log, faults=faults,
+                  rate=rate, clock_offset_ns=clock.offset_ns, truth_split=truth_split, run_id=run_id) as emu:
+        link = LockstepLink(master_end, emulator_end, emu)
+        try:
+            yield link
+        finally:
+            link.shutdown()
 
 
 def run_lockstep(observed: Config, emulated: Config, transport: Transport = Transport.LINK) -> LockstepResult:

@@ -50,7 +50,7 @@ def test_sigterm_during_bring_up_never_enables_the_loop_exit_143(tmp_path: Path)
     errpath = tmp_path / "stderr.txt"
     with open(errpath, "w+b") as err:
         proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", str(CONFIG), "--emulate",
-                                 "--lockstep", "--duration", "2", "--log", str(log)], cwd=ROOT,
+                                 "--emulator-process", "--lockstep", "--duration", "2", "--log", str(log)], cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=err)
         end = time.monotonic() + 60
         while b"bring-up" not in errpath.read_bytes() and time.monotonic() < end and proc.poll() is None:
@@ -84,7 +84,7 @@ def test_sigint_while_the_emulator_starts_starts_nothing(tmp_path: Path) -> None
 
     log = tmp_path / "run.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", str(CONFIG), "--emulate",
-                             "--lockstep", "--log", str(log)], cwd=ROOT, stdout=subprocess.PIPE,
+                             "--emulator-process", "--lockstep", "--log", str(log)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     end = time.monotonic() + 60
     while not _emulators(proc.pid) and time.monotonic() < end:  # the emulator runs: hil waits for its "ready"
@@ -112,7 +112,8 @@ def _wait_complete(path: Path, timeout: float = 15.0) -> RunLogReader:
 
 
 def test_sigkill_of_hil_the_rpdo_watchdog_zeroes_the_torque(tmp_path: Path) -> None:
-    o = hil_run(tmp_path, "--lockstep", "--duration", "5", signal_after=(0.3, signal.SIGKILL), wait_for="1.0 /")
+    o = hil_run(tmp_path, "--emulator-process", "--lockstep", "--duration", "5", signal_after=(0.3, signal.SIGKILL),
+                wait_for="1.0 /")
     assert o.exit_code == -signal.SIGKILL
     # hil's death SIGTERMs the emulator (PR_SET_PDEATHSIG): it lets the watchdog expire, then closes its log
     truth_reader = _wait_complete(o.truth)
@@ -164,7 +165,7 @@ def test_sigkill_of_the_emulator_is_drive_lost_and_a_safe_stop(tmp_path: Path) -
 
     err = open(tmp_path / "stderr.txt", "w+b")  # noqa: SIM115
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", str(CONFIG), "--emulate",
-                             "--lockstep", "--duration", "5", "--log", str(log)], cwd=ROOT,
+                             "--emulator-process", "--lockstep", "--duration", "5", "--log", str(log)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=err)
     end = time.monotonic() + 60
     while b"1.0 /" not in (tmp_path / "stderr.txt").read_bytes() and time.monotonic() < end:
@@ -195,7 +196,7 @@ def _limit_file_size() -> None:
 
 
 def test_full_log_disk_is_a_safe_stop_that_says_so(tmp_path: Path) -> None:
-    o = hil_run(tmp_path, "--lockstep", "--duration", "4", preexec=_limit_file_size)
+    o = hil_run(tmp_path, "--emulator-process", "--lockstep", "--duration", "4", preexec=_limit_file_size)
     assert o.exit_code == EXIT_CODES[StopReason.LOG_ERROR] == 1, o.stderr
     assert "Traceback" not in o.stderr
     assert "safe stop: LOG_ERROR" in o.stderr and "write failed" in o.stderr
@@ -220,8 +221,8 @@ def test_the_loop_has_a_cpu_of_its_own(tmp_path: Path) -> None:
 
     err = open(tmp_path / "stderr.txt", "w+b")  # noqa: SIM115
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", str(CONFIG), "--emulate",
-                             "--lockstep", "--duration", "3", "--log", str(tmp_path / "run.mcap")], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=err)
+                             "--emulator-process", "--lockstep", "--duration", "3", "--log",
+                             str(tmp_path / "run.mcap")], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
     try:
         end = time.monotonic() + 60
         while b"1.0 /" not in (tmp_path / "stderr.txt").read_bytes() and time.monotonic() < end:
