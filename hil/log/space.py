@@ -36,7 +36,8 @@ FRAMES_PER_CYCLE = 5.1
 RUN_LOG_PER_ACCELEROMETER = 88.0
 MARGIN = 1.25  # the estimate must fit this many times over (besides log.min_free) …
 TIGHT = 2.0  # … and a warning when it does not fit this many times over
-WATCH_INTERVAL = 0.5  # s between two looks of the writer at the free space
+WATCH_INTERVAL = 0.05  # s between two looks of the writer at the free space (a statvfs: µs); a lockstep run
+# writes ~3 MB a second, so a look every 0.5 s let a 4 MB log.min_free be crossed by 3 MB before the stop
 UNBOUNDED_AT_LEAST = 10.0  # s of logs an unbounded run must find room for (else it is refused)
 
 
