@@ -1,5 +1,6 @@
-"""One case of a study: a real lockstep run with the emulated rig in this process — the one module of ``hil`` that
-imports the emulator (``hil run`` starts it as a process; the import-linter contract names this exception).
+"""A real lockstep run with the emulated rig in this process: one case of a study, and ``hil run --emulate
+--lockstep`` (:func:`emulator_in_process`) — the one module of ``hil`` that imports the emulator (on the clock
+``hil run`` starts it as a process; the import-linter contract names this exception).
 
 The run is :func:`hil.run.session.run_session`, the body of ``hil run`` — the same master, bring-up, loop,
 controller, observers and shutdown — against :class:`sim_plant.emulator.Emulator` (its plant, drives and
