@@ -60,3 +60,8 @@ class FullQueueBus(can.BusABC):
 
     def shutdown(self) -> None:
         super().shutdown()
+
+
+def with_full_queue(bus: can.BusABC, windows: Sequence[tuple[float, float]], rate: float) -> can.BusABC:
+    """``bus`` behind a :class:`FullQueueBus` with these windows; ``bus`` itself when there are none."""
+    return FullQueueBus(bus, windows, rate) if windows else bus

@@ -15,7 +15,6 @@ from types import ModuleType
 
 import yaml
 
-from hil.cli.main import build_parser
 from hil.config import Config
 from hil.config.reference import CONFIGS, NOTES, SHIPPED, reference_page, traced
 from hil.run.loop import StopReason
@@ -23,17 +22,18 @@ from hil.run.loop import StopReason
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 
-# Dataclass fields that no key of their own sets, and the key they come from.
-DERIVED = {
-    "source": "the file's path",
+# Dataclass fields that no key of their own sets, and the key of the page they come from (None: not a key of the
+# file: its path, or --plant FILE).
+DERIVED: dict[str, str | None] = {
+    "source": None,
+    "plant_file": None,
     "loop.pin": "loop.cpu",
     "log.split_time": "log.split",
     "log.split_size": "log.split",
     "drives.pdo.setup": "drives.pdo_setup",
-    "plant_file": "--plant FILE",
-    "emulator.faults": "emulator.faults (a list of specs: the fault table)",
-    "drives.pdo.rpdo.objects": "drives.pdo.rpdo.objects (object names)",
-    "drives.pdo.tpdo.objects": "drives.pdo.tpdo.objects (object names)",
+    "emulator.faults": "emulator.faults",  # a list of specs: the page's fault table
+    "drives.pdo.rpdo.objects": "drives.pdo.rpdo.objects",  # object names
+    "drives.pdo.tpdo.objects": "drives.pdo.tpdo.objects",
 }
 
 
@@ -76,9 +76,8 @@ def test_every_config_field_is_in_the_reference() -> None:
             missing.append(field)
     assert missing == [], missing
     assert plant_keys <= keys
-    for key in DERIVED.values():  # the keys derived fields come from are on the page (the CLI's aside)
-        name = key.split(" ")[0]
-        assert name in keys or not name[0].isalpha() or name == "the", key
+    for field, key in DERIVED.items():  # the keys the derived fields come from are on the page
+        assert key is None or key in keys, (field, key)
 
 
 def test_the_reference_reads_the_loader_not_a_list() -> None:
@@ -159,4 +158,3 @@ def test_the_readme_is_a_front_door() -> None:
         assert text.index(command, workflow) > workflow
     # the rig workflow by the second screen (~50 lines)
     assert lines.index("## On a real rig") < 50
-    assert build_parser().prog == "hil"

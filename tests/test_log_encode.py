@@ -46,9 +46,9 @@ def test_cycle_json_is_json_dumps(t_ns: int, cycle: int, t: float, theta: float,
                                   wire: float) -> None:
     enc = CycleJson(FIELDS, (("proposed_err", 4, 2), ("rigid_err", 5, 2)))
     values = (cycle, t, theta, gap, prop, rigid, wire)
-    doc = enc.doc(t_ns, values)
-    assert list(doc) == ["t_ns", *FIELDS, "proposed_err", "rigid_err"]
-    assert doc["proposed_err"] == prop - theta or doc["proposed_err"] != doc["proposed_err"]
+    doc = {"t_ns": t_ns, **dict(zip(FIELDS, values, strict=True)), "proposed_err": prop - theta,
+           "rigid_err": rigid - theta}
+    assert enc.keys == ("t_ns", *FIELDS, "proposed_err", "rigid_err")
     assert enc.encode(t_ns, values) == dumps(doc) == _reference(doc)
 
 

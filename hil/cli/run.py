@@ -23,7 +23,7 @@ import can
 
 from drivers.budget import check_budget
 from drivers.bus import open_bus
-from drivers.faultbus import FullQueueBus
+from drivers.faultbus import with_full_queue
 from drivers.master import Master, master_can_ids
 from drivers.od import EmulatorClock
 from drivers.sensor_codec import SENSOR_TPDO1_FORMAT
@@ -42,7 +42,7 @@ from hil.config import (
     with_overrides,
     with_plant_file,
 )
-from hil.config.faults import FaultKind, FaultSpec, parse_faults
+from hil.config.faults import FaultSpec, parse_faults, tx_full_windows
 from hil.log import space
 from hil.log.candump import export_candump
 from hil.log.errors import LogError
@@ -312,9 +312,8 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         bus = open_bus(cfg.bus, port if cfg.bus.interface is BusInterface.UDP_MULTICAST else None,
                        master_can_ids(cfg.drives, cfg.sensors.accelerometer), sync_echo=True)
         stack.callback(bus.shutdown)
-        full = [(f.at, f.duration) for f in cfg.emulator.faults if f.kind is FaultKind.TX_FULL]
-        if emulator is not None and full:  # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
-            bus = FullQueueBus(bus, full, cfg.loop.rate)
+        if emulator is not None:  # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
+            bus = with_full_queue(bus, tx_full_windows(cfg.emulator.faults), cfg.loop.rate)
         if emulator is None:  # a real rig (or an emulator it did not start): show what will move, ask first
             lockstep = _confirm(args, cfg, bus, guard)
             metadata = {**metadata, "run": {**metadata["run"], "mode": "lockstep" if lockstep else "wall_clock"}}
@@ -344,10 +343,8 @@ def _run_in_process(args: argparse.Namespace, cfg: Config, extra_faults: tuple[F
     emulated = load_config(args.config)
     with emulator_in_process(emulated, truth_log=truth_path, faults=extra_faults, rate=cfg.loop.rate, clock=clock,
                              truth_split=space.split_cycles(cfg), run_id=run_id) as link:
-        bus: can.BusABC = link
-        full = [(f.at, f.duration) for f in cfg.emulator.faults if f.kind is FaultKind.TX_FULL]
-        if full:  # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
-            bus = FullQueueBus(bus, full, cfg.loop.rate)
+        # the emulated rig's tx_full: the master's own sends fail (ENOBUFS)
+        bus = with_full_queue(link, tx_full_windows(cfg.emulator.faults), cfg.loop.rate)
         result = run_session(cfg, bus, log_path, metadata, guard, lockstep=True, tpdo_deadline=LOCKSTEP_DEADLINE,
                              overwrite=args.overwrite, progress=_progress(cfg.loop.duration), announce=_announce,
                              helper_cpus=helper_cpus, sync_echo=True, clock=clock, live=live, run_id=run_id)

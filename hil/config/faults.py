@@ -192,3 +192,9 @@ def parse_fault(spec: str) -> FaultSpec:
 
 def parse_faults(specs: Sequence[str]) -> tuple[FaultSpec, ...]:
     return tuple(parse_fault(s) for s in specs)
+
+
+def tx_full_windows(specs: Sequence[FaultSpec]) -> tuple[tuple[float, float], ...]:
+    """(at [s of plant time], duration [s]) of each ``tx_full`` fault: the windows of the master's full transmit
+    queue (:class:`drivers.faultbus.FullQueueBus`)."""
+    return tuple((f.at, f.duration) for f in specs if f.kind is FaultKind.TX_FULL)

@@ -115,7 +115,7 @@ def with_plant_file(cfg: Config, path: str | Path) -> Config:
     ``identified.yaml``, partial or whole) merged over its own. The emulated plant does not change: with no
     ``emulator.plant`` the emulator keeps simulating the file's own ``plant:``."""
     src = str(path)
-    data = _read_yaml(path)
+    data = read_yaml(path)
     top = Section(src, "", data)
     keys = plant_overrides(top.section("plant"))
     for name in top.data:
@@ -500,7 +500,7 @@ def _gain(s: Section) -> tuple[float, float, float, float]:
     return (out[0], out[1], out[2], out[3])
 
 
-def _read_yaml(path: str | Path) -> object:
+def read_yaml(path: str | Path) -> object:
     """``yaml.safe_load`` of a file, every failure a one-line ConfigError naming it."""
     src = str(path)
     try:
@@ -519,7 +519,7 @@ def _read_yaml(path: str | Path) -> object:
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a YAML configuration file (``yaml.safe_load`` only)."""
-    return parse_config(_read_yaml(path), str(path))
+    return parse_config(read_yaml(path), str(path))
 
 
 def with_overrides(cfg: Config, *, rate: float | None = None, duration: float | None = None,

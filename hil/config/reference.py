@@ -14,7 +14,7 @@ from pathlib import Path
 
 from drivers.units import SI_UNITS
 from hil.config.faults import BUS_KINDS, KEYS, FaultKind
-from hil.config.loader import _read_yaml, parse_config
+from hil.config.loader import parse_config, read_yaml
 from hil.config.section import KeyRead, ValueKind
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -115,7 +115,7 @@ def traced(paths: Iterable[Path]) -> dict[str, KeyRead]:
     out: dict[str, KeyRead] = {}
     docs: list[tuple[str, object]] = []
     for path in paths:
-        data = _read_yaml(path)
+        data = read_yaml(path)
         docs.append((str(path), data))
         if len(docs) == 1 and isinstance(data, dict):
             for name, shape in EXAMPLE_SHAPES.items():

@@ -78,10 +78,6 @@ class CycleJson:
         self.keys = self._object.keys
         self._errs = tuple((i, j) for _, i, j in errs)
 
-    def doc(self, t_ns: int, values: Sequence[Any]) -> dict[str, Any]:
-        """The message as a document."""
-        return dict(zip(self.keys, (t_ns, *values, *(values[i] - values[j] for i, j in self._errs)), strict=True))
-
     def encode(self, t_ns: int, values: Sequence[Any]) -> bytes:
-        """``dumps(self.doc(t_ns, values))``, the fast way."""
+        """``dumps({"t_ns": t_ns, **fields, **errs})``, the fast way."""
         return self._object.encode((t_ns, *values, *[values[i] - values[j] for i, j in self._errs]))

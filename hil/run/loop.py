@@ -233,13 +233,13 @@ class HilLoop:
             if m.missing:
                 stats.held_over += 1
                 gap |= Gap.MOTOR
-                held_m = hold_m.held(k, h_ns, got, self.log)
+                held_m = hold_m.held(k, h_ns, got, self.log, self.master.tx_full_streak)
             else:
                 held_m = hold_m.fresh(m, h_ns)
             if ld.missing:
                 stats.held_over += 1
                 gap |= Gap.LOAD
-                held_l = hold_l.held(k, h_ns, got, self.log)
+                held_l = hold_l.held(k, h_ns, got, self.log, self.master.tx_full_streak)
             else:
                 held_l = hold_l.fresh(ld, h_ns)
             held_a: SensorSample | None = None
@@ -247,7 +247,7 @@ class HilLoop:
                 if sample.sensor.missing:
                     stats.held_over += 1
                     gap |= Gap.ACCEL
-                    held_a = hold_a.held(k, h_ns, got, self.log)
+                    held_a = hold_a.held(k, h_ns, got, self.log, self.master.tx_full_streak)
                 else:
                     held_a = hold_a.fresh(sample.sensor, h_ns)
             if held_m is None or held_l is None or (hold_a is not None and held_a is None):
@@ -354,12 +354,19 @@ class _HoldOver(Generic[S]):
         self.last = sample
         return sample
 
-    def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog) -> S | None:
-        """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque)."""
+    def held(self, k: int, h_ns: int, t_ns: int, log: RunLog | NullLog, tx_full: int = 0) -> S | None:
+        """The sample to use instead, or None while no TPDO has come yet (the loop then commands zero torque).
+
+        ``tx_full``: cycles in a row whose SYNC or RPDOs the transmit queue refused (``Master.tx_full_streak``); a
+        hold-over that runs out then names the queue, since a cycle whose SYNC never went out has no TPDO to lose."""
         self.age_ns += h_ns
         age, limit = f"{self.age_ns * 1e-6:.3g} ms", f"{self.limit_ns * 1e-6:.3g} ms"
         if self.age_ns > self.tolerated_ns:
-            raise SafeStop(StopReason.TPDO_LOST, f"{self.name} TPDO missing for {age} (hold-over {limit})")
+            lost = f"{self.name} TPDO missing for {age} (hold-over {limit})"
+            if tx_full:
+                raise SafeStop(StopReason.TX_QUEUE_FULL, f"{lost}: the CAN transmit queue stayed full (ENOBUFS), "
+                                                         f"SYNC or RPDOs not sent for the last {tx_full} cycles")
+            raise SafeStop(StopReason.TPDO_LOST, lost)
         if self.last is None:
             log.event(t_ns, EventKind.STATE, f"cycle {k}: waiting for the first {self.name} TPDO ({age} of {limit})")
             return None

@@ -130,10 +130,6 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
         reason, message = signal_reason(exc.signum) or StopReason.SIGINT, str(exc)
     except SafeStop as exc:
         reason, message = exc.reason, str(exc)
-        if reason is StopReason.TPDO_LOST and master.tx_full_streak:  # no SYNC went out: name the cause
-            reason = StopReason.TX_QUEUE_FULL
-            message = (f"{message}: the CAN transmit queue stayed full (ENOBUFS), SYNC or RPDOs not sent for the "
-                       f"last {master.tx_full_streak} cycles")
     except DriveTimeoutError as exc:
         reason, message = StopReason.DRIVE_LOST, str(exc)
     except DriveResetError as exc:

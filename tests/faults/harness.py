@@ -27,10 +27,10 @@ from typing import Any
 import can
 
 from drivers.codec import Cia402State, NmtState, decode_statusword
-from drivers.faultbus import FullQueueBus
+from drivers.faultbus import with_full_queue
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import Config, EmulatorMode, WaitStrategy, load_config
-from hil.config.faults import FaultKind, parse_faults
+from hil.config.faults import parse_faults, tx_full_windows
 from hil.log.read import EventRow, FrameRow, ReadMode, RunLogReader
 from hil.log.runlog import config_metadata
 from hil.log.truth import TOPIC as TRUTH_TOPIC
@@ -115,9 +115,7 @@ def run_in_process(tmp: Path, cfg: Config, faults: Sequence[str] = (), *,
     thread.start()
     guard = SignalGuard()  # handlers not installed: cases set ``received`` themselves
     bus = wrap_bus(mbus) if wrap_bus is not None else mbus
-    full = [(f.at, f.duration) for f in parse_faults(faults) if f.kind is FaultKind.TX_FULL]
-    if full:  # as hil run --emulate does: the master's own sends fail
-        bus = FullQueueBus(bus, full, cfg.loop.rate)
+    bus = with_full_queue(bus, tx_full_windows(parse_faults(faults)), cfg.loop.rate)  # as hil run --emulate does
     foreign = can.Bus(interface="virtual", channel=channel) if extra_frames is not None else None
 
     def progress(_t: float, k: int, _missed: int) -> None:
