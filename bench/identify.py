@@ -71,10 +71,26 @@ def identify_case(cfg: Config) -> dict:  # type: ignore[type-arg]
                     "true_anti": fa, "true_res": fr, "bin": float(res.frf.f[1] - res.frf.f[0]),
                     "coh_motor_min": float(res.frf.coherence_motor.min()),
                     "coh_motor_min_away": float(res.frf.coherence_motor[np.abs(res.frf.f - fa) > 0.1 * fa].min()),
-                    "coh_load_min": float(res.frf.coherence_load.min())},
-            "validation": None if res.validation is None else [res.validation.fit_motor, res.validation.fit_load],
+                    "coh_load_min": float(res.frf.coherence_load.min()),
+                    "load_coherent_to": _coherent_to(res.frf.f, res.frf.coherence_load),
+                    "load_counts_there": _counts_per_line(cfg, res.frf, _coherent_to(res.frf.f, res.frf.coherence_load))},
+            "validation": None if res.validation is None else [res.validation.fit_motor, res.validation.fit_load,
+                                                                 res.validation.horizon],
             "rig_s": rig_seconds(cfg, tuple(ExperimentKind)), "experiments_wall_s": wall_exp, "fit_wall_s": wall_fit,
             "fit_cpu_s": res.cpu_s, "greybox_rms_counts": res.greybox.rms_counts}
+
+
+def _coherent_to(f: np.ndarray, coherence: np.ndarray, level: float = 0.9) -> float:
+    """The highest line up to which every line's coherence is at least ``level`` [Hz]."""
+    bad = np.flatnonzero(coherence < level)
+    return float(f[-1] if bad.size == 0 else f[max(bad[0] - 1, 0)])
+
+
+def _counts_per_line(cfg: Config, fr, f: float) -> float:  # type: ignore[no-untyped-def]
+    """The load encoder's response to one line of the multisine at ``f`` [counts]."""
+    i = int(np.argmin(np.abs(fr.f - f)))
+    per_line = cfg.identify.frf.amplitude * math.sqrt(2.0 / fr.f.shape[0])
+    return float(abs(fr.load[i]) * per_line * cfg.encoder.resolution / (2 * math.pi))
 
 
 def plants() -> dict[str, PlantParams]:
@@ -100,19 +116,20 @@ def recovery(workers: int) -> list[dict]:  # type: ignore[type-arg]
         cases = list(ex.map(identify_case, [c for _n, c in jobs]))
     keys = ("J_m", "J_l", "k1", "f_c", "f_v", "D", "k2", "mu_k", "alpha", "beta", "theta_B")
     print("\n## Recovery (error in %, 'kept': not written, kept at the configured guess)\n")
-    print("| case | " + " | ".join(keys) + " | validation fit m / l % |")
-    print("|---|" + "---|" * (len(keys) + 1))
+    print("| case | " + " | ".join(keys) + " | validation fit m / l % | fit CPU s |")
+    print("|---|" + "---|" * (len(keys) + 2))
     for (n, _c), case in zip(jobs, cases, strict=True):
         if "stopped" in case:
             print(f"| {n} | stopped: {case['stopped']} |")
             continue
         v = case["validation"]
-        print(f"| {n} | " + " | ".join(_err(case, k) for k in keys) + f" | {v[0]:.2f} / {v[1]:.2f} |")
+        print(f"| {n} | " + " | ".join(_err(case, k) for k in keys)
+              + f" | {v[0]:.2f} / {v[1]:.2f} ({1e3 * v[2]:.0f} ms) | {case['fit_cpu_s']:.1f} |")
     print("\ntargets: " + ", ".join(f"{k} {100 * t:g} %" for k, t in TARGET.items()))
     print("\n## FRF features (Hz), coherence\n")
-    print("| case | anti-resonance (true) | resonance (true) | max(2 %, bin) met | coherence motor min / away from anti "
-          "| load min |")
-    print("|---|---|---|---|---|---|")
+    print("| case | anti-resonance (true) | resonance (true) | max(2 %, bin) met | coherence motor min / beyond ±10 % of "
+          "the anti-resonance | load min | load >= 0.9 up to (its response there) |")
+    print("|---|---|---|---|---|---|---|")
     for (n, _c), case in zip(jobs, cases, strict=True):
         if "stopped" in case:
             continue
@@ -121,7 +138,8 @@ def recovery(workers: int) -> list[dict]:  # type: ignore[type-arg]
                                                                                    (f["res"], f["true_res"]))]
         print(f"| {n} | {f['anti'] or float('nan'):.2f} ({f['true_anti']:.2f}) | {f['res'] or float('nan'):.2f} "
               f"({f['true_res']:.2f}) | {'/'.join('yes' if o else 'no' for o in ok)} | {f['coh_motor_min']:.3f} / "
-              f"{f['coh_motor_min_away']:.3f} | {f['coh_load_min']:.3f} |")
+              f"{f['coh_motor_min_away']:.3f} | {f['coh_load_min']:.3f} | {f['load_coherent_to']:g} Hz "
+              f"({f['load_counts_there']:.2f} counts a line) |")
     c0 = next(c for c in cases if "stopped" not in c)
     print(f"\ntime: {c0['rig_s']:.1f} s of rig time; experiments {c0['experiments_wall_s']:.1f} s wall (lockstep in "
           f"process); fit {c0['fit_wall_s']:.1f} s wall, {c0['fit_cpu_s']:.1f} s CPU "

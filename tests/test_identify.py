@@ -20,7 +20,8 @@ from hil.config import PLANT_KEYS, differing_keys, emulated_plant, load_config, 
 from hil.identify import greybox
 from hil.identify.design import ExperimentKind, design, frf_lines, schroeder_multisine
 from hil.identify.frf import analytic, estimate, features
-from hil.identify.friction import FrictionMap, fit_friction, friction_curve
+from hil.identify.friction import FrictionMap, fit_friction, friction_curve, friction_slope
+from hil.identify.pipeline import HORIZON_EFOLDS, VALIDATION_SEGMENT, validation_horizon
 from hil.identify.identifiability import structural
 from hil.identify.record import Record
 from hil.identify.stats import cluster_covariance
@@ -134,6 +135,30 @@ def test_friction_curve_is_the_models_friction(fc: float, fv: float, mu: float, 
     assert math.isclose(float(friction_curve(p, np.array([w]))[0]), friction(p, w), rel_tol=1e-12, abs_tol=1e-15)
 
 
+@settings(max_examples=50, deadline=None)
+@given(st.floats(0.1, 3.0), st.floats(0.0, 0.05), st.floats(0.05, 0.95), st.floats(0.5, 20.0), st.floats(0.0, 3.0),
+       st.floats(-40.0, 40.0))
+def test_friction_slope_is_the_curves_derivative(fc: float, fv: float, mu: float, a: float, b: float, w: float) -> None:
+    p = dataclasses.replace(SOFT.plant, f_c=fc, f_v=fv, mu_k=mu, alpha=a, beta=b)
+    h = 1e-6
+    num = (friction(p, w + h) - friction(p, w - h)) / (2 * h)
+    assert math.isclose(float(friction_slope(p, np.array([w]))[0]), num, rel_tol=1e-5, abs_tol=1e-6 * (fc * a + 1))
+
+
+def test_validation_horizon_is_efolds_of_the_open_loop_divergence() -> None:
+    p = SOFT.plant  # Stribeck: the slope is most negative, −0.1815 N m s/rad, at ±1.763 rad/s
+    n = 2001
+    through = np.concatenate([[0.0], np.cumsum(np.linspace(-3.0, 3.0, n - 1)) * 1e-3])
+    rec = Record(ExperimentKind.VALIDATION, "synthetic", 1e-3, 0, through, through, np.zeros(n), np.ones(n, dtype=bool),
+                 1 << 23)
+    horizon, lam = validation_horizon(p, rec)
+    assert lam == pytest.approx(0.18150 / (p.J_m + p.J_l), rel=1e-3)
+    assert horizon == pytest.approx(HORIZON_EFOLDS / lam)
+    fast = 15.0 * np.arange(n) * 1e-3  # friction rises with speed there: the open loop does not diverge
+    horizon, lam = validation_horizon(p, dataclasses.replace(rec, theta_m=fast, theta_l=fast))
+    assert lam == 0.0 and horizon == VALIDATION_SEGMENT
+
+
 def test_friction_fit_recovers_the_parameters_from_a_noisy_map() -> None:
     truth = SOFT.plant
     rng = np.random.default_rng(3)
@@ -186,6 +211,27 @@ def test_frf_estimate_is_the_exact_discrete_response_and_its_features_the_analyt
     assert ft.anti_resonance is not None and ft.resonance is not None
     assert abs(ft.anti_resonance / f_a - 1) < 5e-3 and abs(ft.resonance / f_r - 1) < 5e-3
     assert abs(ft.j_total / (p.J_m + p.J_l) - 1) < 5e-3
+
+
+def test_frf_leaves_out_a_period_whose_speed_left_the_drifts_side() -> None:
+    p = dataclasses.replace(SOFT.plant, D=0.2, k2=0.0)
+    d = design(SOFT, ExperimentKind.FRF)
+    rec = _linear_record(p, d, 1e-3)
+    clean = estimate(rec, d)
+    assert clean.periods == len(d.windows) and clean.dropped == ()
+    # a friction-induced vibration in the fourth leg: its speed swings by ±20 rad/s at 130 Hz around the drift
+    w = d.windows[3]
+    t = np.arange(d.period + 1) * 1e-3
+    th = rec.theta_m.copy()
+    th[w:w + d.period + 1] += 20.0 / (2 * np.pi * 130.0) * np.sin(2 * np.pi * 130.0 * t)
+    fr = estimate(dataclasses.replace(rec, theta_m=th), d)
+    assert fr.dropped == (3,) and fr.periods == len(d.windows) - 1
+    assert np.allclose(fr.motor, clean.motor, rtol=2e-3)
+    assert fr.coherence_motor.min() > 0.999
+    for i in range(len(d.windows)):  # every leg vibrating: one line, naming the cause and the keys
+        th[d.windows[i]:d.windows[i] + d.period + 1] += 20.0 / (2 * np.pi * 130.0) * np.sin(2 * np.pi * 130.0 * t)
+    with pytest.raises(ConfigError, match=r"left the drift's side of zero in \d+ of the 8 .*identify\.frf\.drift"):
+        estimate(dataclasses.replace(rec, theta_m=th), d)
 
 
 # ------------------------------------------------------------------ simulation and grey-box fit

@@ -170,7 +170,8 @@ def _fit(cfg: Config, logs: list[Path], args: argparse.Namespace) -> int:
         print(f"{key:8s} kept at the configured {getattr(cfg.plant, key):.6g}: {why}")
     if res.validation is not None:
         print(f"validation fit: motor {res.validation.fit_motor:.2f} %, load {res.validation.fit_load:.2f} % "
-              f"(configured plant: {res.validation.prior_fit_motor:.2f} %, {res.validation.prior_fit_load:.2f} %)")
+              f"(configured plant: {res.validation.prior_fit_motor:.2f} %, {res.validation.prior_fit_load:.2f} %; "
+              f"{1e3 * res.validation.horizon:.0f} ms segments)")
     dd = extra["design"]
     assert isinstance(dd, dict)
     print("design (structured): " + (f"certified, L = {', '.join(f'{g:.5g}' for g in dd['gain'])}" if dd["certified"]

@@ -189,7 +189,16 @@ class FrictionExperiment:
 @dataclass(frozen=True, slots=True)
 class FrfExperiment:
     """``identify.frf``: a Schroeder multisine torque on a PD position loop that moves the motor back and forth at
-    ``drift`` (so that its friction stays on one side of zero speed while a period is measured)."""
+    ``drift`` (so that its friction stays on one side of zero speed while a period is measured).
+
+    Each reversal flips the motor's friction by 2 f_c, a step the PD loop rings from at its rigid-body mode
+    (√(k_p/J_Σ) ≈ 7 Hz, decaying at k_d/(2J_Σ)). Whatever is left of that ringing in a measured period is not
+    periodic: its leakage made the coherence, not the H₁ estimate, fall (on the soft shaft with f_c × 1.5, k_d 0.05 and
+    0.5 s of settling, 0.14 at 5 Hz and 0.12 at 45 Hz). k_d 0.1 and 0.6 s of settling, the most a leg at 15 rad/s has
+    within 0.8 × ``identify.window``, leave e^{-6} of it: the motor's coherence is ≥ 0.95 outside ±10 % of the
+    anti-resonance (``bench/identify.py``). A slower drift leaves more time but brings the legs' speeds, which the
+    multisine swings by ±3.5 rad/s, nearer friction's negative slope: at 12 rad/s one leg in eight broke into a
+    friction-induced vibration (:func:`hil.identify.frf.estimate` leaves such a period out)."""
 
     band_low: float = 5.0  # Hz: above the position loop's crossover (below it the loop cancels the excitation)
     band_high: float = 450.0  # Hz (at most 0.45 of the loop rate)
@@ -197,9 +206,9 @@ class FrfExperiment:
     periods: int = 8  # averaged, one per leg of the back-and-forth motion
     amplitude: float = 0.15  # N m: RMS of the multisine torque (more makes k2 harden the shaft at its resonance)
     drift: float = 15.0  # rad/s: the speed of each leg (0: the motor held at its start)
-    settle: float = 0.5  # s: of each leg before its measured period
+    settle: float = 0.6  # s: of each leg before its measured period (the reversal's ringing decays in it)
     kp: float = 10.0  # N m/rad: the position loop
-    kd: float = 0.05  # N m s/rad
+    kd: float = 0.1  # N m s/rad
 
 
 @dataclass(frozen=True, slots=True)

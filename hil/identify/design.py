@@ -173,7 +173,7 @@ def frf_design(cfg: Config) -> Design:
     one = schroeder_multisine(lines, period, r.amplitude, dt)
     n_settle = round(r.settle / dt)
     leg = n_settle + period
-    if r.drift * leg * dt > WINDOW_SHARE * cfg.identify.window:
+    if r.drift * leg * dt > WINDOW_SHARE * cfg.identify.window * (1 + 1e-9):
         from observer.errors import ConfigError
 
         raise ConfigError(f"{cfg.source}: identify.frf.drift: a leg of {leg * dt:g} s at {r.drift:g} rad/s moves "

@@ -55,6 +55,7 @@ from observer.params import PlantParams
 
 MASS_FROM = 5.0  # Hz: friction bends the low lines (the motor sticks at reversals)
 PEAK = 2.0  # |N| at the resonance over its mass-line value, at least, for a resonance to be taken as seen
+SIDE = 0.25  # of the drift: a period whose motor speed came nearer zero than this is left out
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +66,8 @@ class FrequencyResponse:
     coherence_motor: np.ndarray
     coherence_load: np.ndarray
     dt: float
-    periods: int
+    periods: int  # averaged
+    dropped: tuple[int, ...] = ()  # the measured periods left out (their speed left the drift's side of zero)
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +108,20 @@ def estimate(rec: Record, d: Design, friction: PlantParams | None = None) -> Fre
         if not rec.valid[w - c0:w - c0 + p + 1].all():
             raise ConfigError(f"{rec.source}: the FRF record has gaps in a measured period (a missing TPDO)")
         idx.append(np.arange(w, w + p))
+    # friction stays on one side of zero speed through a period, or the period is not the plant's linear response:
+    # a leg's speed swings by ±3.5 rad/s and, near friction's negative slope, may break into a friction-induced
+    # vibration (at a 12 rad/s drift one leg in eight swung between 0 and 25 rad/s, and the anti-resonance of all
+    # eight came out 4 % low)
+    drift = np.array([(d.reference[w + p] - d.reference[w]) / (p * rec.dt) for w in d.windows])
+    speed_m = (rec.theta_m[np.asarray(idx) - c0 + 1] - rec.theta_m[np.asarray(idx) - c0]) / rec.dt
+    keep = [i for i in range(len(idx)) if drift[i] == 0.0
+            or float(np.min(np.sign(drift[i]) * speed_m[i])) > SIDE * abs(drift[i])]
+    if len(keep) < 2:
+        raise ConfigError(f"{rec.source}: the motor's speed left the drift's side of zero in {len(idx) - len(keep)} of "
+                          f"the {len(idx)} measured periods (a friction-induced vibration?): raise identify.frf.drift "
+                          "or lower identify.frf.amplitude")
+    dropped = tuple(i for i in range(len(idx)) if i not in keep)
+    idx = [idx[i] for i in keep]
     at = np.asarray(idx)
     r = r_full[at]
     u = tau[at - c0]
@@ -127,7 +143,7 @@ def estimate(rec: Record, d: Design, friction: PlantParams | None = None) -> Fre
 
     hm, cm = h(fm)
     hl, cl = h(fl)
-    return FrequencyResponse(d.lines.copy(), hm, hl, cm, cl, rec.dt, len(d.windows))
+    return FrequencyResponse(d.lines.copy(), hm, hl, cm, cl, rec.dt, len(idx), dropped)
 
 
 def _refine(f: np.ndarray, y: np.ndarray, i: int) -> float:

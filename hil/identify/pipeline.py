@@ -18,16 +18,17 @@ from hil.identify import greybox
 from hil.identify.design import ExperimentKind, design
 from hil.identify.frf import Features, FrequencyResponse, estimate, features
 from hil.identify.friction import NAMES as FRICTION_NAMES
-from hil.identify.friction import FrictionFit, fit_friction, friction_map
+from hil.identify.friction import FrictionFit, fit_friction, friction_map, friction_slope
 from hil.identify.identifiability import SPLIT, Verdict, statistical, structural
 from hil.identify.record import Record
 from hil.identify.stats import Estimate
 from observer.errors import ConfigError, HilError
 from observer.params import PlantParams
 
-# s: the validation record is simulated in segments this long, each from its measured angles and estimated speeds (at
-# 1 s, a stick-slip phase of f_c x 1.5 made the simulation from central-difference speeds diverge: fit -50 %)
+# s: the validation record is simulated in segments of at most this long, each from its measured angles and estimated
+# speeds (at 1 s, a stick-slip phase of f_c x 1.5 made the simulation from central-difference speeds diverge: -50 %)
 VALIDATION_SEGMENT = 0.2
+HORIZON_EFOLDS = 5.0  # a segment is at most this many e-folding times 1/λ of the friction's open-loop divergence
 EXCITED = 0.05  # |S_ur|/S_rr below this on a line: the applied torque did not carry the excitation there
 
 
@@ -41,6 +42,8 @@ class Validation:
     fit_load: float
     prior_fit_motor: float  # the same with the configured plant
     prior_fit_load: float
+    horizon: float  # s: each segment is simulated this long from its measured start
+    divergence: float  # 1/s: λ of validation_horizon, the fastest open-loop growth along the record
     t: np.ndarray
     theta_m: np.ndarray
     theta_l: np.ndarray
@@ -65,7 +68,17 @@ class Identification:
 
 
 def identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identification:
-    """Fit the plant to the records (friction and FRF needed; validation used when there)."""
+    """Fit the plant to the records (friction and FRF needed; validation used when there).
+
+    On one BLAS thread: the fit's linear algebra is small, and OpenBLAS's threads spin between its calls (on the
+    300 Hz plant with f_c × 1.5: 67 s of CPU in 42 s on two threads, 34 s in 34 s on one)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _identify(cfg, records)
+
+
+def _identify(cfg: Config, records: dict[ExperimentKind, Record]) -> Identification:
     t0 = time.process_time()
     for need in (ExperimentKind.FRICTION, ExperimentKind.FRF):
         if need not in records:
@@ -192,10 +205,30 @@ def _torque_share(rec: Record, d, fr: FrequencyResponse) -> np.ndarray:  # type:
     return np.abs(np.mean(fu * np.conj(fr_), axis=0)) / np.maximum(np.mean(np.abs(fr_) ** 2, axis=0), 1e-300)
 
 
+def validation_horizon(p: PlantParams, rec: Record) -> tuple[float, float]:
+    r"""(horizon [s], λ [1/s]) of the validation's simulation. Past the Stribeck peak friction's slope is negative,
+    and an open-loop simulation there (the recorded torques, no controller) amplifies any error of the model by
+    e^{λt} with
+
+    .. math:: \lambda = \max\Big(0,\ \max_k \frac{-F_m'(\omega_k)}{J_m + J_l}\Big)
+
+    over the speeds ω_k the record's motor went through (the rigid body: stick-slip is slow beside the shaft).
+    The horizon is ``HORIZON_EFOLDS``/λ, at most ``VALIDATION_SEGMENT``, as MATLAB's ``compare`` takes a k-step
+    prediction horizon for a plant that is not stable open loop. On the 300 Hz plant with f_c × 1.5, λ = 53/s:
+    f_c 0.33 % off alone put the fit over 0.2 s segments at 93 % (one segment through the peak grew to 0.14 rad)
+    and the true plant at 99.9999 %; over 0.094 s the identified plant's is 99.9 %.
+    """
+    speed = np.diff(rec.theta_m)[rec.valid[1:] & rec.valid[:-1]] / rec.dt
+    lam = max(0.0, float(np.max(-friction_slope(p, speed), initial=0.0)) / (p.J_m + p.J_l))
+    horizon = VALIDATION_SEGMENT if lam == 0.0 else min(VALIDATION_SEGMENT, HORIZON_EFOLDS / lam)
+    return max(horizon, 4 * rec.dt), lam
+
+
 def _validate(cfg: Config, rec: Record | None, identified: PlantParams, prior: PlantParams) -> Validation | None:
     if rec is None:
         return None
-    seg = greybox.segments([rec], VALIDATION_SEGMENT, max_samples=10**9)
+    horizon, lam = validation_horizon(identified, rec)
+    seg = greybox.segments([rec], horizon, max_samples=10**9)
     sim = greybox.simulate(seg, identified)
     sim0 = greybox.simulate(seg, prior)
     idx = np.concatenate([np.arange(s + 1, s + n + 1) for s, n in zip(seg.starts, seg.lengths, strict=True)])
@@ -204,7 +237,7 @@ def _validate(cfg: Config, rec: Record | None, identified: PlantParams, prior: P
     p_m = greybox.nrmse_fit(seg.theta_m[idx], sim0[idx, 1])
     p_l = greybox.nrmse_fit(seg.theta_l[idx], sim0[idx, 0])
     t = (rec.first_cycle + idx) * rec.dt
-    return Validation(fit_m, fit_l, p_m, p_l, t, seg.theta_m[idx], seg.theta_l[idx], sim[idx, 1], sim[idx, 0])
+    return Validation(fit_m, fit_l, p_m, p_l, horizon, lam, t, seg.theta_m[idx], seg.theta_l[idx], sim[idx, 1], sim[idx, 0])
 
 
 def rel_error(a: float, b: float) -> float:

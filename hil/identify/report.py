@@ -16,7 +16,7 @@ import numpy as np
 from drivers.units import SI_UNITS
 from hil.config import PLANT_KEYS
 from hil.identify.frf import analytic
-from hil.identify.pipeline import Identification
+from hil.identify.pipeline import HORIZON_EFOLDS, VALIDATION_SEGMENT, Identification
 from observer.params import PlantParams
 
 
@@ -63,7 +63,7 @@ def report_json(res: Identification, extra: dict[str, Any]) -> dict[str, Any]:
                      "se_nm": ff.map.se.tolist(), "ripple_rad_s": ff.map.ripple.tolist(),
                      "vibrating": ff.map.vibrating.tolist(), "residual_nm": ff.residuals.tolist(),
                      "rms_nm": ff.rms, "converged": ff.converged, "starts": ff.starts},
-        "frf": {"lines_hz": fr.f.tolist(), "periods": fr.periods,
+        "frf": {"lines_hz": fr.f.tolist(), "periods": fr.periods, "periods_left_out": list(fr.dropped),
                 "coherence_motor_min": float(fr.coherence_motor.min()),
                 "coherence_load_min": float(fr.coherence_load.min()),
                 "j_total": ft.j_total, "damping_nms": ft.damping, "anti_resonance_hz": ft.anti_resonance,
@@ -76,7 +76,8 @@ def report_json(res: Identification, extra: dict[str, Any]) -> dict[str, Any]:
         "validation": None if res.validation is None else {
             "fit_percent_motor": res.validation.fit_motor, "fit_percent_load": res.validation.fit_load,
             "configured_fit_percent_motor": res.validation.prior_fit_motor,
-            "configured_fit_percent_load": res.validation.prior_fit_load},
+            "configured_fit_percent_load": res.validation.prior_fit_load,
+            "horizon_s": res.validation.horizon, "divergence_per_s": res.validation.divergence},
         "cpu_s": res.cpu_s,
     }
     out.update(extra)
@@ -104,7 +105,10 @@ def report_md(res: Identification, rep: dict[str, Any], plots: list[Path]) -> st
     ft = res.features
     a_id, r_id = analytic(res.identified)
     lines += ["## Frequency response", "",
-              f"{res.frf.periods} periods averaged, {res.frf.f.shape[0]} lines {res.frf.f[0]:g}–{res.frf.f[-1]:g} Hz; "
+              f"{res.frf.periods} periods averaged"
+              + (f" ({len(res.frf.dropped)} left out: the motor's speed left the drift's side of zero)"
+                 if res.frf.dropped else "")
+              + f", {res.frf.f.shape[0]} lines {res.frf.f[0]:g}–{res.frf.f[-1]:g} Hz; "
               f"minimum coherence motor {res.frf.coherence_motor.min():.3f}, load {res.frf.coherence_load.min():.3f}.",
               f"Mass line J_m + J_l = {ft.j_total:.5g} kg m^2."]
     if ft.anti_resonance is not None:
@@ -121,7 +125,10 @@ def report_md(res: Identification, rep: dict[str, Any], plots: list[Path]) -> st
         lines += ["", "## Validation record (no fit saw it)", "",
                   f"Fit (NRMSE): motor position {val.fit_motor:.2f} %, load position {val.fit_load:.2f} % with the "
                   f"identified model; {val.prior_fit_motor:.2f} % and {val.prior_fit_load:.2f} % with the configured "
-                  "one."]
+                  f"one. Simulated under the recorded torques in segments of {1e3 * val.horizon:.0f} ms from their "
+                  "measured starts"
+                  + (f" ({HORIZON_EFOLDS:g}/λ: past the Stribeck peak the open loop diverges at λ = {val.divergence:.3g}/s)."
+                     if val.divergence > 0 and val.horizon < VALIDATION_SEGMENT else ".")]
     d = rep.get("design", {})
     lines += ["", "## Observer design on the identified model (hil design --method structured)", ""]
     if d.get("certified"):
