@@ -119,7 +119,8 @@ def _writer_cost(n_frames: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         header = {"path": str(Path(tmp) / "w.mcap"), "overwrite": True, "observers": list(OBSERVERS),
                   "fields": list(fields), "t0_ns": 0, "chunk_size": 1 << 30, "flush_interval": 1e6,
-                  "queue_size": 1, "library": "bench", "metadata": {}}
+                  "queue_size": 1, "library": "bench", "metadata": {}, "clock_offset_ns": 0, "can_channel": "bench",
+                  "frames": []}
         log = LogFile(header)
         n = 2000
         cycles = [logwire.make_cycle(layout, k, (k, k * 1e-3, rng.randrange(1 << 23), rng.randrange(1 << 23),
@@ -134,7 +135,7 @@ def _writer_cost(n_frames: int) -> None:
         for _ in range(n):
             log.add(Kind.FRAME, frame)
         t_f = (time.perf_counter_ns() - t) / n * 1e-3
-        log.finish({"cycles": 0, "frames": 0, "events": 0})
+        log.finish({"cycles": 0, "frames": 0, "events": 0, "t_ns": n})
     print(f"writer process: {t_c:.1f} us per cycle record (JSON, columns, MCAP), {t_f:.1f} us per frame; "
           f"{(t_c + n_frames * t_f) / 1e3 * 100:.1f} % of one core at 1 kHz (SCHED_IDLE, off the loop's GIL)")
 

@@ -70,13 +70,13 @@ class TruthFile:
         self.written["records"] += 1
         self._columns.append(t_ns, values)
         self._last_ns = log_time
-        if self._columns.rows >= BLOCK:  # after the block's last record, in the same chunk
+        if self._columns.rows >= BLOCK:  # right after the block's last record
             self._write_columns()
         self.tick()
 
     def _write_columns(self) -> None:
         data = self._columns.encode()
-        self._chunks.add(self._columns_channel, self._last_ns, data, self._last_ns, self.written["columns"])
+        self._chunks.add_alone(self._columns_channel, self._last_ns, data, self._last_ns, self.written["columns"])
         self.written["columns"] += 1
 
     def tick(self) -> None:

@@ -11,7 +11,8 @@ loop's process holds the loop's GIL; measured in bench/loop.py, that alone turne
 only where SCHED_IDLE is refused), see :func:`run_writer`.
 
 Chunks: closed at ``chunk_size`` uncompressed bytes or when the oldest message in it is ``flush_interval`` old,
-and the file flushed to the OS right then, so a crash of this process loses at most that. When the loop's
+and the file flushed to the OS right then, so a crash of this process loses at most that. A column block
+(/hil/columns) has a chunk of its own, right after the JSON records it repeats: the replay reads only those. When the loop's
 process dies, its end of the pipe closes: the file is finished (index, footer) with an event that says so, but
 without the ``summary`` record that only a close writes (a reader knows the run did not end normally).
 SIGINT and SIGTERM are ignored (a Ctrl-C reaches the whole process group; the loop closes the log itself).
@@ -105,10 +106,22 @@ class Chunks:
         self._writer.add_message(channel, log_time, data, publish_time, sequence)
         self._pending += len(data) + _MESSAGE_OVERHEAD
 
+    def add_alone(self, channel: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        """Add a message in a chunk of its own: a reader that wants only its channel (the replay reads the column
+        blocks, 14 % of a run log's bytes) then decompresses none of the others' chunks."""
+        self.close()
+        self.add(channel, log_time, data, publish_time, sequence)
+        self.close()
+
     def tick(self) -> None:
         """Close the chunk in progress if it is full or its oldest message is ``flush_interval`` old."""
         if self._pending and (self._pending >= self.chunk_size
                               or time.monotonic_ns() - self._t0 >= self.flush_interval_ns):
+            self.close()
+
+    def close(self) -> None:
+        """Close the chunk in progress (if any)."""
+        if self._pending:
             t = time.perf_counter_ns()
             self._writer.flush()  # finishes the chunk + its message indexes and flushes the file to the OS
             self.closes.append(time.perf_counter_ns() - t)
@@ -209,7 +222,7 @@ class LogFile:
                 self._live.cycle(t_ns + self.offset_ns, values[0], data)
             self._columns.append(t_ns, values)
             self._last_cycle_ns = t_ns
-            if self._columns.rows >= BLOCK:  # after the block's last /hil/cycle message, in the same chunk
+            if self._columns.rows >= BLOCK:  # right after the block's last /hil/cycle message
                 self._write_columns()
         elif kind is Kind.FRAME:
             t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
@@ -290,7 +303,7 @@ class LogFile:
         """The /hil/columns message of the cycles gathered so far (log time: the last cycle's)."""
         data = self._columns.encode()
         log_time = self._last_cycle_ns + self.offset_ns
-        self._chunks.add(self._channels[TOPIC_COLUMNS], log_time, data, log_time, self.written["columns"])
+        self._chunks.add_alone(self._channels[TOPIC_COLUMNS], log_time, data, log_time, self.written["columns"])
         self.written["columns"] += 1
 
 
