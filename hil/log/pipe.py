@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 from hil.log.errors import LogError
-from hil.timing import place
 
 PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
 _F_SETPIPE_SZ = 1031
@@ -215,6 +214,10 @@ class RecordPipe:
             return ""
 
     def _start(self, module: str, header: dict[str, Any], cpus: frozenset[int] | None) -> subprocess.Popen[bytes]:
+        # here, not at the top: the writer processes import this module (through hil.log.truth) and need none of
+        # hil.timing's imports (hil.config, numba through its sensors: 0.25 s of each writer's start)
+        from hil.timing import place
+
         proc = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 cwd=Path(__file__).resolve().parent.parent, close_fds=True,
                                 start_new_session=True)  # a Ctrl-C to the terminal's group is the loop's to handle

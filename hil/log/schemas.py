@@ -15,10 +15,13 @@ import platform
 import socket
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from drivers.dbc import FrameSpec
-from hil.config import Config
 from hil.log.dist import DISTRIBUTION, dist_version
+
+if TYPE_CHECKING:  # the writer processes import this module: not hil.config (numba, through its sensors), 0.3 s
+    from hil.config import Config
 
 TOPIC_CYCLE = "/hil/cycle"
 TOPIC_FRAMES = "/can/frames"
