@@ -20,20 +20,27 @@ this takes is bounded by a part.
 
 from __future__ import annotations
 
+import io
 import json
-import math
 import os
 import struct
+from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, DataEnd, Header, Message, Metadata, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Header, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType
 
 from hil.log.columns_read import CYCLES, column_blocks
+from hil.log.encode import ObjectJson
 from hil.log.errors import LogError
+from hil.log.mcapfast import FastWriter
 from hil.log.parts import head_metadata
 from hil.log.read import RunLogReader
 from hil.log.schemas import META_LOG, err_fields, object_schema
@@ -42,6 +49,40 @@ from hil.log.truth import TOPIC
 from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS
 
 TOPIC_ERR = "/plant/observer_err"
+CHUNK = 1 << 20  # uncompressed bytes of a chunk of the aligned file
+_RECORD = 31  # a Message record's bytes besides its data (opcode, length, channel, sequence, times)
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _records(src: BinaryIO) -> Iterator[McapRecord]:
+    """The file's records in order, those of each chunk parsed straight from its decompressed bytes (mcap's stream
+    reader reads them field by field: 60 % of this module's time on a 60 s run)."""
+    for rec in StreamReader(src, emit_chunks=True).records:
+        if not isinstance(rec, Chunk):
+            yield rec
+            continue
+        buf = zstandard.decompress(rec.data, rec.uncompressed_size) if rec.compression == "zstd" else rec.data
+        if rec.compression not in ("zstd", ""):
+            raise McapError(f"a chunk compressed with {rec.compression!r}")
+        pos, end = 0, len(buf)
+        while pos < end:
+            op = buf[pos]
+            (length,) = _LENGTH.unpack_from(buf, pos + 1)
+            body = pos + 9
+            pos = body + length
+            if op == Opcode.MESSAGE:
+                channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
+                yield Message(channel_id=channel, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                              data=buf[body + _MESSAGE_HEAD.size:pos])
+            elif op == Opcode.CHANNEL:
+                yield Channel.read(ReadDataStream(io.BytesIO(buf[body:pos])))
+            elif op == Opcode.SCHEMA:
+                yield Schema.read(ReadDataStream(io.BytesIO(buf[body:pos])))
+
+
+_LENGTH = struct.Struct("<Q")
 
 
 class _Cycles:
@@ -98,11 +139,14 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
     split = head.get(META_SPLIT)
     try:
         with open(truth_log, "rb") as src, open(tmp, "wb") as dst:
-            records = StreamReader(src).records
+            records = _records(src)
             header = next(records)
             if not isinstance(header, Header):
                 raise McapError(f"starts with {type(header).__name__}, not a header")
-            writer = Writer(dst, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+            # the packed add_message of the run log's writer (the stock one took half of this function's time);
+            # it closes no chunk itself: ``pending`` does
+            writer = FastWriter(dst, CompressionType.ZSTD, IndexType.ALL)
+            pending = 0
             writer.start(profile=header.profile, library=header.library)
             for name, record in head.items():
                 writer.add_metadata(name, record)
@@ -112,6 +156,7 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
             channels: dict[int, Channel] = {}
             sid = writer.register_schema("plant_observer_err", "jsonschema", err_schema)
             err_channel = writer.register_channel(TOPIC_ERR, "json", sid)
+            err_json = ObjectJson(("cycle", *names))  # compact JSON, NaN as null
             index = int(split["first_cycle"]) if split is not None else 0  # SYNC index of the next truth record
             last_time = 0  # log_time of the last /plant/truth record written
             for rec in records:
@@ -142,14 +187,19 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
                         t_ns, est = found
                         log_time = t_ns + offset
                         true_l = float(json.loads(rec.data)["theta_l"])
-                        doc = {"cycle": index, **{n: _finite(e - true_l) for n, e in zip(names, est, strict=True)}}
-                        writer.add_message(err_channel, log_time, json.dumps(doc).encode(), log_time, aligned)
+                        data = err_json.encode((index, *[e - true_l for e in est]))
+                        writer.add_message(err_channel, log_time, data, log_time, aligned)
+                        pending += len(data) + _RECORD
                         aligned += 1
                     last_time = log_time
                     index += 1
                 elif channel.topic == TRUTH_COLUMNS:
                     log_time = last_time
                 writer.add_message(ids[channel.id], log_time, rec.data, rec.publish_time, rec.sequence)
+                pending += len(rec.data) + _RECORD
+                if pending >= CHUNK:
+                    writer.flush()
+                    pending = 0
             for meta in later:
                 writer.add_metadata(meta.name, dict(meta.metadata))
             writer.add_metadata("aligned", {"run_log": run_log.name, "records_aligned": str(aligned),
@@ -161,6 +211,3 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
         raise LogError(f"{truth_log}: cannot align the truth log to {run_log.name}: {exc}") from None
     return aligned
 
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
