@@ -26,7 +26,8 @@ from hil.cli.export import dbc_text
 from hil.config import load_config
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.schemas import EventKind
-from hil.log.truthsync import TOPIC_ERR
+from hil.log.errors import LogError
+from hil.log.truthsync import TOPIC_ERR, align_truth
 from tests.scoring_ref import TRUTH_TOPIC, score
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -160,6 +161,30 @@ def test_observer_errors_against_truth(run: Run) -> None:
     assert tru["proposed"] <= 1.05 * tru["rigid"]
     assert tru["conventional"] / tru["proposed"] >= 3
     assert all(math.isfinite(v) for v in (*enc.values(), *tru.values()))
+
+
+def test_aligned_truth_against_the_stock_reader(run: Run, tmp_path: Path) -> None:
+    """align_truth parses the truth log itself: read back with mcap's own reader, each truth record of a logged cycle
+    sits at that cycle's log_time, and /plant/observer_err is estimate − true θl to the bit. A truncated truth log
+    is one LogError naming it, the file left as it was and no part file beside it."""
+    log, truth, _, _wall = run
+    cycles = {d["cycle"]: (t, d) for t, _p, d in _messages(log, "/hil/cycle")}
+    records = _messages(truth, TRUTH_TOPIC)
+    errors = {d["cycle"]: (t, d) for t, _p, d in _messages(truth, TOPIC_ERR)}
+    assert len(errors) == len(cycles) == CYCLES
+    for k, (t, _p, rec) in enumerate(records):
+        if k not in cycles:
+            continue
+        t_cycle, doc = cycles[k]
+        assert t == t_cycle and errors[k][0] == t_cycle
+        for o in OBSERVERS:
+            assert errors[k][1][f"{o}_err"] == doc[f"{o}_theta_l"] - rec["theta_l"]
+    cut = tmp_path / "cut.truth.mcap"
+    cut.write_bytes(truth.read_bytes()[: truth.stat().st_size // 2])
+    before = cut.read_bytes()
+    with pytest.raises(LogError, match=r"cut\.truth\.mcap: cannot align the truth log to run\.mcap"):
+        align_truth(log, cut)
+    assert cut.read_bytes() == before and not (tmp_path / "cut.truth.mcap.part").exists()
 
 
 def test_candump_trace_matches_frames(run: Run) -> None:

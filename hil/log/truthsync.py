@@ -26,15 +26,14 @@ import os
 import struct
 from collections.abc import Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Header, McapRecord, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, DataEnd, Header, McapRecord, Message, Metadata, Schema
 from mcap.writer import CompressionType, IndexType
 
 from hil.log.columns_read import CYCLES, column_blocks
@@ -53,33 +52,66 @@ CHUNK = 1 << 20  # uncompressed bytes of a chunk of the aligned file
 _RECORD = 31  # a Message record's bytes besides its data (opcode, length, channel, sequence, times)
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression's length
+_READERS: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata,
+            Opcode.DATA_END: DataEnd}
 
 
 def _records(src: BinaryIO) -> Iterator[McapRecord]:
-    """The file's records in order, those of each chunk parsed straight from its decompressed bytes (mcap's stream
-    reader reads them field by field: 60 % of this module's time on a 60 s run)."""
-    for rec in StreamReader(src, emit_chunks=True).records:
-        if not isinstance(rec, Chunk):
+    """The file's records up to its data end, in order, those of each chunk parsed straight from its decompressed
+    bytes; the chunks' message indexes are skipped (mcap's stream reader reads every record field by field: 60 %
+    of this module's time on a 60 s run)."""
+    if src.read(len(_MAGIC)) != _MAGIC:
+        raise McapError("not an MCAP file (no magic)")
+    while True:
+        head = src.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            raise McapError("the file ends before its data end record")
+        op, length = _RECORD_HEAD.unpack(head)
+        body = src.read(length)
+        if len(body) < length:
+            raise McapError("the file ends inside a record")
+        if op == Opcode.CHUNK:
+            yield from _chunk_records(body)
+        elif op == Opcode.MESSAGE:
+            yield _message(body, 0, length)
+        elif op in _READERS:
+            rec = _READERS[op].read(ReadDataStream(io.BytesIO(body)))
             yield rec
-            continue
-        buf = zstandard.decompress(rec.data, rec.uncompressed_size) if rec.compression == "zstd" else rec.data
-        if rec.compression not in ("zstd", ""):
-            raise McapError(f"a chunk compressed with {rec.compression!r}")
-        pos, end = 0, len(buf)
-        while pos < end:
-            op = buf[pos]
-            (length,) = _LENGTH.unpack_from(buf, pos + 1)
-            body = pos + 9
-            pos = body + length
-            if op == Opcode.MESSAGE:
-                channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
-                yield Message(channel_id=channel, sequence=sequence, log_time=log_time, publish_time=publish_time,
-                              data=buf[body + _MESSAGE_HEAD.size:pos])
-            elif op == Opcode.CHANNEL:
-                yield Channel.read(ReadDataStream(io.BytesIO(buf[body:pos])))
-            elif op == Opcode.SCHEMA:
-                yield Schema.read(ReadDataStream(io.BytesIO(buf[body:pos])))
+            if op == Opcode.DATA_END:
+                return
+
+
+def _chunk_records(body: bytes) -> Iterator[McapRecord]:
+    _start, _end, size, _crc, n = _CHUNK_HEAD.unpack_from(body)
+    compression = body[_CHUNK_HEAD.size:_CHUNK_HEAD.size + n].decode()
+    at = _CHUNK_HEAD.size + n
+    (data_length,) = _LENGTH.unpack_from(body, at)
+    data = body[at + 8:at + 8 + data_length]
+    if compression == "zstd":
+        buf = zstandard.decompress(data, size)
+    elif compression == "":
+        buf = data
+    else:
+        raise McapError(f"a chunk compressed with {compression!r}")
+    pos, end = 0, len(buf)
+    while pos < end:
+        op, length = _RECORD_HEAD.unpack_from(buf, pos)
+        body_at = pos + _RECORD_HEAD.size
+        pos = body_at + length
+        if op == Opcode.MESSAGE:
+            yield _message(buf, body_at, length)
+        elif op in (Opcode.CHANNEL, Opcode.SCHEMA):
+            yield _READERS[op].read(ReadDataStream(io.BytesIO(buf[body_at:pos])))
+
+
+def _message(buf: bytes, at: int, length: int) -> Message:
+    channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, at)
+    return Message(channel_id=channel, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                   data=buf[at + _MESSAGE_HEAD.size:at + length])
 
 
 _LENGTH = struct.Struct("<Q")
