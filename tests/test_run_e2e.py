@@ -24,9 +24,9 @@ from mcap.reader import make_reader
 from drivers.codec import ControlWord, parse_rpdo1, parse_tpdo1
 from hil.cli.export import dbc_text
 from hil.config import load_config
+from hil.log.errors import LogError
 from hil.log.read import ReadMode, RunLogReader
 from hil.log.schemas import EventKind
-from hil.log.errors import LogError
 from hil.log.truthsync import TOPIC_ERR, align_truth
 from tests.scoring_ref import TRUTH_TOPIC, score
 
