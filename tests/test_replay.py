@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from hil.analysis.plots import LOCKSTEP_NOTE, error_figure, timing_figure
+from hil.analysis.plots import LOCKSTEP_NOTE, error_figure, timing_figure, write_plots
 from hil.analysis.replay import replay
 from hil.analysis.scoring import score_log
 from hil.cli.main import main
@@ -286,6 +286,32 @@ def test_timing_figure_draws_the_period_and_leaves_out_lockstep_lateness(recorde
     assert late.get_ylabel() == "wake lateness [µs]" and LOCKSTEP_NOTE not in late.get_title()
     assert all(tuple(ax.get_lines()[1].get_ydata()) == (1000.0, 1000.0) for ax in (late, comp))
     plt.close(fig)
+
+
+def test_plots_drawn_in_two_processes_are_the_serial_ones(recorded, tmp_path: Path,  # type: ignore[no-untyped-def]
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """write_plots draws two of its PNGs in a forked child: the four files are those drawn one after the other,
+    byte for byte, and a figure the child cannot save is an error naming it."""
+    import multiprocessing
+
+    import hil.analysis.plots as plots
+
+    forked = tmp_path / "forked"
+    forked.mkdir()
+    names = [p.name for p in write_plots(recorded, forked)]
+    serial = tmp_path / "serial"
+    serial.mkdir()
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    assert [p.name for p in plots.write_plots(recorded, serial)] == names
+    monkeypatch.undo()
+    for n in names:
+        assert (forked / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (forked / n).read_bytes() == (serial / n).read_bytes(), n
+    broken = tmp_path / "broken"
+    (broken / "error.png").mkdir(parents=True)  # savefig cannot write over a directory
+    with pytest.raises(RuntimeError, match=r"drawing error\.png and lateness\.png failed"):
+        write_plots(recorded, broken)
+    assert (broken / "trajectory.png").exists()
 
 
 def test_cli_prints_every_file_it_wrote(run_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

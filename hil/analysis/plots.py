@@ -15,6 +15,7 @@ minimum and maximum), the enlarged windows in full.
 
 from __future__ import annotations
 
+import multiprocessing
 from pathlib import Path
 
 import matplotlib
@@ -51,19 +52,52 @@ def _estimates(ax: plt.Axes, a: dict[str, np.ndarray], names: tuple[str, ...], s
 
 
 def write_plots(res: ReplayResult, out: Path) -> list[Path]:
-    """Write the four PNGs into ``out``; returns their paths."""
-    a = res.series.arrays()
-    names = res.observers
-    everything = np.ones(a["t"].size, dtype=bool)
-    paths = []
+    """Write the four PNGs into ``out``; returns their paths.
 
+    Where the platform forks, ``error.png`` and ``lateness.png`` are drawn by a forked child while this process
+    draws the other two: a 10-minute log's plots took 1.2 s one after the other, ~0.5 s of it those two.
+    """
+    paths = [out / "trajectory.png", out / "zoom.png", out / "error.png", out / "lateness.png"]
+    if "fork" not in multiprocessing.get_all_start_methods():
+        _first_half(res, out)
+        _second_half(res, out)
+        return paths
+    child = multiprocessing.get_context("fork").Process(target=_second_half, args=(res, out), name="hil-plots")
+    child.start()
+    try:
+        _first_half(res, out)
+    finally:
+        child.join()
+    if child.exitcode != 0:
+        raise RuntimeError(f"hil replay: drawing {paths[2].name} and {paths[3].name} failed (exit code {child.exitcode})")
+    return paths
+
+
+def _first_half(res: ReplayResult, out: Path) -> None:
+    _save(trajectory_figure(res), out / "trajectory.png")
+    _save(zoom_figure(res), out / "zoom.png")
+
+
+def _second_half(res: ReplayResult, out: Path) -> None:
+    _save(error_figure(res), out / "error.png")
+    _save(timing_figure(res), out / "lateness.png")
+
+
+def trajectory_figure(res: ReplayResult) -> plt.Figure:
+    """θl(t) from the load encoder (and the truth) with every estimate, the whole run decimated to its pixels."""
+    a = res.series.arrays()
     fig, ax = plt.subplots(figsize=(10, 5))
-    _estimates(ax, a, names, everything)
+    _estimates(ax, a, res.observers, np.ones(a["t"].size, dtype=bool))
     ax.set(xlabel="time [s]", ylabel="link angle θl [rad]", title=f"Link trajectory and its estimates — {res.log.name}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right")
-    paths.append(_save(fig, out / "trajectory.png"))
+    return fig
 
+
+def zoom_figure(res: ReplayResult) -> plt.Figure:
+    """Two enlarged windows, drawn relative to the true link angle (else the encoder)."""
+    a = res.series.arrays()
+    names = res.observers
     # The estimates differ by µrad on a trajectory of 1 rad: enlarged, they are drawn relative to the reference
     # (the truth when there is one, else the encoder), which shows the encoder's 1-count steps and each estimate.
     truth_ok = bool(np.isfinite(a["truth"]).any())
@@ -79,11 +113,7 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
                title=f"enlarged around {centre:.2f} s (1 count = {1e6 / res.counts_per_rad:.3f} µrad)")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    paths.append(_save(fig, out / "zoom.png"))
-
-    paths.append(_save(error_figure(res), out / "error.png"))
-    paths.append(_save(timing_figure(res), out / "lateness.png"))
-    return paths
+    return fig
 
 
 def error_figure(res: ReplayResult) -> plt.Figure:
