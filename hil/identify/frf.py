@@ -12,6 +12,9 @@ noise and S_yu/S_uu would be biased; the FRFs are taken from the reference, whic
 
 for y the motor and the load encoder (both H₁ estimates of the plant against the excitation). u is the torque
 applied over each period, r the excitation applied with it (both one period after the command).
+A period whose motor speed came within ``SIDE`` of the drift of zero is left out of the averages (and listed): friction
+crossed its steep part there, or the leg broke into a friction-induced vibration, and the period is not the plant's
+linear response.
 
 The plant's FRF from a torque held over each period (zero-order hold) to the sampled position is the continuous
 one folded by sampling; for a double integrator it is exactly
