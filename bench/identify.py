@@ -26,6 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from drivers.units import counts_per_rad  # noqa: E402
 from hil.config import PLANT_KEYS, Config, emulated_plant, load_config  # noqa: E402
 from hil.identify.design import ExperimentKind  # noqa: E402
 from hil.identify.frf import analytic  # noqa: E402
@@ -90,7 +91,7 @@ def _counts_per_line(cfg: Config, fr, f: float) -> float:  # type: ignore[no-unt
     """The load encoder's response to one line of the multisine at ``f`` [counts]."""
     i = int(np.argmin(np.abs(fr.f - f)))
     per_line = cfg.identify.frf.amplitude * math.sqrt(2.0 / fr.f.shape[0])
-    return float(abs(fr.load[i]) * per_line * cfg.encoder.resolution / (2 * math.pi))
+    return float(abs(fr.load[i]) * per_line * counts_per_rad(cfg.encoder.resolution))
 
 
 def plants() -> dict[str, PlantParams]:

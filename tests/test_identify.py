@@ -20,13 +20,13 @@ from hil.config import PLANT_KEYS, differing_keys, emulated_plant, load_config, 
 from hil.identify import greybox
 from hil.identify.design import ExperimentKind, design, frf_lines, schroeder_multisine
 from hil.identify.frf import analytic, estimate, features
-from hil.identify.friction import FrictionMap, fit_friction, friction_curve, friction_slope
-from hil.identify.pipeline import HORIZON_EFOLDS, VALIDATION_SEGMENT, validation_horizon
+from hil.identify.friction import FrictionMap, fit_friction, friction_curve
 from hil.identify.identifiability import structural
+from hil.identify.pipeline import HORIZON_EFOLDS, VALIDATION_SEGMENT, validation_horizon
 from hil.identify.record import Record
 from hil.identify.stats import cluster_covariance
 from observer.errors import ConfigError
-from observer.model import friction, plant_rhs
+from observer.model import friction, friction_slope, plant_rhs
 from sim_plant.plant import Plant
 from sim_plant.simulate import simulate_segments
 
@@ -139,10 +139,11 @@ def test_friction_curve_is_the_models_friction(fc: float, fv: float, mu: float, 
 @given(st.floats(0.1, 3.0), st.floats(0.0, 0.05), st.floats(0.05, 0.95), st.floats(0.5, 20.0), st.floats(0.0, 3.0),
        st.floats(-40.0, 40.0))
 def test_friction_slope_is_the_curves_derivative(fc: float, fv: float, mu: float, a: float, b: float, w: float) -> None:
+    """The model's F_m' (what the validation horizon's λ is made of) against central differences of its F_m."""
     p = dataclasses.replace(SOFT.plant, f_c=fc, f_v=fv, mu_k=mu, alpha=a, beta=b)
     h = 1e-6
     num = (friction(p, w + h) - friction(p, w - h)) / (2 * h)
-    assert math.isclose(float(friction_slope(p, np.array([w]))[0]), num, rel_tol=1e-5, abs_tol=1e-6 * (fc * a + 1))
+    assert math.isclose(friction_slope(p, w), num, rel_tol=1e-5, abs_tol=1e-6 * (fc * a + 1))
 
 
 def test_validation_horizon_is_efolds_of_the_open_loop_divergence() -> None:

@@ -20,6 +20,7 @@ from hil.analysis.scoring import score_log
 from hil.cli.main import main
 from hil.log.columns import TOPIC_COLUMNS
 from hil.log.columns_read import TruthByCycle, open_truth
+from hil.log.errors import LogError
 from hil.log.read import RunLogReader
 from tests.scoring_ref import TRUTH_TOPIC, TruthAligner, score
 
@@ -309,7 +310,7 @@ def test_plots_drawn_in_two_processes_are_the_serial_ones(recorded, tmp_path: Pa
         assert (forked / n).read_bytes() == (serial / n).read_bytes(), n
     broken = tmp_path / "broken"
     (broken / "error.png").mkdir(parents=True)  # savefig cannot write over a directory
-    with pytest.raises(RuntimeError, match=r"drawing error\.png and lateness\.png failed"):
+    with pytest.raises(LogError, match=r"broken: drawing error\.png and lateness\.png failed"):
         write_plots(recorded, broken)
     assert (broken / "trajectory.png").exists()
 

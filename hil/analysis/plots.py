@@ -27,6 +27,7 @@ import numpy as np
 from drivers.units import ARCSEC_PER_RAD
 from hil.analysis.decimate import minmax
 from hil.analysis.replay import ReplayResult
+from hil.log.errors import LogError
 
 COLOURS = {"proposed": "tab:red", "conventional": "tab:blue", "rigid": "tab:green", "luenberger": "tab:purple",
            "integrated": "tab:gray", "link": "tab:orange"}  # each observer's colour, in replay's and study's plots
@@ -68,8 +69,8 @@ def write_plots(res: ReplayResult, out: Path) -> list[Path]:
         _first_half(res, out)
     finally:
         child.join()
-    if child.exitcode != 0:
-        raise RuntimeError(f"hil replay: drawing {paths[2].name} and {paths[3].name} failed (exit code {child.exitcode})")
+    if child.exitcode != 0:  # (its traceback is on stderr) one line for the command, naming the files
+        raise LogError(f"{out}: drawing {paths[2].name} and {paths[3].name} failed (exit code {child.exitcode})")
     return paths
 
 

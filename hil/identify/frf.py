@@ -115,17 +115,16 @@ def estimate(rec: Record, d: Design, friction: PlantParams | None = None) -> Fre
     # a leg's speed swings by ±3.5 rad/s and, near friction's negative slope, may break into a friction-induced
     # vibration (at a 12 rad/s drift one leg in eight swung between 0 and 25 rad/s, and the anti-resonance of all
     # eight came out 4 % low)
-    drift = np.array([(d.reference[w + p] - d.reference[w]) / (p * rec.dt) for w in d.windows])
-    speed_m = (rec.theta_m[np.asarray(idx) - c0 + 1] - rec.theta_m[np.asarray(idx) - c0]) / rec.dt
-    keep = [i for i in range(len(idx)) if drift[i] == 0.0
-            or float(np.min(np.sign(drift[i]) * speed_m[i])) > SIDE * abs(drift[i])]
-    if len(keep) < 2:
-        raise ConfigError(f"{rec.source}: the motor's speed left the drift's side of zero in {len(idx) - len(keep)} of "
+    at = np.asarray(idx)
+    drift = (d.reference[at[:, -1] + 1] - d.reference[at[:, 0]]) / (p * rec.dt)
+    speed_m = (rec.theta_m[at - c0 + 1] - rec.theta_m[at - c0]) / rec.dt
+    keep = (drift == 0.0) | ((np.sign(drift)[:, None] * speed_m).min(axis=1) > SIDE * np.abs(drift))
+    if keep.sum() < 2:
+        raise ConfigError(f"{rec.source}: the motor's speed left the drift's side of zero in {int((~keep).sum())} of "
                           f"the {len(idx)} measured periods (a friction-induced vibration?): raise identify.frf.drift "
                           "or lower identify.frf.amplitude")
-    dropped = tuple(i for i in range(len(idx)) if i not in keep)
-    idx = [idx[i] for i in keep]
-    at = np.asarray(idx)
+    dropped = tuple(int(i) for i in np.flatnonzero(~keep))
+    at = at[keep]
     r = r_full[at]
     u = tau[at - c0]
     # each leg moves at its drift: the positions' differences over a period are periodic, the positions are not
@@ -146,7 +145,7 @@ def estimate(rec: Record, d: Design, friction: PlantParams | None = None) -> Fre
 
     hm, cm = h(fm)
     hl, cl = h(fl)
-    return FrequencyResponse(d.lines.copy(), hm, hl, cm, cl, rec.dt, len(idx), dropped)
+    return FrequencyResponse(d.lines.copy(), hm, hl, cm, cl, rec.dt, at.shape[0], dropped)
 
 
 def _refine(f: np.ndarray, y: np.ndarray, i: int) -> float:

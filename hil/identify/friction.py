@@ -95,21 +95,6 @@ def friction_curve(p: PlantParams | dict[str, float], omega: np.ndarray) -> np.n
     return g("f_v") * w + g("f_c") * (g("mu_k") + (1 - g("mu_k")) * sech) * np.tanh(g("alpha") * w)
 
 
-def friction_slope(p: PlantParams, omega: np.ndarray) -> np.ndarray:
-    r"""dF_m/dω of (2) [N m s/rad] for an array of speeds:
-
-    .. math:: F_m'(\omega) = f_v + f_c\Big(\alpha\,\mathrm{sech}^2(\alpha\omega)\big(\mu_k + (1-\mu_k)S\big)
-              - (1-\mu_k)\,\beta\,S\tanh(\beta\omega)\tanh(\alpha\omega)\Big),\qquad S = \mathrm{sech}(\beta\omega).
-
-    Negative past the Stribeck peak (on ``configs/soft_shaft.yaml``: −0.18 N m s/rad at ±1.76 rad/s).
-    """
-    w = np.asarray(omega, dtype=float)
-    s = 1.0 / np.cosh(np.clip(p.beta * w, -700, 700))
-    ta = np.tanh(p.alpha * w)
-    return p.f_v + p.f_c * (p.alpha * (1.0 - ta * ta) * (p.mu_k + (1 - p.mu_k) * s)
-                            - (1 - p.mu_k) * p.beta * s * np.tanh(p.beta * w) * ta)
-
-
 def friction_map(rec: Record, d: Design, cfg: Config, j_sum: float | None = None) -> FrictionMap:
     """Speed, friction torque and standard error of each plateau of the friction experiment; ``j_sum`` [kg m^2] for
     the momentum balance (default: the configured J_m + J_l; ``hil.identify.pipeline`` maps again with the fitted)."""

@@ -18,11 +18,12 @@ from hil.identify import greybox
 from hil.identify.design import ExperimentKind, design
 from hil.identify.frf import Features, FrequencyResponse, estimate, features
 from hil.identify.friction import NAMES as FRICTION_NAMES
-from hil.identify.friction import FrictionFit, fit_friction, friction_map, friction_slope
+from hil.identify.friction import FrictionFit, fit_friction, friction_map
 from hil.identify.identifiability import SPLIT, Verdict, statistical, structural
 from hil.identify.record import Record
 from hil.identify.stats import Estimate
 from observer.errors import ConfigError, HilError
+from observer.model import friction_and_slope_c, friction_coefficients
 from observer.params import PlantParams
 
 # s: the validation record is simulated in segments of at most this long, each from its measured angles and estimated
@@ -219,7 +220,9 @@ def validation_horizon(p: PlantParams, rec: Record) -> tuple[float, float]:
     and the true plant at 99.9999 %; over 0.094 s the identified plant's is 99.9 %.
     """
     speed = np.diff(rec.theta_m)[rec.valid[1:] & rec.valid[:-1]] / rec.dt
-    lam = max(0.0, float(np.max(-friction_slope(p, speed), initial=0.0)) / (p.J_m + p.J_l))
+    k = friction_coefficients(p)  # F_m' of the observers' and the plant's one implementation
+    steepest = max((-friction_and_slope_c(k, float(w))[1] for w in np.unique(speed)), default=0.0)
+    lam = max(0.0, steepest) / (p.J_m + p.J_l)
     horizon = VALIDATION_SEGMENT if lam == 0.0 else min(VALIDATION_SEGMENT, HORIZON_EFOLDS / lam)
     return max(horizon, 4 * rec.dt), lam
 

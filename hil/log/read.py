@@ -8,7 +8,9 @@ Two ways through a file, both through the ``mcap`` library:
   cut short by a crash (no footer): it yields every message of the complete chunks, then stops at the cut and
   sets :attr:`RunLogReader.truncated`.
 
-AUTO picks INDEXED when the file ends in a valid footer and magic, else STREAMING.
+AUTO picks INDEXED when the file ends in a valid footer and magic, else STREAMING. The replay's fast path
+(:meth:`RunLogReader.tagged_data`) and a whole-file pass (:func:`file_records`, for ``hil.log.truthsync``) parse
+chunks straight from their bytes, with the one record layout below.
 Every problem is a one-line :class:`LogError` naming the file (and the topic where one is missing).
 """
 
@@ -26,9 +28,11 @@ from typing import IO, Any
 
 import numpy as np
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Message, Metadata
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from hil.log.errors import LogError
@@ -48,6 +52,65 @@ _MAGIC = b"\x89MCAP0\r\n"
 _BAD = (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError)
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 _FOOTER_OPCODE = 0x02
+_RECORD_HEAD = struct.Struct("<BQ")  # every record: opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # a Message record's fields before its data: channel, sequence, log/publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")  # a Chunk's: start and end time, uncompressed size, crc, compression's length
+_LENGTH = struct.Struct("<Q")
+_READERS: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+                            Opcode.METADATA: Metadata, Opcode.DATA_END: DataEnd}
+
+
+def chunk_data(buf: bytes, at: int, dctx: zstandard.ZstdDecompressor) -> bytes:
+    """The (decompressed) records of the Chunk record whose body starts at ``buf[at]``."""
+    _start, _end, size, _crc, n = _CHUNK_HEAD.unpack_from(buf, at)
+    at += _CHUNK_HEAD.size
+    compression = buf[at:at + n].decode()
+    (length,) = _LENGTH.unpack_from(buf, at + n)
+    body = buf[at + n + 8:at + n + 8 + length]
+    if compression == "zstd":
+        return dctx.decompress(body, max_output_size=size)
+    if compression == "":
+        return body
+    raise McapError(f"chunk compression {compression!r} not supported")
+
+
+def file_records(src: IO[bytes]) -> Iterator[McapRecord]:
+    """Every record of an MCAP file up to its data end, in order, those of each chunk parsed straight from its
+    decompressed bytes (the chunks' message indexes skipped): for a pass over a whole file, ~3× the speed of mcap's
+    StreamReader, which reads every record field by field. A damaged or cut file raises one of ``_BAD``."""
+    if src.read(len(_MAGIC)) != _MAGIC:
+        raise McapError("not an MCAP file (no magic)")
+    dctx = zstandard.ZstdDecompressor()
+    while True:
+        head = src.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            raise McapError("the file ends before its data end record")
+        op, length = _RECORD_HEAD.unpack(head)
+        body = src.read(length)
+        if len(body) < length:
+            raise McapError("the file ends inside a record")
+        if op == Opcode.CHUNK:
+            buf = chunk_data(body, 0, dctx)
+            pos = 0
+            while pos < len(buf):
+                inner, n = _RECORD_HEAD.unpack_from(buf, pos)
+                at, pos = pos + _RECORD_HEAD.size, pos + _RECORD_HEAD.size + n
+                if inner == Opcode.MESSAGE:
+                    yield _message(buf, at, n)
+                elif inner in (Opcode.CHANNEL, Opcode.SCHEMA):
+                    yield _READERS[inner].read(ReadDataStream(io.BytesIO(buf[at:pos])))
+        elif op == Opcode.MESSAGE:
+            yield _message(body, 0, length)
+        elif op in _READERS:
+            yield _READERS[op].read(ReadDataStream(io.BytesIO(body)))
+            if op == Opcode.DATA_END:
+                return
+
+
+def _message(buf: bytes, at: int, length: int) -> Message:
+    channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, at)
+    return Message(channel_id=channel, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                   data=buf[at + _MESSAGE_HEAD.size:at + length])
 
 
 class ReadMode(enum.IntEnum):
@@ -215,7 +278,7 @@ class RunLogReader:
                 fh.seek(ci.chunk_start_offset)
                 raw = fh.read(ci.chunk_length + ci.message_index_length)
                 try:
-                    buf = self._chunk_records(raw, dctx)
+                    buf = chunk_data(raw, _RECORD_HEAD.size, dctx)
                     # The chunk's message index records (opcode, length, channel id, u32 byte count, then
                     # (log_time, offset) u64 pairs) say where each wanted message sits: no walk over the others.
                     found: list[tuple[int, int]] = []
@@ -232,21 +295,7 @@ class RunLogReader:
                     raise LogError(f"{self.path}: corrupt chunk at {ci.chunk_start_offset}: {exc}") from None
                 for pos, tag in found:
                     length = unpack_q(buf, pos + 1)[0]
-                    yield tag, buf[pos + 31:pos + 9 + length]  # after channel, sequence, log and publish time
-
-    def _chunk_records(self, raw: bytes, dctx: zstandard.ZstdDecompressor) -> bytes:
-        """The (decompressed) records of the Chunk record at the start of ``raw``."""
-        # Chunk: opcode, length, start, end, uncompressed size, crc, compression (str), records (length-prefixed)
-        size = struct.unpack_from("<Q", raw, 25)[0]
-        n = struct.unpack_from("<I", raw, 37)[0]
-        compression = raw[41:41 + n].decode()
-        body_len = struct.unpack_from("<Q", raw, 41 + n)[0]
-        body = raw[41 + n + 8:41 + n + 8 + body_len]
-        if compression == "zstd":
-            return dctx.decompress(body, max_output_size=size)
-        if compression == "":
-            return body
-        raise LogError(f"{self.path}: chunk compression {compression!r} not supported")
+                    yield tag, buf[pos + _RECORD_HEAD.size + _MESSAGE_HEAD.size:pos + _RECORD_HEAD.size + length]
 
     def cycles(self) -> Iterator[dict[str, float | int]]:
         """Every /hil/cycle record as a dict (``t_ns`` plus the fields of :meth:`fields`); null → NaN."""

@@ -20,20 +20,16 @@ this takes is bounded by a part.
 
 from __future__ import annotations
 
-import io
 import json
+import math
 import os
 import struct
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.records import Channel, DataEnd, Header, McapRecord, Message, Metadata, Schema
+from mcap.records import Channel, DataEnd, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, IndexType
 
 from hil.log.columns_read import CYCLES, column_blocks
@@ -41,80 +37,15 @@ from hil.log.encode import ObjectJson
 from hil.log.errors import LogError
 from hil.log.mcapfast import FastWriter
 from hil.log.parts import head_metadata
-from hil.log.read import RunLogReader
+from hil.log.read import RunLogReader, file_records
 from hil.log.schemas import META_LOG, err_fields, object_schema
 from hil.log.split import META_SPLIT
 from hil.log.truth import TOPIC
 from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS
+from hil.log.writer import Chunks
 
 TOPIC_ERR = "/plant/observer_err"
 CHUNK = 1 << 20  # uncompressed bytes of a chunk of the aligned file
-_RECORD = 31  # a Message record's bytes besides its data (opcode, length, channel, sequence, times)
-
-
-_MAGIC = b"\x89MCAP0\r\n"
-_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression's length
-_READERS: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata,
-            Opcode.DATA_END: DataEnd}
-
-
-def _records(src: BinaryIO) -> Iterator[McapRecord]:
-    """The file's records up to its data end, in order, those of each chunk parsed straight from its decompressed
-    bytes; the chunks' message indexes are skipped (mcap's stream reader reads every record field by field: 60 %
-    of this module's time on a 60 s run)."""
-    if src.read(len(_MAGIC)) != _MAGIC:
-        raise McapError("not an MCAP file (no magic)")
-    while True:
-        head = src.read(_RECORD_HEAD.size)
-        if len(head) < _RECORD_HEAD.size:
-            raise McapError("the file ends before its data end record")
-        op, length = _RECORD_HEAD.unpack(head)
-        body = src.read(length)
-        if len(body) < length:
-            raise McapError("the file ends inside a record")
-        if op == Opcode.CHUNK:
-            yield from _chunk_records(body)
-        elif op == Opcode.MESSAGE:
-            yield _message(body, 0, length)
-        elif op in _READERS:
-            rec = _READERS[op].read(ReadDataStream(io.BytesIO(body)))
-            yield rec
-            if op == Opcode.DATA_END:
-                return
-
-
-def _chunk_records(body: bytes) -> Iterator[McapRecord]:
-    _start, _end, size, _crc, n = _CHUNK_HEAD.unpack_from(body)
-    compression = body[_CHUNK_HEAD.size:_CHUNK_HEAD.size + n].decode()
-    at = _CHUNK_HEAD.size + n
-    (data_length,) = _LENGTH.unpack_from(body, at)
-    data = body[at + 8:at + 8 + data_length]
-    if compression == "zstd":
-        buf = zstandard.decompress(data, size)
-    elif compression == "":
-        buf = data
-    else:
-        raise McapError(f"a chunk compressed with {compression!r}")
-    pos, end = 0, len(buf)
-    while pos < end:
-        op, length = _RECORD_HEAD.unpack_from(buf, pos)
-        body_at = pos + _RECORD_HEAD.size
-        pos = body_at + length
-        if op == Opcode.MESSAGE:
-            yield _message(buf, body_at, length)
-        elif op in (Opcode.CHANNEL, Opcode.SCHEMA):
-            yield _READERS[op].read(ReadDataStream(io.BytesIO(buf[body_at:pos])))
-
-
-def _message(buf: bytes, at: int, length: int) -> Message:
-    channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, at)
-    return Message(channel_id=channel, sequence=sequence, log_time=log_time, publish_time=publish_time,
-                   data=buf[at + _MESSAGE_HEAD.size:at + length])
-
-
-_LENGTH = struct.Struct("<Q")
 
 
 class _Cycles:
@@ -171,14 +102,14 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
     split = head.get(META_SPLIT)
     try:
         with open(truth_log, "rb") as src, open(tmp, "wb") as dst:
-            records = _records(src)
+            records = file_records(src)
             header = next(records)
             if not isinstance(header, Header):
                 raise McapError(f"starts with {type(header).__name__}, not a header")
             # the packed add_message of the run log's writer (the stock one took half of this function's time);
-            # it closes no chunk itself: ``pending`` does
+            # it closes no chunk itself: ``chunks`` does, at CHUNK bytes (the writer's own books, no time limit)
             writer = FastWriter(dst, CompressionType.ZSTD, IndexType.ALL)
-            pending = 0
+            chunks = Chunks(writer, CHUNK, math.inf)
             writer.start(profile=header.profile, library=header.library)
             for name, record in head.items():
                 writer.add_metadata(name, record)
@@ -220,25 +151,22 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
                         log_time = t_ns + offset
                         true_l = float(json.loads(rec.data)["theta_l"])
                         data = err_json.encode((index, *[e - true_l for e in est]))
-                        writer.add_message(err_channel, log_time, data, log_time, aligned)
-                        pending += len(data) + _RECORD
+                        chunks.add(err_channel, log_time, data, log_time, aligned)
                         aligned += 1
                     last_time = log_time
                     index += 1
                 elif channel.topic == TRUTH_COLUMNS:
                     log_time = last_time
-                writer.add_message(ids[channel.id], log_time, rec.data, rec.publish_time, rec.sequence)
-                pending += len(rec.data) + _RECORD
-                if pending >= CHUNK:
-                    writer.flush()
-                    pending = 0
+                chunks.add(ids[channel.id], log_time, rec.data, rec.publish_time, rec.sequence)
+                chunks.tick()
             for meta in later:
                 writer.add_metadata(meta.name, dict(meta.metadata))
             writer.add_metadata("aligned", {"run_log": run_log.name, "records_aligned": str(aligned),
                                             "clock_offset_ns": str(offset), "topic_err": TOPIC_ERR})
             writer.finish()
         os.replace(tmp, truth_log)
-    except (OSError, McapError, ValueError, KeyError, EOFError, struct.error, StopIteration) as exc:  # LogError too
+    except (OSError, McapError, ValueError, KeyError, EOFError, struct.error, StopIteration,  # LogError too
+            zstandard.ZstdError) as exc:
         tmp.unlink(missing_ok=True)
         raise LogError(f"{truth_log}: cannot align the truth log to {run_log.name}: {exc}") from None
     return aligned
