@@ -86,6 +86,9 @@ class DesignResult:
         (structured with the noise channel, :mod:`observer.lmi_noise`).
     noise_norms : tuple of float
         The exact H∞ norm of each vertex's closed loop from that noise to the link-angle error [s²].
+    scaled_P : ndarray or None
+        Structured/certify: P̃ = TPT as the solver gave it and the certificate checked it, in the default scaling
+        of the rate (:mod:`observer.lmi_structured`); ``check_certificate`` of it gives this result again.
     """
 
     method: DesignMethod
@@ -98,6 +101,7 @@ class DesignResult:
     decay_rate: float | None = None
     noise_bound: float | None = None
     noise_norms: tuple[float, ...] = ()
+    scaled_P: FloatArray | None = None
 
     @property
     def margin(self) -> float:

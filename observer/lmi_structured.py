@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
 import numpy.typing as npt
 
@@ -46,6 +46,9 @@ from observer.errors import ObserverDesignError
 from observer.lipschitz import SlopeBounds, slope_bounds
 from observer.model import system_matrices
 from observer.params import PlantParams
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 SOLVERS = ("CLARABEL", "SCS")
 CORRECTION_BOUND = 1.0  # ρ_max: accepted per-sample correction ‖g‖ (module notes)
@@ -108,6 +111,8 @@ def _gain_of(p_value: object, y_value: object, t: FloatArray, w0: float, h: floa
 
 def _solve(prob: cp.Problem) -> tuple[str, str]:
     """CLARABEL, then SCS if CLARABEL returned no point. Returns (solver, status); status '' = no point."""
+    import cvxpy as cp  # here: checking a stored P (:func:`check_certificate`) needs no solver (0.2 s to import)
+
     for solver in SOLVERS:
         try:
             with warnings.catch_warnings():  # "may be inaccurate": the float64 certificate decides
@@ -136,7 +141,26 @@ def _result(method: DesignMethod, g: FloatArray, pt: FloatArray, t: FloatArray, 
             cert: Certificate) -> DesignResult:
     t_inv = np.diag(1.0 / np.diag(t))
     p_si = t_inv @ (0.5 * (pt + pt.T)) @ t_inv  # V = zᵀP̃z = eᵀ T⁻¹P̃T⁻¹ e
-    return DesignResult(method, tuple(float(v) for v in g), p_si, solver, status, cert, decay_rate=cert.margin)
+    return DesignResult(method, tuple(float(v) for v in g), p_si, solver, status, cert, decay_rate=cert.margin,
+                        scaled_P=pt)
+
+
+def check_certificate(p: PlantParams, gain: FloatArray, pt: FloatArray, *, rate: float = 1000.0, solver: str = "",
+                      status: str = "") -> DesignResult | None:
+    """The certify result of L = ``gain`` [SI] proved by ``pt``, P̃ in the default scaling of ``rate`` (what
+    :func:`certify_gain` found and returned as ``scaled_P``), or None if ``pt`` proves nothing.
+
+    The same float64 :func:`observer.certificate.vertex_certificate` on the same vertices as :func:`certify_gain`
+    makes of a solver's point, so a P found before gives the same result to the last bit, without a solve.
+    """
+    s = default_scaling(rate)
+    g = np.asarray(gain, dtype=np.float64).reshape(4)
+    pt = np.asarray(pt, dtype=np.float64)
+    if pt.shape != (4, 4) or not (np.all(np.isfinite(pt)) and np.all(np.isfinite(g))):
+        return None
+    av, ct, t = _scaled(p, s)
+    cert = vertex_certificate(av, _to_scaled_gain(g, t, s.time_scale), ct, pt, s.time_scale)
+    return _result(DesignMethod.CERTIFY, g, pt, t, solver, status, cert) if cert.certified else None
 
 
 def certify_gain(p: PlantParams, gain: FloatArray, *, scaling: Scaling | None = None,
@@ -148,6 +172,8 @@ def certify_gain(p: PlantParams, gain: FloatArray, *, scaling: Scaling | None = 
     ObserverDesignError
         "not certified", with the reason (an unstable vertex, or the solver/float64 check that failed).
     """
+    import cvxpy as cp
+
     s = default_scaling(rate) if scaling is None else scaling
     g = np.asarray(gain, dtype=np.float64).reshape(4)
     if not np.all(np.isfinite(g)):
@@ -194,6 +220,8 @@ def design_structured(p: PlantParams, *, rate: float = 1000.0, scaling: Scaling 
     ObserverDesignError
         No certified gain with ‖g‖ ≤ ``CORRECTION_BOUND`` for any decay target.
     """
+    import cvxpy as cp
+
     if not (rate > 0 and np.isfinite(rate)):
         raise ObserverDesignError(f"rate must be a positive number, got {rate}")
     s = default_scaling(rate) if scaling is None else scaling

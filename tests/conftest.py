@@ -17,3 +17,16 @@ def _cpu_affinity() -> Iterator[None]:
     yield
     if os.sched_getaffinity(0) != cpus:
         os.sched_setaffinity(0, cpus)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _certificate_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """``hil run`` keeps the P of each certified gain (``hil.run.certificates``): the suite's in a directory of its
+    own, never the user's cache (inherited by the ``hil run`` processes the tests start)."""
+    old = os.environ.get("HIL_CACHE_DIR")
+    os.environ["HIL_CACHE_DIR"] = str(tmp_path_factory.mktemp("hil-cache"))
+    yield
+    if old is None:
+        os.environ.pop("HIL_CACHE_DIR", None)
+    else:
+        os.environ["HIL_CACHE_DIR"] = old

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -92,6 +93,15 @@ def test_object_json_is_json_dumps(values: list) -> None:
     """A decoded frame's signals: fixed keys, ints and floats (NaN and ±inf as null)."""
     from hil.log.encode import ObjectJson
 
-    keys = tuple(f"signal_{i}" for i in range(len(values)))
+    # keys that hold the letters of a non-finite value's repr: only the values are replaced
+    keys = tuple(f"{('nan', 'inf', '-inf', 'signal')[i % 4]}_{i}" for i in range(len(values)))
     doc = dict(zip(keys, values, strict=True))
     assert ObjectJson(keys).encode(values) == dumps(doc) == _reference(doc)
+
+
+def test_object_json_refuses_a_key_with_a_colon() -> None:
+    """After a colon comes a value: what the non-finite values' replacement relies on."""
+    from hil.log.encode import ObjectJson
+
+    with pytest.raises(ValueError, match="colon"):
+        ObjectJson(("t", "a:nan"))

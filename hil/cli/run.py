@@ -203,11 +203,10 @@ def run(args: argparse.Namespace) -> int:
         for f in _files_of(log_path, n_split > 0, args.emulate)[0 if n_split else 1:]:  # (an unsplit log: in place)
             f.unlink(missing_ok=True)
     run_id = uuid.uuid4().hex
-    from observer.design import DesignMethod, design  # cvxpy: seconds to import, only once the input is valid
+    from hil.run.certificates import certify  # only once the input is valid
 
     try:
-        cert = design(cfg.plant, DesignMethod.CERTIFY, epsilon=cfg.observer.epsilon, rate=cfg.loop.rate,
-                      gain=cfg.observer.gain)
+        cert = certify(cfg.plant, cfg.observer.gain, cfg.loop.rate)
         cert_meta = {"certified": "true", "margin": repr(cert.certificate.margin)}
     except ObserverDesignError as exc:
         cert_meta = {"certified": "false", "reason": str(exc)}

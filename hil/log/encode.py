@@ -2,18 +2,22 @@
 writes, at a fraction of its cost (the writer process encodes six of them a cycle; bench/breakdown.py).
 
 ``json.dumps`` writes a float as ``float.__repr__`` and an int as ``int.__repr__``; so does ``%r``. The templates
-below are built once per log from its field names; only a value that is not finite (NaN, ±inf: not JSON) takes
-the slow path, which writes it as ``null`` (:func:`dumps`).
+below are built once per log from its field names. A value that is not finite (NaN, ±inf: not JSON) is written as
+``null``: the template's ``nan``, ``inf`` and ``-inf`` after a key's colon are replaced (no key holds a colon, so
+no key is touched). A lockstep run in process has a NaN in every /hil/cycle message (``sync_wire``: no echo); a
+second ``json.dumps`` for those took a fifth of the writer process's time.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
 _SEPARATORS = (",", ":")
+_NON_FINITE = re.compile(r"(?<=:)(?:nan|-?inf)(?=[,}])")  # a value of a template written with %r
 
 
 def dumps(doc: dict[str, Any]) -> bytes:
@@ -55,11 +59,13 @@ class ObjectJson:
         for k in self.keys:  # the template writes keys as they are: JSON needs nothing escaped in them
             if json.dumps(k) != f'"{k}"':
                 raise ValueError(f"key {k!r} needs escaping in JSON")
+            if ":" in k:  # so that only a value follows a colon (the non-finite values' replacement)
+                raise ValueError(f"key {k!r} holds a colon")
         self._template = "{" + ",".join(f'"{k}":%r' for k in self.keys) + "}"
 
     def encode(self, values: Sequence[Any]) -> bytes:
         s = self._template % tuple(values)
-        return s.encode() if _finite(s) else dumps(dict(zip(self.keys, values, strict=True)))
+        return s.encode() if _finite(s) else _NON_FINITE.sub("null", s).encode()
 
 
 class CycleJson:
