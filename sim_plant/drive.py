@@ -56,6 +56,8 @@ from drivers.units import (
 from hil.config.faults import FaultKind
 from sim_plant import cia402
 from sim_plant import drive_keys as keys
+from sim_plant.drive_keys import K_CONTROLWORD, K_MAX_TORQUE, K_MODE, K_MODE_DISPLAY, K_POSITION, K_TARGET, K_TORQUE, \
+    K_VELOCITY
 from sim_plant.encoder import Encoder
 from sim_plant.faults import NodeFaults, Outgoing, shape
 from sim_plant.pdo import PDO_INDICES, PdoTable, RuntimePdo
@@ -66,6 +68,10 @@ __all__ = ["QUIRKS", "DriveNode", "Outgoing", "Quirks"]
 
 S = Cia402State
 CST = OperationMode.CYCLIC_SYNC_TORQUE
+_ENABLED, _FAULT_REACTION = S.OPERATION_ENABLED, S.FAULT_REACTION_ACTIVE  # read at every SYNC: module constants
+_OPERATIONAL = NmtState.OPERATIONAL
+_NOT_PDO = frozenset({int(FunctionCode.NMT)})  # a frame of these IDs is never taken for an RPDO
+_NEXT_STATE = cia402.next_state
 SUPPORTED_MODES = frozenset({OperationMode.NONE, CST})
 _STATE_LOCKED = frozenset({Obj.MODES_OF_OPERATION, Obj.RATED_TORQUE, Obj.ENCODER_RESOLUTION})
 # Enabling transitions (2, 3, 3+4, 4, 16): a real drive takes milliseconds for them (power stage, brake).
@@ -81,6 +87,7 @@ class DriveNode:
                  faults: NodeFaults, profile: DriveProfile = DriveProfile.PROJECT,
                  clock: EmulatorClock = EmulatorClock.UNKNOWN) -> None:
         self.node = cfg.node_id
+        self._sdo_rx = int(FunctionCode.SDO_RX) + self.node
         self.clock = clock  # 0x2F00: how the emulator keeps time (a master reads it to know it may run lockstep)
         self.cfg = cfg
         self.resolution = resolution
@@ -232,10 +239,12 @@ class DriveNode:
         self._set_state(state)
 
     def _controlword(self, controlword: int) -> None:
-        previous = self.values[keys.K_CONTROLWORD]
-        self.values[keys.K_CONTROLWORD] = controlword
-        self._later.pop("state", None)  # a new command replaces one still taking effect
-        state = cia402.next_state(self.state, controlword, previous)
+        values = self.values
+        previous = values[K_CONTROLWORD]
+        values[K_CONTROLWORD] = controlword
+        if self._later:
+            self._later.pop("state", None)  # a new command replaces one still taking effect
+        state = _NEXT_STATE(self.state, controlword, previous)
         if state is self.state:
             return
         if state is S.SWITCH_ON_DISABLED and self.state is S.FAULT:
@@ -311,6 +320,9 @@ class DriveNode:
         if self.faults.silent:
             return []
         self._now_ns = now_ns
+        if self.nmt is _OPERATIONAL and arbitration_id not in _NOT_PDO and arbitration_id != self._sdo_rx:
+            pdo = self.pdos.rpdo(arbitration_id)  # the cyclic case first: one of this drive's RPDOs, or another's
+            return [] if pdo is None else self._rpdo(pdo, data)
         if arbitration_id == FunctionCode.NMT:
             try:
                 command, node = codec.parse_nmt(data)
@@ -333,7 +345,7 @@ class DriveNode:
 
     def _rpdo(self, pdo: RuntimePdo, data: bytes) -> list[Frame]:
         """Take an RPDO: a synchronous one waits for the next SYNC (the cyclic case: nothing to send)."""
-        if len(data) != pdo.layout.size:
+        if len(data) != pdo.size:
             emcy = self._emcy(EmcyCode.PDO_LENGTH, int(ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION))
             return [] if emcy is None else [emcy]
         self._rpdo_seen = True
@@ -349,9 +361,9 @@ class DriveNode:
     def _apply(self, received: dict[tuple[int, int], int]) -> None:
         """Take the objects of an RPDO: the controlword drives the state machine, the mode its delay."""
         for key, value in received.items():
-            if key == keys.K_CONTROLWORD:
+            if key == K_CONTROLWORD:
                 self._controlword(value)
-            elif key == keys.K_MODE:
+            elif key == K_MODE:
                 if value in SUPPORTED_MODES and self.state is not S.OPERATION_ENABLED:
                     self.values[key] = value
                     self._set_mode(value)
@@ -369,13 +381,14 @@ class DriveNode:
         The emulator sends these frames of both drives before it does anything else (:meth:`activate`, the truth
         log, the next period's integration): the SYNC → TPDO time is the drives' reply time on the real rig.
         """
-        if self.faults.silent:
+        faults = self.faults
+        if faults.silent:
             return []
         self._now_ns = now_ns
         out: list[Outgoing] = []
-        if self.faults.pending:
+        if faults.pending:
             self._emit = []
-            for spec in self.faults.events(t):
+            for spec in faults.events(t):
                 if spec.kind is FaultKind.SILENT:
                     self.torque = 0.0  # a dead drive applies no torque
                     return []
@@ -390,16 +403,20 @@ class DriveNode:
                 elif spec.kind is FaultKind.REBOOT:  # a power dip or the drive's watchdog: it starts from scratch
                     self._emit += self.boot(now_ns)
             out = [Outgoing(f) for f in self._emit if f is not None]
-        scale = self.encoder.scale = self.scale()
-        self.values[keys.K_POSITION] = self.encoder.sample(theta)
-        self.values[keys.K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
+        scale = self._scale
+        if scale is None:
+            scale = self.scale()
+        encoder, values = self.encoder, self.values
+        encoder.scale = scale
+        values[K_POSITION] = encoder.sample(theta)
+        values[K_VELOCITY] = max(INT32_MIN, min(INT32_MAX, scale.speed_to_counts(omega)))
         if self.quirks.manufacturer_bits:
             self._syncs += 1
-            self._manufacturer = (0x0100 if self.values[keys.K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
-            self.values[keys.K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
-        if self.nmt is NmtState.OPERATIONAL and (frames := self.pdos.sync_frames()):
-            action = self.faults.tpdo_action(t) if self.faults.shapes_tpdos else None
-            out += [Outgoing(f) for f in frames] if not action else shape(action, frames, self.faults.delay)
+            self._manufacturer = (0x0100 if values[K_TORQUE] else 0) | ((self._syncs >> 5) & 3) << 14
+            values[keys.K_STATUSWORD] = cia402.statusword(self.state) | self._manufacturer
+        if self.nmt is _OPERATIONAL and (frames := self.pdos.sync_frames()):
+            action = faults.tpdo_action(t) if faults.shapes_tpdos else None
+            out += [Outgoing(f) for f in frames] if not action else shape(action, frames, faults.delay)
         return out
 
     def activate(self) -> list[Outgoing]:
@@ -407,12 +424,15 @@ class DriveNode:
         the watchdog (the torque for [k, k+1)) and the event-driven TPDOs."""
         if self.faults.silent:
             return []
-        if self.state is S.FAULT_REACTION_ACTIVE:  # the reaction (torque off) has been shown once: done
+        if self.state is _FAULT_REACTION:  # the reaction (torque off) has been shown once: done
             self._set_state(S.FAULT)
         self._emit = []
-        self._activate(self.scale())
-        self._async_tpdos()
-        return [Outgoing(f) for f in self._emit if f is not None] if self._emit else []
+        scale = self._scale
+        self._activate(self.scale() if scale is None else scale)
+        if self.nmt is _OPERATIONAL and self.pdos.runtime().event_tx:  # _async_tpdos, inline: every SYNC
+            self._emit += self.pdos.event_frames()
+        emit = self._emit
+        return [Outgoing(f) for f in emit if f is not None] if emit else []
 
     def tick_without_sync(self) -> list[Frame]:
         """A period passed without SYNC (the master is gone): the RPDO watchdog counts it; no TPDO is sent.
@@ -443,14 +463,17 @@ class DriveNode:
         if self._pending:
             pending, self._pending = self._pending, {}
             self._apply(pending)
-        if self.state is S.OPERATION_ENABLED:
+        values = self.values
+        enabled = self.state is _ENABLED
+        if enabled:
             self._missed = 0 if self._rpdo_seen else self._missed + 1
             if self._missed >= self.watchdog_cycles:
                 self._emit += self.fault(EmcyCode.RPDO_TIMEOUT)
+                enabled = False  # fault reaction active
         self._rpdo_seen = False
         permille = 0
-        if self.state is S.OPERATION_ENABLED and self.values[keys.K_MODE_DISPLAY] == CST:
-            limit = self.values[keys.K_MAX_TORQUE]
-            permille = max(-limit, min(limit, self.values[keys.K_TARGET]))
-        self.values[keys.K_TORQUE] = permille
+        if enabled and values[K_MODE_DISPLAY] == CST:
+            limit = values[K_MAX_TORQUE]
+            permille = max(-limit, min(limit, values[K_TARGET]))
+        values[K_TORQUE] = permille
         self.torque = scale.permille_to_torque(permille)

@@ -19,9 +19,10 @@ whenever its data changes (checked after every event). An RPDO of type 0–240 i
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import NamedTuple
+import operator
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 from drivers.codec import Frame, SdoAbort
 from drivers.od import (
@@ -68,10 +69,24 @@ class RuntimePdo:
     layout: PdoLayout
     last: bytes | None = None
     syncs: int = 0
+    # made once per view (every SYNC packs and every RPDO unpacks): the mapped values of the dictionary, in order
+    pick: Callable[[Mapping[tuple[int, int], int]], tuple[Any, ...]] = field(init=False, repr=False, compare=False)
+    synchronous: bool = field(init=False, repr=False, compare=False)  # type 0–240: acts on (or answers) a SYNC
+    size: int = field(init=False, repr=False, compare=False)  # bytes (the DLC it needs)
 
-    @property
-    def synchronous(self) -> bool:
-        return self.transmission <= SYNC_MAX
+    def __post_init__(self) -> None:
+        keys = self.layout.keys
+        if len(keys) == 1:  # itemgetter of one key gives the value, not a 1-tuple
+            key = keys[0]
+            self.pick = lambda values: (values[key],)
+        else:
+            self.pick = operator.itemgetter(*keys) if keys else (lambda values: ())
+        self.synchronous = self.transmission <= SYNC_MAX
+        self.size = self.layout.struct.size
+
+    def pack(self, values: Mapping[tuple[int, int], int]) -> bytes:
+        """The PDO's data from the dictionary ``values``."""
+        return self.layout.struct.pack(*self.pick(values))
 
 
 class _View(NamedTuple):
@@ -169,23 +184,26 @@ class PdoTable:
 
     def rpdo(self, cob_id: int) -> RuntimePdo | None:
         """The valid RPDO received on ``cob_id``, if any."""
-        return self.runtime().rx.get(cob_id)
+        view = self._view if self._view is not None else self.runtime()
+        return view.rx.get(cob_id)
 
     def _pack(self, pdo: RuntimePdo) -> bytes:
-        values = self.values
-        return pdo.layout.struct.pack(*[values[k] for k in pdo.layout.keys])
+        return pdo.pack(self.values)
 
     def sync_frames(self) -> list[Frame]:
         """The synchronous TPDOs due at this SYNC (type n: every n-th; type 0: when the data changed)."""
         frames = []
-        for pdo in self.runtime().sync_tx:
-            data = self._pack(pdo)
-            if pdo.transmission == 0:
+        view = self._view if self._view is not None else self.runtime()
+        values = self.values
+        for pdo in view.sync_tx:
+            data = pdo.layout.struct.pack(*pdo.pick(values))
+            transmission = pdo.transmission
+            if transmission == 0:
                 if data == pdo.last:
                     continue
-            elif pdo.transmission > 1:
+            elif transmission > 1:
                 pdo.syncs += 1
-                if pdo.syncs % pdo.transmission:
+                if pdo.syncs % transmission:
                     continue
             pdo.last = data
             frames.append(Frame(pdo.cob_id, data))
