@@ -21,7 +21,7 @@ import enum
 import errno
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import can
 
@@ -30,9 +30,13 @@ from drivers.errframe import Severity, parse_error_frame
 from drivers.errors import BusError, BusOffError, DriveFault, DriveResetError, DriveTimeoutError, TxQueueFullError
 
 
-@dataclass(frozen=True, slots=True)
-class FrameRecord:
-    """One frame as seen by the master. ``bus_timestamp`` [s] is python-can's (0.0 for frames sent)."""
+class FrameRecord(NamedTuple):
+    """One frame as seen by the master. ``bus_timestamp`` [s] is python-can's (0.0 for frames sent).
+
+    A named tuple: immutable, and built by tuple's own constructor at every frame sent and received (a frozen
+    dataclass's __init__ took 1.2 µs of it); its fields are in the order of the run log's frame record
+    (:func:`hil.log.wire.make_frame`).
+    """
 
     t_ns: int  # master's monotonic clock
     bus_timestamp: float

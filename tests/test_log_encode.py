@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -105,3 +106,33 @@ def test_object_json_refuses_a_key_with_a_colon() -> None:
 
     with pytest.raises(ValueError, match="colon"):
         ObjectJson(("t", "a:nan"))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_decoded_json_is_the_dbc_decoders(data: st.DataObject) -> None:
+    """The writer's /can/decoded/<frame> message: the values drivers.dbc's FrameDecoder gives, in its JSON."""
+    from drivers.dbc import FrameDecoder, config_frames
+    from hil.config import load_config
+    from hil.log.writer import DecodedJson
+
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "paper.yaml")
+    specs = [f for f in config_frames(cfg.drives, cfg.encoder.resolution) if f.signals]
+    spec = data.draw(st.sampled_from(specs))
+    frame = data.draw(st.binary(min_size=spec.dlc, max_size=spec.dlc))
+    got = FrameDecoder(specs).decode(spec.can_id, frame)
+    assert got is not None
+    enc = DecodedJson(spec)
+    assert enc.values(frame) == tuple(got[1].values())
+    assert [type(v) for v in enc.values(frame)] == [type(v) for v in got[1].values()]
+    assert enc.encode(frame) == dumps(got[1])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(floats, min_size=8, max_size=8))
+def test_truth_json_is_json_dumps(values: list[float]) -> None:
+    """The truth writer's /plant/truth message: json.dumps's own bytes (default separators; NaN stays NaN)."""
+    from hil.log.truth import FIELDS
+    from hil.log.truthproc import truth_json
+
+    assert truth_json(tuple(values)) == json.dumps(dict(zip(FIELDS, values, strict=True))).encode()

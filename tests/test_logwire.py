@@ -32,6 +32,7 @@ def test_cycle_round_trip(data: st.DataObject) -> None:
     layout = logwire.cycle_struct(FIELDS)
     t_ns, values = data.draw(I64), _values(data.draw)
     rec = logwire.make_cycle(layout, t_ns, values)
+    assert logwire.cycle_packer(layout)(t_ns, values) == rec  # the run log's one-pack form: the same bytes
     kind, n = logwire.HEAD.unpack_from(rec)
     assert kind == Kind.CYCLE and n == len(rec) - logwire.HEAD.size == 8 * (1 + len(FIELDS))
     t2, back = logwire.read_cycle(layout, rec[logwire.HEAD.size:])
@@ -44,6 +45,9 @@ def test_cycle_round_trip(data: st.DataObject) -> None:
 def test_frame_round_trip(t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
                           err: bool) -> None:
     rec = logwire.make_frame(t_ns, ts, can_id, dlc, data, rx, ext, err)
+    # the documented layout, byte for byte: kind, length, then t_ns, bus_timestamp, id, dlc, flags, n, data
+    payload = struct.pack("<qdIBBB", t_ns, ts, can_id, dlc, rx | 2 * ext | 4 * err, len(data)) + data
+    assert rec == struct.pack("<BI", Kind.FRAME, len(payload)) + payload
     kind, n = logwire.HEAD.unpack_from(rec)
     assert kind == Kind.FRAME and n == len(rec) - logwire.HEAD.size
     t2, ts2, id2, dlc2, data2, rx2, ext2, err2 = logwire.read_frame(rec[logwire.HEAD.size:])
@@ -63,6 +67,7 @@ def test_event_round_trip(t_ns: int, kind: EventKind, text: str, file: str, line
 @given(I64, I64, st.lists(F64, min_size=8, max_size=8))
 def test_truth_round_trip(t_ns: int, pub: int, values: list[float]) -> None:
     rec = logwire.make_truth(t_ns, pub, values)
+    assert rec == struct.pack("<BI", Kind.TRUTH, 80) + struct.pack("<qq8d", t_ns, pub, *values)  # the layout
     assert logwire.HEAD.unpack_from(rec)[0] == Kind.TRUTH
     t2, pub2, back = logwire.read_truth(rec[logwire.HEAD.size:])
     assert (t2, pub2) == (t_ns, pub) and all(_same(a, b) for a, b in zip(values, back, strict=True))

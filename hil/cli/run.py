@@ -35,6 +35,7 @@ from hil.cli.confirm import confirm, describe
 from hil.cli.exitcodes import EXIT_CODES
 from hil.config import (
     Config,
+    CpuPin,
     EmulatorMode,
     differing_keys,
     emulated_plant,
@@ -212,7 +213,9 @@ def run(args: argparse.Namespace) -> int:
         cert_meta = {"certified": "false", "reason": str(exc)}
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
-    helper_cpus = pin_loop(cfg.loop)
+    # In lockstep nothing waits on the clock: with loop.cpu auto nothing is pinned, and the log writers may run on the
+    # loop's CPU whenever it waits for them (pinned to the other CPU, the two writers were the run's bottleneck).
+    helper_cpus = None if lockstep and cfg.loop.pin is CpuPin.AUTO else pin_loop(cfg.loop)
     if not lockstep and (refused := realtime_loop(cfg.loop)):  # in lockstep nothing waits on the clock
         print(f"hil run: {refused}", file=sys.stderr)
     freeze_the_heap()

@@ -29,7 +29,7 @@ def dumps(doc: dict[str, Any]) -> bytes:
     return s.encode()
 
 
-def _finite(text: str) -> bool:
+def finite_text(text: str) -> bool:
     """No NaN or ±inf written by %r ("nan", "inf"); a key that holds those letters only sends a message down the
     slow path, never a wrong one out."""
     return "nan" not in text and "inf" not in text
@@ -48,7 +48,7 @@ def frame_json(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: byte
     s = (f'{{"t":{t!r},"t_ns":{t_ns!r},"bus_timestamp":{ts!r},"id":{can_id!r},"dlc":{dlc!r},'
          f'"data":[{",".join(map(str, data))}],"is_rx":{"true" if rx else "false"},'
          f'"is_extended":{"true" if ext else "false"},"is_error":{"true" if err else "false"}}}')
-    return s.encode() if _finite(s) else dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
+    return s.encode() if finite_text(s) else dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
 
 
 class ObjectJson:
@@ -65,7 +65,7 @@ class ObjectJson:
 
     def encode(self, values: Sequence[Any]) -> bytes:
         s = self._template % tuple(values)
-        return s.encode() if _finite(s) else _NON_FINITE.sub("null", s).encode()
+        return s.encode() if finite_text(s) else _NON_FINITE.sub("null", s).encode()
 
 
 class CycleJson:

@@ -13,9 +13,11 @@ It reads the stock writer's private state: the mcap versions it knows are pinned
 
 from __future__ import annotations
 
+import itertools
 import struct
 from typing import IO
 
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
@@ -24,6 +26,19 @@ UNBOUNDED_CHUNK = 1 << 40  # a chunk size the stock writer never reaches: flush(
 # opcode, record length, channel id, sequence, log time, publish time (the record's fixed part: 22 bytes)
 _HEAD = struct.Struct("<BQHIQQ")
 _FIXED = 2 + 4 + 8 + 8
+
+
+class _Index(MessageIndex):
+    """A chunk's message index for one channel: :meth:`write` packs its (log time, offset) pairs in one call where
+    the stock record calls the stream twice per message (a 1 kHz run log indexes ten messages a cycle)."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        records = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(records) * 16)
+        stream.write(struct.pack(f"<{2 * len(records)}Q", *itertools.chain.from_iterable(records)))
+        stream.finish_record()
 
 
 def supported(writer: Writer) -> bool:
@@ -60,7 +75,7 @@ class FastWriter(Writer):
             cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = cb.message_indices[channel_id] = _Index(channel_id=channel_id, records=[])
         buf = cb.record_writer._buffer
         index.records.append((log_time, buf.tell()))
         cb.num_messages += 1

@@ -139,6 +139,7 @@ class RunLog:
         self._n_obs = len(self.observers)
         self._n_extra = len(tuple(extra_fields))
         self._layout = logwire.cycle_struct(self.fields)
+        self._pack_cycle = logwire.cycle_packer(self._layout)
         self._dropped = [0, 0, 0]
         self._reported_drops = 0
         self.chunk_close_ns: tuple[int, ...] = ()  # durations of the writer's chunk closes, after close()
@@ -214,11 +215,15 @@ class RunLog:
         values += (late_ns * 1e-3, compute_ns * 1e-3)
         values += extra
         try:
-            rec = logwire.make_cycle(self._layout, t_ns, values)
+            rec = self._pack_cycle(t_ns, values)
         except struct.error as exc:
             raise LogError(f"{self.path}: a cycle record does not fit its fields: {exc}") from None
-        self._add(rec, _CYCLES)
-        self._handover()
+        if not self._pipe.add(rec):
+            self._dropped[_CYCLES] += 1
+        if self.dropped != self._reported_drops:
+            self._handover()
+        else:
+            self._pipe.handover()
 
     def frame(self, t_ns: int, msg: can.Message | FrameLike, rx: bool) -> None:
         """Log one /can/frames record (handed over with the cycle's record).
@@ -234,6 +239,16 @@ class RunLog:
         self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
                                      bool(rx), bool(ext), bool(err)), _FRAMES)
         if len(self._pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
+            self._handover()
+
+    def frame_record(self, t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
+                     extended: bool = False, error: bool = False) -> None:
+        """:meth:`frame` of a frame given by its fields, in the order of ``drivers.monitor.FrameRecord``'s (the
+        master's frame sink calls ``log.frame_record(*record)``: no conversions, the fields have their types)."""
+        pipe = self._pipe
+        if not pipe.add(logwire.make_frame(t_ns, bus_timestamp, can_id, dlc, data, rx, extended, error)):
+            self._dropped[_FRAMES] += 1
+        if len(pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
             self._handover()
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
@@ -334,6 +349,10 @@ class NullLog:
         pass
 
     def frame(self, t_ns: int, msg: Any, rx: bool) -> None:
+        pass
+
+    def frame_record(self, t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
+                     extended: bool = False, error: bool = False) -> None:
         pass
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:

@@ -16,16 +16,27 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType
 
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, ColumnBuffer, columns_schema
+from hil.log.encode import finite_text
 from hil.log.errors import LogError
+from hil.log.mcapfast import FastWriter
 from hil.log.truth import DESCRIPTIONS, FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
 from hil.log.wire import Kind
 from hil.log.writer import Chunks, run_writer
 
 TAIL = 64  # records of a new part held before it starts (hil.log.split.SplitFile's ``lazy``)
+# A /plant/truth message as json.dumps writes it (its default separators; a float as float.__repr__, which %r
+# is too); a record with a value that is not finite goes through json.dumps itself (NaN, Infinity)
+_TEMPLATE = "{" + ", ".join(f'"{k}": %r' for k in FIELDS) + "}"
+
+
+def truth_json(values: tuple[float, ...]) -> bytes:
+    """``json.dumps(dict(zip(FIELDS, values))).encode()``, the fast way (one a SYNC)."""
+    s = _TEMPLATE % values
+    return s.encode() if finite_text(s) else json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
 
 
 class TruthFile:
@@ -40,7 +51,7 @@ class TruthFile:
             self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
         except OSError as exc:
             raise LogError(f"{self.path}: cannot write truth log: {exc.strerror or exc}") from None
-        self._writer = Writer(self._fh, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        self._writer = FastWriter(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
         self._writer.start(profile="", library="elastic-joint-hil sim_plant")
         schema = self._writer.register_schema("plant_truth", "jsonschema", json.dumps(SCHEMA).encode())
         self._channel = self._writer.register_channel(TOPIC, "json", schema)
@@ -64,7 +75,7 @@ class TruthFile:
         if kind is not Kind.TRUTH:
             return
         t_ns, publish_ns, values = logwire.read_truth(payload)
-        data = json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
+        data = truth_json(values)
         log_time = publish_ns + self.offset_ns
         self._chunks.add(self._channel, log_time, data, log_time, self.written["records"])
         self.written["records"] += 1

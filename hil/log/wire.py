@@ -24,16 +24,18 @@ from __future__ import annotations
 import enum
 import json
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from hil.log.schemas import INTEGER_FIELDS, EventKind
 
 HEAD = struct.Struct("<BI")
 _FRAME = struct.Struct("<qdIBBB")
+_FRAME_RECORD = struct.Struct("<BI" + _FRAME.format[1:])  # HEAD and _FRAME in one pack (the loop logs 5 a cycle)
 _EVENT = struct.Struct("<qBIH")
 _RX, _EXTENDED, _ERROR = 1, 2, 4
 _TRUTH = struct.Struct("<qq8d")
+_TRUTH_RECORD = struct.Struct("<BI" + _TRUTH.format[1:])  # HEAD and _TRUTH in one pack: one a SYNC
 
 
 class Kind(enum.IntEnum):
@@ -43,6 +45,9 @@ class Kind(enum.IntEnum):
     CLOSE = 3
     TRUTH = 4
     METADATA = 5
+
+
+_TRUTH_KIND = int(Kind.TRUTH)
 
 
 def cycle_struct(fields: Sequence[str]) -> struct.Struct:
@@ -55,11 +60,23 @@ def make_cycle(layout: struct.Struct, t_ns: int, values: Sequence[Any]) -> bytes
     return HEAD.pack(Kind.CYCLE, layout.size) + layout.pack(t_ns, *values)
 
 
+def cycle_packer(layout: struct.Struct) -> Callable[[int, Sequence[Any]], bytes]:
+    """``make_cycle(layout, …)`` as one pack of the head and the payload (the loop writes one a cycle)."""
+    whole = struct.Struct("<BI" + layout.format[1:])
+    kind, size = int(Kind.CYCLE), layout.size
+
+    def pack(t_ns: int, values: Sequence[Any]) -> bytes:
+        return whole.pack(kind, size, t_ns, *values)
+
+    return pack
+
+
 def make_frame(t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
                extended: bool = False, error: bool = False) -> bytes:
+    """A FRAME record; the arguments in the order of :class:`drivers.monitor.FrameRecord`'s fields."""
     flags = (_RX if rx else 0) | (_EXTENDED if extended else 0) | (_ERROR if error else 0)
-    payload = _FRAME.pack(t_ns, bus_timestamp, can_id, dlc, flags, len(data)) + data
-    return HEAD.pack(Kind.FRAME, len(payload)) + payload
+    n = len(data)
+    return _FRAME_RECORD.pack(Kind.FRAME, _FRAME.size + n, t_ns, bus_timestamp, can_id, dlc, flags, n) + data
 
 
 def make_event(t_ns: int, kind: EventKind, message: str, file: str = "", line: int = 0) -> bytes:
@@ -106,7 +123,7 @@ def read_event(payload: bytes) -> tuple[int, EventKind, str, str, int]:
 
 
 def make_truth(t_ns: int, publish_ns: int, values: Sequence[float]) -> bytes:
-    return HEAD.pack(Kind.TRUTH, _TRUTH.size) + _TRUTH.pack(t_ns, publish_ns, *values)
+    return _TRUTH_RECORD.pack(_TRUTH_KIND, _TRUTH.size, t_ns, publish_ns, *values)
 
 
 def read_truth(payload: bytes) -> tuple[int, int, tuple[float, ...]]:

@@ -43,7 +43,7 @@ from typing import IO, Any
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
-from drivers.dbc import FrameDecoder, FrameSpec
+from drivers.dbc import FrameSpec
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, ColumnBuffer, columns_schema
 from hil.log.encode import CycleJson, ObjectJson, dumps, frame_json
@@ -134,6 +134,39 @@ class Chunks:
         return max(0.0, (self._t0 + self.flush_interval_ns - time.monotonic_ns()) * 1e-9)
 
 
+class DecodedJson:
+    """The ``/can/decoded/<frame>`` message of one DBC frame: its signals in SI units, as
+    :meth:`drivers.dbc.FrameDecoder.decode` gives them (the same operations on the same integers), in JSON.
+
+    Each signal is ``length`` bits from bit ``start`` of the data read as one little-endian integer, two's
+    complement when signed, then ``raw·factor + offset`` when scaled. Four of these a cycle in a 1 kHz run log.
+    """
+
+    __slots__ = ("_json", "_signals", "dlc", "name", "topic")
+
+    def __init__(self, spec: FrameSpec) -> None:
+        self.name = spec.name
+        self.topic = TOPIC_DECODED + spec.name
+        self.dlc = spec.dlc
+        self._json = ObjectJson(tuple(sg.name for sg in spec.signals))
+        self._signals = tuple((sg.start, (1 << sg.length) - 1, (1 << (sg.length - 1)) if sg.signed else 0,
+                               1 << sg.length, sg.factor, sg.offset, sg.scaled) for sg in spec.signals)
+
+    def values(self, data: bytes) -> tuple[float | int, ...]:
+        """The signals' values in the data of a frame of ``dlc`` bytes."""
+        payload = int.from_bytes(data, "little")
+        out: list[float | int] = []
+        for start, mask, sign_bit, span, factor, offset, scaled in self._signals:
+            raw = (payload >> start) & mask
+            if sign_bit and raw & sign_bit:
+                raw -= span
+            out.append(raw * factor + offset if scaled else raw)
+        return tuple(out)
+
+    def encode(self, data: bytes) -> bytes:
+        return self._json.encode(self.values(data))
+
+
 class LogFile:
     """The MCAP file of one run log: opened with its metadata, fed decoded records, finished.
 
@@ -155,8 +188,8 @@ class LogFile:
         self._cycle_json = CycleJson(self.fields, tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc)
                                                         for o in self.observers))
         self._frames = tuple(FrameSpec.from_dict(d) for d in header["frames"])
-        self._decoded_json: dict[str, ObjectJson] = {}  # /can/decoded/<frame>: its signals' keys, in order
-        self._decoder = FrameDecoder(self._frames)
+        # /can/decoded/<frame> of each frame with signals, by identifier
+        self._decoders = {i: DecodedJson(f) for i, f in {f.can_id: f for f in self._frames}.items() if f.signals}
         self._last_cycle_ns = 0
         # latest t_ns of any record: nothing this process writes itself is stamped before it
         self._last_ns: int = 0 if carry is None else carry._last_ns
@@ -228,15 +261,11 @@ class LogFile:
             t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
             self._encoded(TOPIC_FRAMES, "frames", t_ns,
                           frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err))
-            decoded = None if ext or err else self._decoder.decode(can_id, data)
-            if decoded is not None and decoded[0].signals:
-                spec, signals = decoded
-                enc = self._decoded_json.get(spec.name)
-                if enc is None:
-                    enc = self._decoded_json[spec.name] = ObjectJson(tuple(signals))
-                out = self._encoded(TOPIC_DECODED + spec.name, "decoded", t_ns, enc.encode(tuple(signals.values())))
+            decoder = None if ext or err else self._decoders.get(can_id)
+            if decoder is not None and len(data) == decoder.dlc:
+                out = self._encoded(decoder.topic, "decoded", t_ns, decoder.encode(data))
                 if self._live is not None:
-                    self._live.decoded(spec.name, t_ns + self.offset_ns, out)
+                    self._live.decoded(decoder.name, t_ns + self.offset_ns, out)
         elif kind is Kind.EVENT:
             t_ns, ev, message, file, line = logwire.read_event(payload)
             self.event(t_ns, ev, message, LOOP_NAME, file, line)

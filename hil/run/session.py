@@ -87,11 +87,13 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                            overwrite=overwrite, cpus=helper_cpus, split_cycles=split_cycles(cfg), run_id=run_id,
                            min_free=round(cfg.log.min_free), lossless=lockstep))
 
+    frame_record = log.frame_record
+
     def sink(r: FrameRecord) -> None:
         # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
         # sent (a candump trace shows each frame once); its bus timestamp is the cycle's sync_wire.
         if not (r.is_rx and r.arbitration_id == SYNC_ID and not r.is_error):
-            log.frame(r.t_ns, r, r.is_rx)
+            frame_record(*r)
 
     # A log that drops the frames (--no-log, a study's case) gets none: a record per frame is ~8 % of a lockstep run.
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
