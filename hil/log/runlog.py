@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import struct
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
@@ -52,6 +52,10 @@ from hil.log.writer import LOG_FORMAT, source_name
 from hil.timing import RunClock
 
 __all__ = ["LOG_FORMAT", "EventKind", "FrameLike", "NullLog", "RunLog", "config_metadata", "host", "versions"]
+
+
+# drivers.monitor.FrameRecord's fields: t_ns, bus_timestamp, arbitration_id, dlc, data, is_rx, is_extended, is_error
+FrameRecordLike = tuple[int, float, int, int, bytes, bool, bool, bool]
 
 
 class FrameLike(Protocol):
@@ -141,6 +145,8 @@ class RunLog:
         self._layout = logwire.cycle_struct(self.fields)
         self._pack_cycle = logwire.cycle_packer(self._layout)
         self._dropped = [0, 0, 0]
+        self._frames: list[FrameRecordLike] = []  # from frame_sink(), not packed yet
+        self._echo_of: int | None = None
         self._reported_drops = 0
         self.chunk_close_ns: tuple[int, ...] = ()  # durations of the writer's chunk closes, after close()
         vers = versions()
@@ -202,6 +208,8 @@ class RunLog:
 
         Raises :class:`LogError` if a length or a type does not match what was declared at open.
         """
+        if self._frames:
+            self._pack_frames()
         if len(head) != _N_HEAD or len(estimates) != self._n_obs or len(extra) != self._n_extra:
             raise LogError(f"{self.path}: a cycle record needs {_N_HEAD} head values, {self._n_obs} estimates and "
                            f"{self._n_extra} extra values, got {len(head)}, {len(estimates)}, {len(extra)}")
@@ -241,21 +249,34 @@ class RunLog:
         if len(self._pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
             self._handover()
 
-    def frame_record(self, t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
-                     extended: bool = False, error: bool = False) -> None:
-        """:meth:`frame` of a frame given by its fields, in the order of ``drivers.monitor.FrameRecord``'s (the
-        master's frame sink calls ``log.frame_record(*record)``: no conversions, the fields have their types)."""
-        pipe = self._pipe
-        if not pipe.add(logwire.make_frame(t_ns, bus_timestamp, can_id, dlc, data, rx, extended, error)):
-            self._dropped[_FRAMES] += 1
-        if len(pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
-            self._handover()
+    def frame_sink(self, echo_of: int | None = None) -> Callable[[FrameRecordLike], None]:
+        """The master's frame sink (``drivers.monitor.FrameRecord`` in, its fields in :func:`hil.log.wire.make_frame`'s
+        order): the records are gathered in a list, a C call a frame, and packed into the log in the order they
+        came at the next :meth:`cycle`, :meth:`event`, :meth:`metadata` or :meth:`close` — five frames a cycle,
+        where a Python call each for the sink, the record and the buffer cost 4 µs of a lockstep cycle.
+
+        ``echo_of``: a frame of this identifier received (not an error frame) is the bus's echo of one this
+        process sent, the same frame on the bus: it is not logged again.
+        """
+        self._echo_of = echo_of
+        return self._frames.append
+
+    def _pack_frames(self) -> None:
+        frames, self._frames[:] = self._frames[:], ()
+        pipe, echo, make = self._pipe, self._echo_of, logwire.make_frame
+        for t_ns, ts, can_id, dlc, data, rx, ext, err in frames:
+            if rx and can_id == echo and not err:
+                continue
+            if not pipe.add(make(t_ns, ts, can_id, dlc, data, rx, ext, err)):
+                self._dropped[_FRAMES] += 1
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
         """Log one /hil/events record and hand it over (events may use a reserve beyond the buffer's size).
 
         Its ``file`` and ``line`` (``foxglove.Log``) are the caller's.
         """
+        if self._frames:  # the frames that came before it, before it
+            self._pack_frames()
         caller = sys._getframe(1)
         self._add(logwire.make_event(t_ns, EventKind(kind), str(message), self._source(caller.f_code.co_filename),
                                      caller.f_lineno), _EVENTS)
@@ -264,6 +285,8 @@ class RunLog:
     def metadata(self, name: str, record: Mapping[str, str]) -> None:
         """Add a metadata record after open (e.g. what bring-up read from the drives); names as at open."""
         meta = _check_metadata(self.path, {name: record})
+        if self._frames:
+            self._pack_frames()
         if not self._pipe.add(logwire.make_metadata(name, meta[name]), reserved=True):
             self._dropped[_EVENTS] += 1
         self._handover(now=True)
@@ -286,6 +309,8 @@ class RunLog:
         """
         if self._pipe.closed:
             return
+        if self._frames:
+            self._pack_frames()
         if self.dropped != self._reported_drops:
             self._report_drops()
         counts = {"cycles": self._dropped[_CYCLES], "frames": self._dropped[_FRAMES], "events": self._dropped[_EVENTS],
@@ -351,9 +376,6 @@ class NullLog:
     def frame(self, t_ns: int, msg: Any, rx: bool) -> None:
         pass
 
-    def frame_record(self, t_ns: int, bus_timestamp: float, can_id: int, dlc: int, data: bytes, rx: bool,
-                     extended: bool = False, error: bool = False) -> None:
-        pass
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
         pass

@@ -18,7 +18,6 @@ from drivers.dbc import config_frames
 from drivers.errors import BusOffError, DriveError, DriveFault, DriveResetError, DriveTimeoutError, TxQueueFullError
 from drivers.identity import DriveIdentity
 from drivers.master import Master
-from drivers.monitor import FrameRecord
 from hil.config import Config
 from hil.log.candump import channel_name
 from hil.log.errors import LogError
@@ -87,17 +86,12 @@ def run_session(cfg: Config, bus: can.BusABC, log_path: Path | None, metadata: M
                            overwrite=overwrite, cpus=helper_cpus, split_cycles=split_cycles(cfg), run_id=run_id,
                            min_free=round(cfg.log.min_free), lossless=lockstep))
 
-    frame_record = log.frame_record
-
-    def sink(r: FrameRecord) -> None:
-        # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one
-        # sent (a candump trace shows each frame once); its bus timestamp is the cycle's sync_wire.
-        if not (r.is_rx and r.arbitration_id == SYNC_ID and not r.is_error):
-            frame_record(*r)
-
     # A log that drops the frames (--no-log, a study's case) gets none: a record per frame is ~8 % of a lockstep run.
+    # The echo of the master's own SYNC is the same frame on the bus, not another: /can/frames keeps the one sent (a
+    # candump trace shows each frame once); its bus timestamp is the cycle's sync_wire.
     master = Master(bus, cfg.drives, cfg.encoder.resolution, cfg.loop.rate, tpdo_deadline, clock=clock.monotonic,
-                    frame_sink=None if isinstance(log, NullLog) else sink, lockstep=lockstep, sync_echo=sync_echo,
+                    frame_sink=None if isinstance(log, NullLog) else log.frame_sink(echo_of=SYNC_ID), lockstep=lockstep,
+                    sync_echo=sync_echo,
                     sensor=cfg.sensors.accelerometer, tx_full_cycles=cfg.safety.tx_full_cycles)
     if experiment is None:
         pid = Pid.from_config(cfg.controller, dt)
