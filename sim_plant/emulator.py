@@ -72,6 +72,7 @@ LOOK_AHEAD_SHORT = 0.1
 SILENCE_WALL_CLOCK_FLOOR = 0.1  # s: above the stalls of a loaded 2-core VM, so a 60 s bench never trips it
 
 
+_SYNC_ID = int(FunctionCode.SYNC)
 _TPDO_FUNCTIONS = frozenset(int(f) for f in (FunctionCode.TPDO1, FunctionCode.TPDO2, FunctionCode.TPDO3,
                                               FunctionCode.TPDO4))
 
@@ -257,7 +258,7 @@ class Emulator:
         if self._closed or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             return
         aid = msg.arbitration_id
-        if aid == FunctionCode.SYNC:
+        if aid == _SYNC_ID:
             self._sync(now_ns, msg.timestamp)
             return
         data = bytes(msg.data)

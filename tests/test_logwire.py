@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hil.log import wire as logwire
-from hil.log.columns import ColumnBuffer, decode_columns
+from hil.log.columns import ColumnBuffer, PackedColumns, decode_columns
 from hil.log.schemas import EventKind, cycle_fields
 from hil.log.wire import Kind
 
@@ -84,14 +84,19 @@ def test_a_value_that_does_not_fit_its_field_is_refused() -> None:
 @given(st.lists(st.data(), min_size=1, max_size=30))
 def test_column_block_round_trip(rows: list[st.DataObject]) -> None:
     buf = ColumnBuffer(FIELDS)
+    packed = PackedColumns(FIELDS)  # the run log writer's: fed the CYCLE payloads as they came
+    layout = logwire.cycle_struct(FIELDS)
     want = []
     for d in rows:
         t_ns, values = d.draw(I64), _values(d.draw)
         buf.append(t_ns, values)
+        packed.append(logwire.make_cycle(layout, t_ns, values)[logwire.HEAD.size:])
         want.append((t_ns, values))
-    assert buf.rows == len(rows)
-    cols = decode_columns(buf.encode(), FIELDS)
-    assert buf.rows == 0  # encode starts a new block
+    assert buf.rows == packed.rows == len(rows)
+    message = buf.encode()
+    assert packed.encode() == message  # byte for byte
+    cols = decode_columns(message, FIELDS)
+    assert buf.rows == packed.rows == 0  # encode starts a new block
     assert cols["t_ns"].tolist() == [t for t, _v in want]
     for i, f in enumerate(FIELDS):
         got = cols[f]

@@ -78,6 +78,37 @@ class ColumnBuffer:
         return json.dumps(doc, separators=(",", ":")).encode()
 
 
+class PackedColumns:
+    """:class:`ColumnBuffer` fed with the run log's packed CYCLE payloads (``hil.log.wire``: ``t_ns`` then the
+    fields, 8 little-endian bytes each, int64 or float64 — the very bytes of the columns): a row is kept as it came,
+    and :meth:`encode` cuts the block into columns with numpy, instead of 30-odd appends a cycle. The same message
+    byte for byte (tests/test_logwire.py)."""
+
+    __slots__ = ("_names", "_payloads", "rows")
+
+    def __init__(self, fields: Sequence[str]) -> None:
+        self._names = ("t_ns", *fields)
+        self._payloads: list[bytes] = []
+        self.rows = 0
+
+    def append(self, payload: bytes) -> None:
+        """One cycle's CYCLE payload (8 bytes a column)."""
+        if len(payload) != 8 * len(self._names):
+            raise ValueError(f"a cycle payload of {len(payload)} bytes for {len(self._names)} columns")
+        self._payloads.append(payload)
+        self.rows += 1
+
+    def encode(self) -> bytes:
+        """The message of the rows so far, and start a new block."""
+        raw = np.frombuffer(b"".join(self._payloads), dtype=np.uint8).reshape(self.rows, len(self._names), 8)
+        doc: dict[str, object] = {_ROWS: self.rows}
+        for j, name in enumerate(self._names):
+            doc[name] = base64.b64encode(raw[:, j, :].tobytes()).decode("ascii")
+        self._payloads.clear()
+        self.rows = 0
+        return json.dumps(doc, separators=(",", ":")).encode()
+
+
 def decode_columns(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[np.generic]]:
     """The arrays of one /hil/columns message (``t_ns`` and ``fields``); ValueError if it does not fit."""
     doc = json.loads(data)

@@ -45,7 +45,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from drivers.dbc import FrameSpec
 from hil.log import wire as logwire
-from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, ColumnBuffer, columns_schema
+from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, PackedColumns, columns_schema
 from hil.log.encode import CycleJson, ObjectJson, dumps, frame_json
 from hil.log.errors import LogError
 from hil.log.live import LiveView
@@ -142,12 +142,13 @@ class DecodedJson:
     complement when signed, then ``raw·factor + offset`` when scaled. Four of these a cycle in a 1 kHz run log.
     """
 
-    __slots__ = ("_json", "_signals", "dlc", "name", "topic")
+    __slots__ = ("_json", "_signals", "channel", "dlc", "name", "topic")
 
     def __init__(self, spec: FrameSpec) -> None:
         self.name = spec.name
         self.topic = TOPIC_DECODED + spec.name
         self.dlc = spec.dlc
+        self.channel = 0  # its MCAP channel, once the file is open
         self._json = ObjectJson(tuple(sg.name for sg in spec.signals))
         self._signals = tuple((sg.start, (1 << sg.length) - 1, (1 << (sg.length - 1)) if sg.signed else 0,
                                1 << sg.length, sg.factor, sg.offset, sg.scaled) for sg in spec.signals)
@@ -183,7 +184,7 @@ class LogFile:
         self.written: dict[str, int] = (carry.written if carry is not None
                                         else {"cycles": 0, "frames": 0, "events": 0, "columns": 0, "decoded": 0})
         self._layout = logwire.cycle_struct(self.fields)
-        self._columns = ColumnBuffer(self.fields)
+        self._columns = PackedColumns(self.fields)
         i_enc = self.fields.index("theta_l")
         self._cycle_json = CycleJson(self.fields, tuple((f"{o}_err", self.fields.index(f"{o}_theta_l"), i_enc)
                                                         for o in self.observers))
@@ -205,6 +206,9 @@ class LogFile:
             raise
         self._chunks: Chunks = Chunks(self._writer, header["chunk_size"], header["flush_interval"],
                                       None if carry is None else carry._chunks.closes)
+        self._frames_channel = self._channels[TOPIC_FRAMES]
+        for decoder in self._decoders.values():
+            decoder.channel = self._channels[decoder.topic]
 
     @property
     def chunk_closes(self) -> list[int]:
@@ -253,19 +257,27 @@ class LogFile:
             data = self._encoded(TOPIC_CYCLE, "cycles", t_ns, self._cycle_json.encode(t_ns, values))
             if self._live is not None:
                 self._live.cycle(t_ns + self.offset_ns, values[0], data)
-            self._columns.append(t_ns, values)
+            self._columns.append(payload)
             self._last_cycle_ns = t_ns
             if self._columns.rows >= BLOCK:  # right after the block's last /hil/cycle message
                 self._write_columns()
-        elif kind is Kind.FRAME:
+        elif kind is Kind.FRAME:  # five a cycle, four of them with a decoded message: the channels' ids at hand
             t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
-            self._encoded(TOPIC_FRAMES, "frames", t_ns,
-                          frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err))
+            log_time = t_ns + self.offset_ns
+            written = self.written
+            self._chunks.add(self._frames_channel, log_time,
+                             frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err),
+                             log_time, written["frames"])
+            written["frames"] += 1
+            if t_ns > self._last_ns:
+                self._last_ns = t_ns
             decoder = None if ext or err else self._decoders.get(can_id)
             if decoder is not None and len(data) == decoder.dlc:
-                out = self._encoded(decoder.topic, "decoded", t_ns, decoder.encode(data))
+                out = decoder.encode(data)
+                self._chunks.add(decoder.channel, log_time, out, log_time, written["decoded"])
+                written["decoded"] += 1
                 if self._live is not None:
-                    self._live.decoded(decoder.name, t_ns + self.offset_ns, out)
+                    self._live.decoded(decoder.name, log_time, out)
         elif kind is Kind.EVENT:
             t_ns, ev, message, file, line = logwire.read_event(payload)
             self.event(t_ns, ev, message, LOOP_NAME, file, line)
@@ -359,6 +371,9 @@ def _read_exactly(fd: int, n: int) -> bytes:
     return out
 
 
+_KINDS = {int(k): k for k in Kind}
+
+
 def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
     """Read the header and the records from ``fd`` and write them with ``open_file(header)``; the exit code.
 
@@ -400,7 +415,8 @@ def serve(fd: int, open_file: Callable[[dict[str, Any]], RecordFile]) -> int:
                 if kind == Kind.CLOSE:
                     producer = json.loads(payload)
                     break
-                log.add(Kind(kind), payload)
+                known = _KINDS.get(kind)
+                log.add(Kind(kind) if known is None else known, payload)  # (Kind(kind): the error of an unknown one)
             del buf[:pos]
             if low := watch.low():
                 _status("low " + low)

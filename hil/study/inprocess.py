@@ -88,6 +88,12 @@ class LinkEnd(can.BusABC):
         self.channel_info = f"in-process link {name}"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        got = self.deliver(msg)
+        assert self.peer is not None  # deliver() raises without one
+        self.peer._rx.append(got)
+
+    def deliver(self, msg: can.Message) -> can.Message:
+        """``msg`` sent here as the other end receives it: stamped, marked received (this end's echo first)."""
         peer = self.peer
         if peer is None:
             raise can.CanOperationError(f"{self.channel_info}: no other end")
@@ -97,7 +103,7 @@ class LinkEnd(can.BusABC):
                                         is_extended_id=msg.is_extended_id, is_rx=True, channel=self.channel_info))
         msg.is_rx = True
         msg.channel = peer.channel_info
-        peer._rx.append(msg)
+        return msg
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame received, or None at once (the other end runs in this thread: waiting cannot help)."""
@@ -134,11 +140,17 @@ class LockstepLink(can.BusABC):
         self._end = master_end
         self._emulator_end = emulator_end
         self._emulator = emulator
+        # over link_pair: the frames the master sends skip the emulator end's queue, which then never holds one (the
+        # emulator handled each before send returned), so the order of everything is the same
+        self._direct = master_end if isinstance(master_end, LinkEnd) and master_end.peer is emulator_end else None
         super().__init__(channel="lockstep")
         self.channel_info = f"lockstep link to the in-process emulator over {master_end.channel_info}"
         emulator.start(time.monotonic_ns())  # power on: the boot-up messages are waiting for the master
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._direct is not None:  # the emulator takes the frame as its end would have received it, at once
+            self._emulator.handle(self._direct.deliver(msg), time.monotonic_ns())
+            return
         self._end.send(msg, timeout)
         emulator_end, handle = self._emulator_end, self._emulator.handle
         while (got := emulator_end.recv(0.0)) is not None:
