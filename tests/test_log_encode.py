@@ -136,3 +136,17 @@ def test_truth_json_is_json_dumps(values: list[float]) -> None:
     from hil.log.truthproc import truth_json
 
     assert truth_json(tuple(values)) == json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(floats, min_size=8, max_size=8))
+def test_the_aligners_theta_l_is_json_loads(values: list[float]) -> None:
+    """align_truth reads θl of each /plant/truth message without json.loads: the same float (NaN as NaN)."""
+    from hil.log.truthproc import truth_json
+    from hil.log.truthsync import _theta_l
+
+    data = truth_json(tuple(values))
+    want = json.loads(data)["theta_l"]
+    got = _theta_l(data)
+    assert got == want or (got != got and want != want)
+    assert _theta_l(json.dumps({"theta_l": values[1]}, separators=(",", ":")).encode()) == want or want != want

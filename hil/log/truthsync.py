@@ -76,6 +76,26 @@ class _Cycles:
                 return None
 
 
+_THETA_L = b'"theta_l": '  # as hil.log.truthproc writes /plant/truth (json.dumps's separators)
+
+
+def _theta_l(data: bytes) -> float:
+    """The ``theta_l`` of a /plant/truth message: the number after its key, where the message is as the truth
+    writer writes it (``float`` reads JSON's numbers, NaN and Infinity as ``json.loads`` does); else
+    ``json.loads``. One a record: parsing the whole object was a sixth of this pass."""
+    at = data.find(_THETA_L)
+    if at >= 0 and data.find(_THETA_L, at + 1) < 0:
+        start = at + len(_THETA_L)
+        end = data.find(b",", start)
+        if end < 0:
+            end = data.find(b"}", start)
+        try:
+            return float(data[start:end])
+        except ValueError:
+            pass
+    return float(json.loads(data)["theta_l"])
+
+
 def align_truth(run_log: Path, truth_log: Path) -> int:
     """Rewrite ``truth_log`` onto ``run_log``'s cycles (see the module); returns the number of records aligned.
 
@@ -149,7 +169,7 @@ def align_truth(run_log: Path, truth_log: Path) -> int:
                     if found is not None:
                         t_ns, est = found
                         log_time = t_ns + offset
-                        true_l = float(json.loads(rec.data)["theta_l"])
+                        true_l = _theta_l(rec.data)
                         data = err_json.encode((index, *[e - true_l for e in est]))
                         chunks.add(err_channel, log_time, data, log_time, aligned)
                         aligned += 1
