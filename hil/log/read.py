@@ -2,8 +2,9 @@
 
 Two ways through a file, both through the ``mcap`` library:
 
-- INDEXED: ``mcap.reader.SeekingReader`` — the footer and summary (channels, statistics, chunk and metadata
-  indexes) are read from the end; messages chunk by chunk via the chunk index.
+- INDEXED: the footer and summary (channels, statistics, chunk and metadata indexes) are read from the end
+  (:func:`hil.log.mcapsummary.read_summary`, the library's records); messages chunk by chunk via the chunk index
+  (``mcap.reader.SeekingReader``).
 - STREAMING: ``mcap.stream_reader.StreamReader`` — records front to back. This is the only way into a file
   cut short by a crash (no footer): it yields every message of the complete chunks, then stops at the cut and
   sets :attr:`RunLogReader.truncated`.
@@ -36,6 +37,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, McapRecord, Me
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from hil.log.errors import LogError
+from hil.log.mcapsummary import read_summary
 from hil.log.schemas import (
     EVENT_LEVEL,
     META_LOG,
@@ -398,11 +400,12 @@ class RunLogReader:
             raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from None
 
     def _summary(self, fh: IO[bytes]) -> Any:
-        """The summary section, parsed once (the mcap library takes ≈ 0.1 s per 1,000 chunk indexes)."""
+        """The summary section, parsed once (:func:`hil.log.mcapsummary.read_summary`: the mcap library took
+        ≈ 0.1 s per 1,000 chunk indexes)."""
         if self._summary_cache is not None:
             return self._summary_cache
         try:
-            summary = SeekingReader(fh).get_summary()
+            summary = read_summary(fh)
         except _BAD as exc:
             raise LogError(f"{self.path}: corrupt summary: {exc}") from None
         if summary is None:
