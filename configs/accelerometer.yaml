@@ -32,7 +32,7 @@ loop:
   wait: spin                     # 100 % of the loop's CPU (loop.cpu); sleep and sleep_spin miss more (bench/loop.py)
   spin_margin: 200 us
   tpdo_deadline: 500 us
-  cpu: auto                      # the loop on the last CPU, emulator and log writers on the others (lockstep: none); none; or a number
+  cpu: auto                      # the loop on the last CPU, emulator and log writer on the others; none; or a number
   rt_priority: 0                 # SCHED_FIFO of the loop (0: normal); needs wait: sleep_spin (RT throttling stalls spin)
   cpu_latency: none              # or e.g. 0 us: PM QoS wake-up latency of all CPUs in a wall-clock run (needs root)
 

@@ -56,7 +56,16 @@ from drivers.units import (
 from hil.config.faults import FaultKind
 from sim_plant import cia402
 from sim_plant import drive_keys as keys
-from sim_plant.drive_keys import K_CONTROLWORD, K_MAX_TORQUE, K_MODE, K_MODE_DISPLAY, K_POSITION, K_TARGET, K_TORQUE, K_VELOCITY
+from sim_plant.drive_keys import (
+    K_CONTROLWORD,
+    K_MAX_TORQUE,
+    K_MODE,
+    K_MODE_DISPLAY,
+    K_POSITION,
+    K_TARGET,
+    K_TORQUE,
+    K_VELOCITY,
+)
 from sim_plant.encoder import Encoder
 from sim_plant.faults import NodeFaults, Outgoing, shape
 from sim_plant.pdo import PDO_INDICES, PdoTable, RuntimePdo

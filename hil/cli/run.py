@@ -213,9 +213,11 @@ def run(args: argparse.Namespace) -> int:
         cert_meta = {"certified": "false", "reason": str(exc)}
     lockstep = cfg.emulator.mode is EmulatorMode.LOCKSTEP
     prefer_the_loop_thread()
-    # In lockstep nothing waits on the clock: with loop.cpu auto nothing is pinned, and the log writers may run on the
-    # loop's CPU whenever it waits for them (pinned to the other CPU, the two writers were the run's bottleneck).
-    helper_cpus = None if lockstep and cfg.loop.pin is CpuPin.AUTO else pin_loop(cfg.loop)
+    # The emulated rig in this process, in lockstep: nothing waits on the clock, so with loop.cpu auto nothing is
+    # pinned and the two log writers may run on the loop's CPU whenever it waits for them (confined to the other
+    # CPU, they were what a 60 s run waited for). With an emulator process the layout stays the clock's.
+    in_process = bool(args.emulate) and lockstep and not args.emulator_process
+    helper_cpus = None if in_process and cfg.loop.pin is CpuPin.AUTO else pin_loop(cfg.loop)
     if not lockstep and (refused := realtime_loop(cfg.loop)):  # in lockstep nothing waits on the clock
         print(f"hil run: {refused}", file=sys.stderr)
     freeze_the_heap()

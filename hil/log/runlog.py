@@ -240,6 +240,8 @@ class RunLog:
         ``arbitration_id``, ``dlc``, ``data``, ``bus_timestamp`` and optionally ``is_extended``, ``is_error``
         (e.g. ``drivers.monitor.FrameRecord``).
         """
+        if self._frames:  # those of frame_sink() came first
+            self._pack_frames()
         if isinstance(msg, can.Message):
             ts, ext, err = msg.timestamp, msg.is_extended_id, msg.is_error_frame
         else:
@@ -375,7 +377,6 @@ class NullLog:
 
     def frame(self, t_ns: int, msg: Any, rx: bool) -> None:
         pass
-
 
     def event(self, t_ns: int, kind: EventKind, message: str) -> None:
         pass
