@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import struct
 
 import numpy as np
@@ -96,6 +97,12 @@ def test_column_block_round_trip(rows: list[st.DataObject]) -> None:
     message = buf.encode()
     assert packed.encode() == message  # byte for byte
     cols = decode_columns(message, FIELDS)
+    # the same message laid out otherwise (spaces after the separators) takes the JSON path: the same arrays
+    spaced = decode_columns(json.dumps(json.loads(message)).encode(), FIELDS)
+    assert cols.keys() == spaced.keys()
+    assert all(a.dtype == spaced[k].dtype and a.tobytes() == spaced[k].tobytes() for k, a in cols.items())
+    some = decode_columns(message, FIELDS[:2])  # the located path with fewer columns
+    assert all(some[k].tobytes() == cols[k].tobytes() for k in some)
     assert buf.rows == packed.rows == 0  # encode starts a new block
     assert cols["t_ns"].tolist() == [t for t, _v in want]
     for i, f in enumerate(FIELDS):

@@ -12,6 +12,7 @@ from /hil/cycle.
 from __future__ import annotations
 
 import base64
+import binascii
 import json
 from array import array
 from collections.abc import Mapping, Sequence
@@ -110,7 +111,16 @@ class PackedColumns:
 
 
 def decode_columns(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[np.generic]]:
-    """The arrays of one /hil/columns message (``t_ns`` and ``fields``); ValueError if it does not fit."""
+    """The arrays of one /hil/columns message (``t_ns`` and ``fields``); ValueError if it does not fit.
+
+    A message as the writers write it (compact JSON, ``rows`` first, base64 strings, which hold no quote or
+    backslash) is read where its columns sit, without parsing the others: a replay decodes 12,000 blocks of a
+    10-minute log and wants fewer than half the columns. Anything else goes through ``json.loads``; either way the
+    same arrays (tests/test_logwire.py).
+    """
+    fast = _decode_located(data, fields)
+    if fast is not None:
+        return fast
     doc = json.loads(data)
     if not isinstance(doc, dict) or not isinstance(doc.get(_ROWS), int):
         raise ValueError("a /hil/columns message is not an object with an integer 'rows'")
@@ -121,6 +131,52 @@ def decode_columns(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[
         if not isinstance(text, str):
             raise ValueError(f"a /hil/columns message lacks the column {name!r}")
         a = np.frombuffer(base64.b64decode(text), dtype="<i8" if name in INTEGER_FIELDS else "<f8")
+        if a.shape[0] != rows:
+            raise ValueError(f"/hil/columns column {name!r} has {a.shape[0]} values, the block {rows} rows")
+        out[name] = a
+    return out
+
+
+_ROWS_HEAD = b'{"' + _ROWS.encode() + b'":'
+
+
+def _decode_located(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[np.generic]] | None:
+    """:func:`decode_columns` of a message of the writers' own layout, or None (then it is parsed as JSON).
+
+    One walk over ``{"rows":N,"key":"base64",...}``: each key and its string located by the next quote.
+    """
+    if not data.startswith(_ROWS_HEAD) or b"\\" in data:
+        return None
+    pos = data.find(b",", len(_ROWS_HEAD))
+    try:
+        rows = int(data[len(_ROWS_HEAD):pos])
+    except ValueError:
+        return None
+    spans: dict[bytes, tuple[int, int]] = {}
+    while pos >= 0 and data.startswith(b',"', pos):
+        key_end = data.find(b'":"', pos + 2)
+        if key_end < 0:
+            return None
+        value_end = data.find(b'"', key_end + 3)
+        if value_end < 0:
+            return None
+        key = data[pos + 2:key_end]
+        if key in spans:  # twice: JSON keeps the last, let it say so
+            return None
+        spans[key] = (key_end + 3, value_end)
+        pos = value_end + 1
+    if pos != len(data) - 1 or data[pos:] != b"}":
+        return None
+    out: dict[str, npt.NDArray[np.generic]] = {}
+    for name in ("t_ns", *fields):
+        span = spans.get(name.encode())
+        if span is None:
+            return None  # the JSON path names what is missing
+        try:
+            raw = binascii.a2b_base64(data[span[0]:span[1]], strict_mode=True)
+        except binascii.Error:
+            return None
+        a = np.frombuffer(raw, dtype="<i8" if name in INTEGER_FIELDS else "<f8")
         if a.shape[0] != rows:
             raise ValueError(f"/hil/columns column {name!r} has {a.shape[0]} values, the block {rows} rows")
         out[name] = a
