@@ -437,8 +437,7 @@ class DriveNode:
         self._emit = []
         scale = self._scale
         self._activate(self.scale() if scale is None else scale)
-        if self.nmt is _OPERATIONAL and self.pdos.runtime().event_tx:  # _async_tpdos, inline: every SYNC
-            self._emit += self.pdos.event_frames()
+        self._async_tpdos()
         emit = self._emit
         return [Outgoing(f) for f in emit if f is not None] if emit else []
 

@@ -187,16 +187,13 @@ class PdoTable:
         view = self._view if self._view is not None else self.runtime()
         return view.rx.get(cob_id)
 
-    def _pack(self, pdo: RuntimePdo) -> bytes:
-        return pdo.pack(self.values)
-
     def sync_frames(self) -> list[Frame]:
         """The synchronous TPDOs due at this SYNC (type n: every n-th; type 0: when the data changed)."""
         frames = []
         view = self._view if self._view is not None else self.runtime()
         values = self.values
         for pdo in view.sync_tx:
-            data = pdo.layout.struct.pack(*pdo.pick(values))
+            data = pdo.pack(values)
             transmission = pdo.transmission
             if transmission == 0:
                 if data == pdo.last:
@@ -213,7 +210,7 @@ class PdoTable:
         """The event-driven TPDOs (0xFE/0xFF) whose data changed since they were last sent."""
         frames = []
         for pdo in self.runtime().event_tx:
-            data = self._pack(pdo)
+            data = pdo.pack(self.values)
             if data != pdo.last:
                 pdo.last = data
                 frames.append(Frame(pdo.cob_id, data))

@@ -33,7 +33,8 @@ def test_cycle_round_trip(data: st.DataObject) -> None:
     layout = logwire.cycle_struct(FIELDS)
     t_ns, values = data.draw(I64), _values(data.draw)
     rec = logwire.make_cycle(layout, t_ns, values)
-    assert logwire.cycle_packer(layout)(t_ns, values) == rec  # the run log's one-pack form: the same bytes
+    # the documented layout, byte for byte: kind, length, then the payload of t_ns and the values
+    assert rec == struct.pack("<BI", Kind.CYCLE, layout.size) + layout.pack(t_ns, *values)
     kind, n = logwire.HEAD.unpack_from(rec)
     assert kind == Kind.CYCLE and n == len(rec) - logwire.HEAD.size == 8 * (1 + len(FIELDS))
     t2, back = logwire.read_cycle(layout, rec[logwire.HEAD.size:])

@@ -216,8 +216,7 @@ def run(args: argparse.Namespace) -> int:
     # The emulated rig in this process, in lockstep: nothing waits on the clock, so with loop.cpu auto nothing is
     # pinned and the two log writers may run on the loop's CPU whenever it waits for them (confined to the other
     # CPU, they were what a 60 s run waited for). With an emulator process the layout stays the clock's.
-    in_process = bool(args.emulate) and lockstep and not args.emulator_process
-    helper_cpus = None if in_process and cfg.loop.pin is CpuPin.AUTO else pin_loop(cfg.loop)
+    helper_cpus = None if _in_process(args, lockstep) and cfg.loop.pin is CpuPin.AUTO else pin_loop(cfg.loop)
     if not lockstep and (refused := realtime_loop(cfg.loop)):  # in lockstep nothing waits on the clock
         print(f"hil run: {refused}", file=sys.stderr)
     freeze_the_heap()
@@ -298,7 +297,7 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
                        guard: SignalGuard, lockstep: bool, helper_cpus: frozenset[int] | None, clock: RunClock,
                        live: LiveOptions | None, run_id: str) -> SessionResult:
     """Start the emulator (``--emulate``), open the bus, run the session; undo all of it in reverse order."""
-    if args.emulate and lockstep and not args.emulator_process:
+    if _in_process(args, lockstep):
         return _run_in_process(args, cfg, extra_faults, log_path, truth_path, metadata, guard, helper_cpus, clock,
                                live, run_id)
     with ExitStack() as stack:
@@ -331,6 +330,11 @@ def _run_with_emulator(args: argparse.Namespace, cfg: Config, extra_faults: tupl
         sys.stderr.write("\n")
     # Leaving the block closed the bus and then the emulator (its truth log is complete now).
     return result
+
+
+def _in_process(args: argparse.Namespace, lockstep: bool) -> bool:
+    """The emulated rig runs in this process: ``--emulate --lockstep`` without ``--emulator-process``."""
+    return bool(args.emulate) and lockstep and not args.emulator_process
 
 
 def _run_in_process(args: argparse.Namespace, cfg: Config, extra_faults: tuple[FaultSpec, ...],

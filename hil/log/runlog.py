@@ -226,12 +226,8 @@ class RunLog:
             rec = self._pack_cycle(t_ns, values)
         except struct.error as exc:
             raise LogError(f"{self.path}: a cycle record does not fit its fields: {exc}") from None
-        if not self._pipe.add(rec):
-            self._dropped[_CYCLES] += 1
-        if self.dropped != self._reported_drops:
-            self._handover()
-        else:
-            self._pipe.handover()
+        self._add(rec, _CYCLES)
+        self._handover()
 
     def frame(self, t_ns: int, msg: can.Message | FrameLike, rx: bool) -> None:
         """Log one /can/frames record (handed over with the cycle's record).
@@ -240,14 +236,14 @@ class RunLog:
         ``arbitration_id``, ``dlc``, ``data``, ``bus_timestamp`` and optionally ``is_extended``, ``is_error``
         (e.g. ``drivers.monitor.FrameRecord``).
         """
-        if self._frames:  # those of frame_sink() came first
-            self._pack_frames()
         if isinstance(msg, can.Message):
             ts, ext, err = msg.timestamp, msg.is_extended_id, msg.is_error_frame
         else:
             ts, ext, err = msg.bus_timestamp, getattr(msg, "is_extended", False), getattr(msg, "is_error", False)
-        self._add(logwire.make_frame(t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data),
-                                     bool(rx), bool(ext), bool(err)), _FRAMES)
+        # after those of frame_sink(), packed as they are
+        self._frames.append((t_ns, float(ts), int(msg.arbitration_id), int(msg.dlc), bytes(msg.data), bool(rx),
+                             bool(ext), bool(err)))
+        self._pack_frames()
         if len(self._pipe.buf) >= HANDOVER_BYTES:  # frames before the first cycle: no cycle hands them over
             self._handover()
 

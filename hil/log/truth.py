@@ -22,6 +22,10 @@ from hil.log.pipe import PIPE_MAX, RecordPipe
 TOPIC = "/plant/truth"
 TOPIC_COLUMNS = "/plant/truth_columns"  # the same records, 100 a message as base64 columns (hil.log.columns)
 FIELDS = ("t", "theta_l", "omega_l", "theta_m", "omega_m", "tau_m", "tau_l", "alpha_l")
+# How a /plant/truth message writes a key before its value (json.dumps's default separators): the truth writer's
+# template and the alignment's reading of θl (hil.log.truthsync) both go by it.
+JSON_KEY = '"{}": '
+
 UNITS = {"t": "s", "theta_l": "rad", "omega_l": "rad/s", "theta_m": "rad", "omega_m": "rad/s", "tau_m": "N*m",
          "tau_l": "N*m", "alpha_l": "rad/s^2"}
 DESCRIPTIONS = {

@@ -23,14 +23,14 @@ from hil.log.columns import BLOCK, ColumnBuffer, columns_schema
 from hil.log.encode import finite_text
 from hil.log.errors import LogError
 from hil.log.mcapfast import FastWriter
-from hil.log.truth import DESCRIPTIONS, FIELDS, SCHEMA, TOPIC, TOPIC_COLUMNS
+from hil.log.truth import DESCRIPTIONS, FIELDS, JSON_KEY, SCHEMA, TOPIC, TOPIC_COLUMNS
 from hil.log.wire import Kind
 from hil.log.writer import Chunks, run_writer
 
 TAIL = 64  # records of a new part held before it starts (hil.log.split.SplitFile's ``lazy``)
 # A /plant/truth message as json.dumps writes it (its default separators; a float as float.__repr__, which %r
 # is too); a record with a value that is not finite goes through json.dumps itself (NaN, Infinity)
-_TEMPLATE = "{" + ", ".join(f'"{k}": %r' for k in FIELDS) + "}"
+_TEMPLATE = "{" + ", ".join(JSON_KEY.format(k) + "%r" for k in FIELDS) + "}"
 
 
 def truth_json(values: tuple[float, ...]) -> bytes:

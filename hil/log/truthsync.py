@@ -40,7 +40,7 @@ from hil.log.parts import head_metadata
 from hil.log.read import RunLogReader, file_records
 from hil.log.schemas import META_LOG, err_fields, object_schema
 from hil.log.split import META_SPLIT
-from hil.log.truth import TOPIC
+from hil.log.truth import JSON_KEY, TOPIC
 from hil.log.truth import TOPIC_COLUMNS as TRUTH_COLUMNS
 from hil.log.writer import Chunks
 
@@ -76,7 +76,7 @@ class _Cycles:
                 return None
 
 
-_THETA_L = b'"theta_l": '  # as hil.log.truthproc writes /plant/truth (json.dumps's separators)
+_THETA_L = JSON_KEY.format("theta_l").encode()  # as hil.log.truthproc writes /plant/truth
 
 
 def _theta_l(data: bytes) -> float:

@@ -57,11 +57,11 @@ def cycle_struct(fields: Sequence[str]) -> struct.Struct:
 
 def make_cycle(layout: struct.Struct, t_ns: int, values: Sequence[Any]) -> bytes:
     """A CYCLE record (``values`` in field order); struct.error if a value does not fit its field's type."""
-    return HEAD.pack(Kind.CYCLE, layout.size) + layout.pack(t_ns, *values)
+    return cycle_packer(layout)(t_ns, values)
 
 
 def cycle_packer(layout: struct.Struct) -> Callable[[int, Sequence[Any]], bytes]:
-    """``make_cycle(layout, …)`` as one pack of the head and the payload (the loop writes one a cycle)."""
+    """:func:`make_cycle` for one layout, made once: the head and the payload in one pack (one a cycle)."""
     whole = struct.Struct("<BI" + layout.format[1:])
     kind, size = int(Kind.CYCLE), layout.size
 

@@ -261,23 +261,15 @@ class LogFile:
             self._last_cycle_ns = t_ns
             if self._columns.rows >= BLOCK:  # right after the block's last /hil/cycle message
                 self._write_columns()
-        elif kind is Kind.FRAME:  # five a cycle, four of them with a decoded message: the channels' ids at hand
+        elif kind is Kind.FRAME:  # five a cycle, four of them with a decoded message: their channel ids at hand
             t_ns, ts, can_id, dlc, data, rx, ext, err = logwire.read_frame(payload)
-            log_time = t_ns + self.offset_ns
-            written = self.written
-            self._chunks.add(self._frames_channel, log_time,
-                             frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err),
-                             log_time, written["frames"])
-            written["frames"] += 1
-            if t_ns > self._last_ns:
-                self._last_ns = t_ns
+            self._put(self._frames_channel, "frames", t_ns,
+                      frame_json((t_ns - self.t0_ns) * 1e-9, t_ns, ts, can_id, dlc, data, rx, ext, err))
             decoder = None if ext or err else self._decoders.get(can_id)
             if decoder is not None and len(data) == decoder.dlc:
-                out = decoder.encode(data)
-                self._chunks.add(decoder.channel, log_time, out, log_time, written["decoded"])
-                written["decoded"] += 1
+                out = self._put(decoder.channel, "decoded", t_ns, decoder.encode(data))
                 if self._live is not None:
-                    self._live.decoded(decoder.name, log_time, out)
+                    self._live.decoded(decoder.name, t_ns + self.offset_ns, out)
         elif kind is Kind.EVENT:
             t_ns, ev, message, file, line = logwire.read_event(payload)
             self.event(t_ns, ev, message, LOOP_NAME, file, line)
@@ -334,10 +326,15 @@ class LogFile:
         return self._encoded(topic, counter, t_ns, dumps(doc))
 
     def _encoded(self, topic: str, counter: str, t_ns: int, data: bytes) -> bytes:
+        return self._put(self._channels[topic], counter, t_ns, data)
+
+    def _put(self, channel: int, counter: str, t_ns: int, data: bytes) -> bytes:
+        """One message on ``channel`` at the run's ``t_ns``, counted under ``counter``; returns ``data``."""
         log_time = t_ns + self.offset_ns
-        self._chunks.add(self._channels[topic], log_time, data, log_time, self.written[counter])
+        self._chunks.add(channel, log_time, data, log_time, self.written[counter])
         self.written[counter] += 1
-        self._last_ns = max(self._last_ns, t_ns)
+        if t_ns > self._last_ns:
+            self._last_ns = t_ns
         return data
 
     def _write_columns(self) -> None:
