@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -150,3 +151,57 @@ def test_the_aligners_theta_l_is_json_loads(values: list[float]) -> None:
     got = _theta_l(data)
     assert got == want or (got != got and want != want)
     assert _theta_l(json.dumps({"theta_l": values[1]}, separators=(",", ":")).encode()) == want or want != want
+
+
+# Both sides of each boundary of the two notations: [1e-5, 1e-4) is fixed in orjson and an exponent in Python;
+# one-digit exponents are padded in Python; 1e16 is where Python's exponent starts for large numbers.
+near_boundaries = st.tuples(st.floats(1e-6, 2e-4) | st.floats(1e15, 1e17) | st.floats(1e-10, 1e-6)
+                            | st.floats(0.0, 1e-300), st.booleans()).map(lambda p: -p[0] if p[1] else p[0])
+
+
+def _python_array(values: list) -> bytes:
+    """The reference: each value as json.dumps writes it, a non-finite float as null."""
+    return ("[" + ",".join("null" if isinstance(v, float) and not math.isfinite(v) else json.dumps(v)
+                           for v in values) + "]").encode()
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(floats | ints | near_boundaries, max_size=40))
+def test_number_array_writes_pythons_text(values: list) -> None:
+    """orjson's digits with Python's notation: json.dumps's text for every int and float, null for NaN and ±inf."""
+    from hil.log.encode import FAST, number_array
+
+    assert FAST  # the pinned orjson passes the import-time check: the fast way is the one in use
+    got = number_array(values)
+    assert got == _python_array(values)
+    assert json.loads(got) == [None if isinstance(v, float) and not math.isfinite(v) else v
+                                            for v in values]
+
+
+def test_number_array_at_the_notations_boundaries() -> None:
+    from hil.log.encode import number_array
+
+    values = [1e-4, 9.999999999999999e-05, 1e-05, 9.999999999999999e-06, 1.5e-05, -2e-05, 1e-07, -1e-09, 1e-10,
+              5e-324, 10.00001, 100.00001, 9999999999999998.0, 1e16, -1e16, 1.2345678901234568e17, 0.0, -0.0]
+    assert number_array(values) == _python_array(values)
+    assert number_array([2**64]) is None  # beyond orjson's ints: the callers write it with %r
+
+
+def test_without_the_fast_way_the_messages_are_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another orjson that fails the import-time check: the %r templates write the same bytes."""
+    from hil.log import encode
+    from hil.log.encode import ObjectJson
+    from hil.log.truth import FIELDS
+    from hil.log.truthproc import truth_json
+
+    values = (0.1, 1.5e-05, -1e-07, math.nan, 2**70, 1e16, 3, -0.0)
+    frame = (1.5e-05, 12, 9345.557857982123, 0x181, 8, bytes(range(8)), True, False, True)
+    keys = tuple(f"k{i}" for i in range(len(values)))
+    fast = (ObjectJson(keys).encode(values), truth_json(values[:3] + values[5:] + (0.5, 0.25)), frame_json(*frame))
+    monkeypatch.setattr(encode, "FAST", False)
+    assert encode.number_array(values) is None
+    slow = (ObjectJson(keys).encode(values), truth_json(values[:3] + values[5:] + (0.5, 0.25)), frame_json(*frame))
+    assert fast == slow
+    assert slow[0] == _reference(dict(zip(keys, values, strict=True)))
+    assert slow[1] == json.dumps(dict(zip(FIELDS, values[:3] + values[5:] + (0.5, 0.25), strict=True))).encode()
+    assert slow[2] == dumps(frame_doc(*frame))
