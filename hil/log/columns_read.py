@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.log.ahead import read_ahead
 from hil.log.columns import BLOCK, TOPIC_COLUMNS, decode_columns
 from hil.log.errors import BadLogError, LogError
 from hil.log.parts import Reader, open_run
@@ -151,7 +152,9 @@ class TruthByCycle:
     __slots__ = ("_base", "_done", "_it", "_theta", "matched")
 
     def __init__(self, reader: Reader, batch: int = 4096) -> None:
-        self._it = column_blocks(reader, TRUTH, ("theta_l",), batch=batch)
+        # read by a forked child while the caller computes (a fifth of a 10-minute replay read in this process)
+        self._it = read_ahead(lambda: column_blocks(reader, TRUTH, ("theta_l",), batch=batch), ("theta_l",),
+                              f"truth log {reader.path}")
         self._base = 0  # SYNC index of self._theta[0]
         self._theta = np.empty(0)
         self._done = False

@@ -1,0 +1,124 @@
+"""Column blocks read by a forked child process while this one computes: the truth log of a replay.
+
+A replay of a 10-minute log spent a fifth of its time reading the truth log's θl (6,000 blocks, each a chunk of
+its own to decompress and decode) before it could score a block. :func:`read_ahead` iterates such a reader in a
+child forked from this process and streams each block's columns back over a pipe, raw (the same bytes, hence the
+same floats). The pipe bounds how far the child runs ahead, so the memory does not grow with the log; a log that
+cannot be read raises here, in this process, the error the child met (:class:`~hil.log.errors.BadLogError` with its
+message). Where the platform does not fork, or this process may not have children (a daemonic worker),
+the blocks are read in this process, as before.
+
+Frames on the pipe: ``kind`` (u8), ``rows`` (u32), payload length (u64), then the payload — a block's columns in
+the order asked for, each its dtype (3 ASCII bytes, e.g. ``<f8``) and its ``rows`` values; an error's message
+(UTF-8); nothing for the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import struct
+from collections.abc import Callable, Iterator, Sequence
+from enum import IntEnum
+
+import numpy as np
+
+from hil.log.errors import BadLogError, LogError
+
+Columns = dict[str, np.ndarray]
+_FRAME = struct.Struct("<BIQ")
+_DTYPE = 3  # bytes of a column's dtype string
+_PIPE_SIZE = 1 << 20  # bytes the child may run ahead (Linux F_SETPIPE_SZ; else the system's default)
+
+
+class Frame(IntEnum):
+    BLOCK = 1
+    ERROR = 2  # a LogError: its message
+    FAILED = 3  # any other exception: its type and message
+    END = 4
+
+
+def encode_block(block: Columns, fields: Sequence[str]) -> bytes:
+    """A BLOCK frame of ``fields`` of ``block`` (all of one length, fixed-size dtypes)."""
+    rows = next(iter(block.values())).shape[0] if block else 0
+    parts = []
+    for f in fields:
+        a = np.ascontiguousarray(block[f])
+        if a.shape != (rows,) or len(a.dtype.str) != _DTYPE:
+            raise ValueError(f"column {f!r}: {a.dtype.str} of shape {a.shape}, not {rows} fixed-size values")
+        parts += [a.dtype.str.encode("ascii"), a.tobytes()]
+    payload = b"".join(parts)
+    return _FRAME.pack(Frame.BLOCK, rows, len(payload)) + payload
+
+
+def decode_block(rows: int, payload: bytes, fields: Sequence[str]) -> Columns:
+    """The columns of a BLOCK frame's payload (views of it, read-only)."""
+    out: Columns = {}
+    at = 0
+    for f in fields:
+        dtype = np.dtype(payload[at:at + _DTYPE].decode("ascii"))
+        at += _DTYPE
+        out[f] = np.frombuffer(payload, dtype=dtype, count=rows, offset=at)
+        at += rows * dtype.itemsize
+    return out
+
+
+def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple[str, ...]) -> None:
+    with os.fdopen(write_fd, "wb", buffering=_PIPE_SIZE) as out:
+        try:
+            for block in blocks():
+                out.write(encode_block(block, fields))
+            out.write(_FRAME.pack(Frame.END, 0, 0))
+        except BrokenPipeError:
+            return  # the reader has gone (it stopped early)
+        except LogError as exc:
+            message = str(exc).encode()
+            out.write(_FRAME.pack(Frame.ERROR, 0, len(message)) + message)
+        except Exception as exc:  # never die silently: the reader raises it as a LogError
+            message = f"{type(exc).__name__}: {exc}".encode()
+            out.write(_FRAME.pack(Frame.FAILED, 0, len(message)) + message)
+
+
+def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], what: str) -> Iterator[Columns]:
+    """The blocks of ``blocks()`` (``fields`` of each), read by a forked child (see the module docstring).
+
+    ``what`` names the log in an error. Closing the iterator early stops the child.
+    """
+    fields = tuple(fields)
+    # (a daemonic process, e.g. a pool's worker, may not start children)
+    if "fork" not in multiprocessing.get_all_start_methods() or multiprocessing.current_process().daemon:
+        for block in blocks():
+            yield {f: block[f] for f in fields}
+        return
+    read_fd, write_fd = os.pipe()
+    with contextlib.suppress(OSError, AttributeError):
+        import fcntl
+
+        fcntl.fcntl(write_fd, fcntl.F_SETPIPE_SZ, _PIPE_SIZE)
+    child = multiprocessing.get_context("fork").Process(target=_child, args=(write_fd, blocks, fields),
+                                                        name="hil-read-ahead", daemon=True)
+    child.start()
+    os.close(write_fd)
+    try:
+        with os.fdopen(read_fd, "rb", buffering=_PIPE_SIZE) as src:
+            while True:
+                head = src.read(_FRAME.size)
+                if len(head) < _FRAME.size:
+                    raise LogError(f"{what}: the process reading it ended early (exit code {child.exitcode})")
+                kind, rows, n = _FRAME.unpack(head)
+                payload = src.read(n)
+                if len(payload) < n:
+                    raise LogError(f"{what}: the process reading it ended early (exit code {child.exitcode})")
+                if kind == Frame.BLOCK:
+                    yield decode_block(rows, payload, fields)
+                elif kind == Frame.END:
+                    return
+                elif kind == Frame.ERROR:
+                    raise BadLogError(payload.decode())
+                else:
+                    raise LogError(f"{what}: reading it failed: {payload.decode()}")
+    finally:
+        if child.is_alive():
+            child.kill()  # stopped early: the child may be blocked on the full pipe
+        child.join()
