@@ -104,3 +104,20 @@ def test_without_fork_the_blocks_are_read_here(monkeypatch: pytest.MonkeyPatch) 
     assert all(set(g) == set(FIELDS) for g in got)
     with pytest.raises(BadLogError, match="corrupt"):
         list(read_ahead(lambda: _failing(BadLogError("x.mcap: corrupt chunk")), FIELDS, "test log"))
+
+
+def test_the_side_messages_the_child_collects_are_added_here_once() -> None:
+    """column_blocks fills ``side`` (e.g. /hil/events) as it reads: the child's copy comes back after the blocks,
+    without what the mapping held before."""
+    side: dict[str, list[bytes]] = {"/hil/events": [b"before"]}
+
+    def blocks() -> Iterator[dict[str, np.ndarray]]:
+        for i, b in enumerate(_blocks(4)):
+            side["/hil/events"].append(b'{"n":%d}' % i)
+            side.setdefault("/other", []).append(bytes([i]) * 3)
+            yield b
+
+    got = list(read_ahead(blocks, FIELDS, "test log", side))
+    assert len(got) == 4
+    assert side == {"/hil/events": [b"before", b'{"n":0}', b'{"n":1}', b'{"n":2}', b'{"n":3}'],
+                    "/other": [b"\x00" * 3, b"\x01" * 3, b"\x02" * 3, b"\x03" * 3]}

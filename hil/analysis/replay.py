@@ -34,6 +34,7 @@ import yaml
 from drivers.units import AxisScale, counts_per_rad
 from hil.analysis.scoring import Scores
 from hil.config import Config, EmulatorMode, PlantSource, merged_plant, parse_config, with_overrides
+from hil.log.ahead import read_ahead
 from hil.log.columns_read import CYCLES, TruthByCycle, batches, column_blocks, open_truth
 from hil.log.errors import BadLogError, LogError
 from hil.log.parts import Reader, open_run
@@ -288,7 +289,9 @@ def replay(log: Path, *, config: Config | None = None, observers: Sequence[str] 
         instants = all(f in rec.fields for f in _INSTANT_FIELDS)
         needed = (*_NEEDED_FIELDS, *(_INSTANT_FIELDS if instants else ()), *(("counts_a",) if sensor is not None else ()),
                   *(f"{n}_{sfx}" for _i, n in logged for sfx in OBSERVER_SUFFIXES))
-        for b in batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH):
+        # read and decoded by a forked child while this process estimates and scores (hil.log.ahead)
+        for b in read_ahead(lambda: batches(column_blocks(reader, CYCLES, needed, side=side), _BATCH),
+                            ("t_ns", *needed), str(log), side):
             n = b["t_ns"].shape[0]
             _tm, _tl, est = pipeline.estimate_block(b["counts_m"], b["counts_l"], b["tau_cmd"],
                                                     b["h"] if instants else None, b["gap"] if instants else None,

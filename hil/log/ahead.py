@@ -1,4 +1,4 @@
-"""Column blocks read by a forked child process while this one computes: the truth log of a replay.
+"""Column blocks read by a forked child process while this one computes: the run log and the truth log of a replay.
 
 A replay of a 10-minute log spent a fifth of its time reading the truth log's θl (6,000 blocks, each a chunk of
 its own to decompress and decode) before it could score a block. :func:`read_ahead` iterates such a reader in a
@@ -9,8 +9,9 @@ message). Where the platform does not fork, or this process may not have childre
 the blocks are read in this process, as before.
 
 Frames on the pipe: ``kind`` (u8), ``rows`` (u32), payload length (u64), then the payload — a block's columns in
-the order asked for, each its dtype (3 ASCII bytes, e.g. ``<f8``) and its ``rows`` values; an error's message
-(UTF-8); nothing for the end.
+the order asked for, each its dtype (3 ASCII bytes, e.g. ``<f8``) and its ``rows`` values; the raw messages the
+reader collected of one ``side`` topic (``rows`` of them: the topic's length u16 and name, then each message's
+length u32 and bytes), sent after the last block; an error's message (UTF-8); nothing for the end.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import contextlib
 import multiprocessing
 import os
 import struct
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from enum import IntEnum
 
 import numpy as np
@@ -28,6 +29,7 @@ from hil.log.errors import BadLogError, LogError
 
 Columns = dict[str, np.ndarray]
 _FRAME = struct.Struct("<BIQ")
+_U16, _U32 = struct.Struct("<H"), struct.Struct("<I")
 _DTYPE = 3  # bytes of a column's dtype string
 _PIPE_SIZE = 1 << 20  # bytes the child may run ahead (Linux F_SETPIPE_SZ; else the system's default)
 
@@ -37,6 +39,7 @@ class Frame(IntEnum):
     ERROR = 2  # a LogError: its message
     FAILED = 3  # any other exception: its type and message
     END = 4
+    SIDE = 5  # the messages of one side topic
 
 
 def encode_block(block: Columns, fields: Sequence[str]) -> bytes:
@@ -64,11 +67,35 @@ def decode_block(rows: int, payload: bytes, fields: Sequence[str]) -> Columns:
     return out
 
 
-def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple[str, ...]) -> None:
+def encode_side(topic: str, messages: Sequence[bytes]) -> bytes:
+    """A SIDE frame: the raw ``messages`` of ``topic``."""
+    name = topic.encode()
+    payload = b"".join([_U16.pack(len(name)), name, *[_U32.pack(len(m)) + m for m in messages]])
+    return _FRAME.pack(Frame.SIDE, len(messages), len(payload)) + payload
+
+
+def decode_side(count: int, payload: bytes) -> tuple[str, list[bytes]]:
+    """(topic, messages) of a SIDE frame's payload."""
+    (n,) = _U16.unpack_from(payload)
+    at = _U16.size + n
+    messages = []
+    for _ in range(count):
+        (size,) = _U32.unpack_from(payload, at)
+        at += _U32.size
+        messages.append(payload[at:at + size])
+        at += size
+    return payload[_U16.size:_U16.size + n].decode(), messages
+
+
+def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple[str, ...],
+           side: MutableMapping[str, list[bytes]] | None) -> None:
     with os.fdopen(write_fd, "wb", buffering=_PIPE_SIZE) as out:
         try:
+            before = {topic: len(messages) for topic, messages in (side or {}).items()}
             for block in blocks():
                 out.write(encode_block(block, fields))
+            for topic, messages in (side or {}).items():  # this process's copy: what blocks() added to it
+                out.write(encode_side(topic, messages[before.get(topic, 0):]))
             out.write(_FRAME.pack(Frame.END, 0, 0))
         except BrokenPipeError:
             return  # the reader has gone (it stopped early)
@@ -80,10 +107,13 @@ def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple
             out.write(_FRAME.pack(Frame.FAILED, 0, len(message)) + message)
 
 
-def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], what: str) -> Iterator[Columns]:
+def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], what: str,
+               side: MutableMapping[str, list[bytes]] | None = None) -> Iterator[Columns]:
     """The blocks of ``blocks()`` (``fields`` of each), read by a forked child (see the module docstring).
 
-    ``what`` names the log in an error. Closing the iterator early stops the child.
+    ``side``: the mapping that ``blocks()`` fills with the raw messages of other topics as it reads
+    (:func:`hil.log.columns_read.column_blocks`); the child's messages are added to it once the last block is
+    through. ``what`` names the log in an error. Closing the iterator early stops the child.
     """
     fields = tuple(fields)
     # (a daemonic process, e.g. a pool's worker, may not start children)
@@ -96,7 +126,7 @@ def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], w
         import fcntl
 
         fcntl.fcntl(write_fd, fcntl.F_SETPIPE_SZ, _PIPE_SIZE)
-    child = multiprocessing.get_context("fork").Process(target=_child, args=(write_fd, blocks, fields),
+    child = multiprocessing.get_context("fork").Process(target=_child, args=(write_fd, blocks, fields, side),
                                                         name="hil-read-ahead", daemon=True)
     child.start()
     os.close(write_fd)
@@ -112,6 +142,9 @@ def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], w
                     raise LogError(f"{what}: the process reading it ended early (exit code {child.exitcode})")
                 if kind == Frame.BLOCK:
                     yield decode_block(rows, payload, fields)
+                elif kind == Frame.SIDE and side is not None:
+                    topic, messages = decode_side(rows, payload)
+                    side.setdefault(topic, []).extend(messages)
                 elif kind == Frame.END:
                     return
                 elif kind == Frame.ERROR:
