@@ -309,10 +309,10 @@ def test_plots_drawn_in_two_processes_are_the_serial_ones(recorded, tmp_path: Pa
         assert (forked / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (forked / n).read_bytes() == (serial / n).read_bytes(), n
     broken = tmp_path / "broken"
-    (broken / "error.png").mkdir(parents=True)  # savefig cannot write over a directory
-    with pytest.raises(LogError, match=r"broken: drawing error\.png and lateness\.png failed"):
+    (broken / "lateness.png").mkdir(parents=True)  # the child's last: savefig cannot write over a directory
+    with pytest.raises(LogError, match=r"broken: drawing trajectory\.png, zoom\.png and lateness\.png failed"):
         write_plots(recorded, broken)
-    assert (broken / "trajectory.png").exists()
+    assert (broken / "error.png").exists() and (broken / "trajectory.png").exists()
 
 
 def test_cli_prints_every_file_it_wrote(run_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -55,33 +55,35 @@ def _estimates(ax: plt.Axes, a: dict[str, np.ndarray], names: tuple[str, ...], s
 def write_plots(res: ReplayResult, out: Path) -> list[Path]:
     """Write the four PNGs into ``out``; returns their paths.
 
-    Where the platform forks, ``error.png`` and ``lateness.png`` are drawn by a forked child while this process
-    draws the other two: a 10-minute log's plots took 1.2 s one after the other, ~0.5 s of it those two.
+    Where the platform forks, a forked child draws ``trajectory.png``, ``zoom.png`` and ``lateness.png`` while this
+    process draws ``error.png``, the largest (its four panels took 0.87 s of a 10-minute log's 1.7 s of plots; the
+    other three 0.81 s together).
     """
     paths = [out / "trajectory.png", out / "zoom.png", out / "error.png", out / "lateness.png"]
     if "fork" not in multiprocessing.get_all_start_methods():
-        _first_half(res, out)
-        _second_half(res, out)
+        _others(res, out)
+        _error(res, out)
         return paths
-    child = multiprocessing.get_context("fork").Process(target=_second_half, args=(res, out), name="hil-plots")
+    child = multiprocessing.get_context("fork").Process(target=_others, args=(res, out), name="hil-plots")
     child.start()
     try:
-        _first_half(res, out)
+        _error(res, out)
     finally:
         child.join()
     if child.exitcode != 0:  # (its traceback is on stderr) one line for the command, naming the files
-        raise LogError(f"{out}: drawing {paths[2].name} and {paths[3].name} failed (exit code {child.exitcode})")
+        raise LogError(f"{out}: drawing {paths[0].name}, {paths[1].name} and {paths[3].name} failed "
+                       f"(exit code {child.exitcode})")
     return paths
 
 
-def _first_half(res: ReplayResult, out: Path) -> None:
+def _others(res: ReplayResult, out: Path) -> None:
     _save(trajectory_figure(res), out / "trajectory.png")
     _save(zoom_figure(res), out / "zoom.png")
-
-
-def _second_half(res: ReplayResult, out: Path) -> None:
-    _save(error_figure(res), out / "error.png")
     _save(timing_figure(res), out / "lateness.png")
+
+
+def _error(res: ReplayResult, out: Path) -> None:
+    _save(error_figure(res), out / "error.png")
 
 
 def trajectory_figure(res: ReplayResult) -> plt.Figure:
