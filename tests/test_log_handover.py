@@ -70,3 +70,12 @@ def test_a_buffer_of_wide_records_is_written_before_its_turn(tmp_path: Path) -> 
         assert max(sizes) < pipe.HANDOVER_BYTES  # written once it reached the size, not held for its turn
         assert sizes.count(0) >= 4 * pipe.HANDOVER_EVERY * record // pipe.HANDOVER_BYTES - 1
     assert len(list(RunLogReader(tmp_path / "run.mcap").cycles())) == 4 * pipe.HANDOVER_EVERY
+
+
+def test_the_writer_process_runs_this_checkouts_module(tmp_path: Path) -> None:
+    """``python -m hil.log.writer`` is started from the directory that holds this hil/ (it was hil/ itself after
+    the layout of issue 12: ``-m`` then found an installed copy, whichever checkout that was)."""
+    with RunLog(tmp_path / "run.mcap", OBSERVERS, {}, clock=RunClock.start(), t0_ns=1_000_000_000) as log:
+        cwd = Path(os.readlink(f"/proc/{log._pipe._proc.pid}/cwd"))
+    assert cwd == pipe.PROJECT_ROOT
+    assert (cwd / "hil" / "log" / "writer.py").samefile(Path(pipe.__file__).with_name("writer.py"))

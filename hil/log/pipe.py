@@ -30,6 +30,7 @@ from hil.log.errors import LogError
 PIPE_MAX = 1 << 20  # F_SETPIPE_SZ beyond /proc/sys/fs/pipe-max-size (1 MiB by default) needs privileges
 _F_SETPIPE_SZ = 1031
 _START_TIMEOUT = 30.0  # s for the writer process to open its file (a loaded CI machine starts Python slowly)
+PROJECT_ROOT = Path(__file__).resolve().parents[2]  # the directory that holds hil/
 # Calls of handover() per write to the pipe. Each write wakes the writer process on the other CPU; once a cycle,
 # that CPU never rested for more than a millisecond, and this VM's host takes a vCPU away far more often while both
 # of its vCPUs run (bench/stalls.py --alone: a CPU spinning alone had 0–2 gaps > 1 ms in 20 s, beside a second
@@ -218,8 +219,10 @@ class RecordPipe:
         # hil.timing's imports (hil.config, numba through its sensors: 0.25 s of each writer's start)
         from hil.timing import place
 
+        # from the project's root, so that ``-m`` finds this checkout's module (not an installed copy's, nor the
+        # top-level names that hil's subpackages would shadow from hil/)
         proc = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                cwd=Path(__file__).resolve().parent.parent, close_fds=True,
+                                cwd=PROJECT_ROOT, close_fds=True,
                                 start_new_session=True)  # a Ctrl-C to the terminal's group is the loop's to handle
         place(proc.pid, cpus)
         assert proc.stdin is not None and proc.stdout is not None
