@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from observer.brent import bounded_minimum
 from observer.model import friction_slope, phi_slope
 from observer.params import PlantParams
 
@@ -69,9 +69,10 @@ def _psi_slope_range(p: PlantParams) -> tuple[float, float]:
         lo, hi = max(0.0, grid[i] - step), min(w_max, grid[i] + step)
         best = float(vals[i])
         if hi > lo:
-            res = minimize_scalar(lambda w, s=sign: s * friction_slope(p, w), bounds=(lo, hi), method="bounded",
-                                  options={"xatol": 1e-12 * max(1.0, hi)})
-            cand = friction_slope(p, float(res.x))
+            def signed(w: float, s: float = sign) -> float:
+                return s * friction_slope(p, w)
+
+            cand = friction_slope(p, bounded_minimum(signed, lo, hi, xatol=1e-12 * max(1.0, hi)))
             best = min(best, cand) if sign > 0 else max(best, cand)
         # the limit ω → ∞ is f_v; include it so the range always covers the tail
         best = min(best, p.f_v) if sign > 0 else max(best, p.f_v)
