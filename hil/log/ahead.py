@@ -32,6 +32,7 @@ _FRAME = struct.Struct("<BIQ")
 _U16, _U32 = struct.Struct("<H"), struct.Struct("<I")
 _DTYPE = 3  # bytes of a column's dtype string
 _PIPE_SIZE = 1 << 20  # bytes the child may run ahead (Linux F_SETPIPE_SZ; else the system's default)
+_EXIT_WAIT = 5.0  # s for a child whose pipe closed early to be reaped (its exit code goes into the error)
 
 
 class Frame(IntEnum):
@@ -89,7 +90,8 @@ def decode_side(count: int, payload: bytes) -> tuple[str, list[bytes]]:
 
 def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple[str, ...],
            side: MutableMapping[str, list[bytes]] | None) -> None:
-    with os.fdopen(write_fd, "wb", buffering=_PIPE_SIZE) as out:
+    out = os.fdopen(write_fd, "wb", buffering=_PIPE_SIZE)
+    try:
         try:
             before = {topic: len(messages) for topic, messages in (side or {}).items()}
             for block in blocks():
@@ -97,14 +99,17 @@ def _child(write_fd: int, blocks: Callable[[], Iterator[Columns]], fields: tuple
             for topic, messages in (side or {}).items():  # this process's copy: what blocks() added to it
                 out.write(encode_side(topic, messages[before.get(topic, 0):]))
             out.write(_FRAME.pack(Frame.END, 0, 0))
-        except BrokenPipeError:
-            return  # the reader has gone (it stopped early)
         except LogError as exc:
             message = str(exc).encode()
             out.write(_FRAME.pack(Frame.ERROR, 0, len(message)) + message)
+        except BrokenPipeError:
+            raise
         except Exception as exc:  # never die silently: the reader raises it as a LogError
             message = f"{type(exc).__name__}: {exc}".encode()
             out.write(_FRAME.pack(Frame.FAILED, 0, len(message)) + message)
+        out.close()
+    except BrokenPipeError:
+        pass  # the reader has gone (it stopped early)
 
 
 def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], what: str,
@@ -134,11 +139,10 @@ def read_ahead(blocks: Callable[[], Iterator[Columns]], fields: Sequence[str], w
         with os.fdopen(read_fd, "rb", buffering=_PIPE_SIZE) as src:
             while True:
                 head = src.read(_FRAME.size)
-                if len(head) < _FRAME.size:
-                    raise LogError(f"{what}: the process reading it ended early (exit code {child.exitcode})")
-                kind, rows, n = _FRAME.unpack(head)
+                kind, rows, n = _FRAME.unpack(head) if len(head) == _FRAME.size else (0, 0, 0)
                 payload = src.read(n)
-                if len(payload) < n:
+                if kind == 0 or len(payload) < n:  # the pipe closed mid-way: the child is gone
+                    child.join(_EXIT_WAIT)
                     raise LogError(f"{what}: the process reading it ended early (exit code {child.exitcode})")
                 if kind == Frame.BLOCK:
                     yield decode_block(rows, payload, fields)
