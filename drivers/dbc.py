@@ -63,13 +63,6 @@ class Signal:
         lo, hi = (r * self.factor + self.offset for r in self.raw_range())
         return min(lo, hi), max(lo, hi)
 
-    def decode(self, payload: int) -> float | int:
-        """The value of this signal in the frame's data read as one little-endian integer."""
-        raw = (payload >> self.start) & ((1 << self.length) - 1)
-        if self.signed and raw >> (self.length - 1):
-            raw -= 1 << self.length
-        return raw * self.factor + self.offset if self.scaled else raw
-
 
 @dataclass(frozen=True, slots=True)
 class FrameSpec:
@@ -202,19 +195,49 @@ def render_dbc(frames: Sequence[FrameSpec], title: str) -> str:
     return "\n".join(out) + "\n"
 
 
+class FrameValues:
+    r"""The signal values of one frame's data, in the order of its signals (:attr:`names`).
+
+    Each signal is ``length`` bits from bit ``start`` of the data read as one little-endian integer p, two's
+    complement when signed, then scaled when it has a factor or offset:
+
+    .. math:: r = \lfloor p / 2^{\mathrm{start}} \rfloor \bmod 2^{\mathrm{length}},\qquad
+              r \leftarrow r - 2^{\mathrm{length}} \ \text{if signed and}\ r \ge 2^{\mathrm{length}-1},\qquad
+              v = r \cdot \mathrm{factor} + \mathrm{offset}\ \text{(else the int } r\text{)}
+
+    The masks and sign bits are made once per frame: the run-log writer decodes four frames a cycle.
+    """
+
+    __slots__ = ("_signals", "names")
+
+    def __init__(self, spec: FrameSpec) -> None:
+        self.names = tuple(sg.name for sg in spec.signals)
+        self._signals = tuple((sg.start, (1 << sg.length) - 1, (1 << (sg.length - 1)) if sg.signed else 0,
+                               1 << sg.length, sg.factor, sg.offset, sg.scaled) for sg in spec.signals)
+
+    def __call__(self, data: bytes) -> tuple[float | int, ...]:
+        payload = int.from_bytes(data, "little")
+        out: list[float | int] = []
+        for start, mask, sign_bit, span, factor, offset, scaled in self._signals:
+            raw = (payload >> start) & mask
+            if sign_bit and raw & sign_bit:
+                raw -= span
+            out.append(raw * factor + offset if scaled else raw)
+        return tuple(out)
+
+
 class FrameDecoder:
     """Frames by identifier → their signals in SI units (what cantools gives for the DBC of the same frames)."""
 
     __slots__ = ("_by_id",)
 
     def __init__(self, frames: Sequence[FrameSpec]) -> None:
-        self._by_id: Mapping[int, FrameSpec] = {f.can_id: f for f in frames}
+        self._by_id: Mapping[int, tuple[FrameSpec, FrameValues]] = {f.can_id: (f, FrameValues(f)) for f in frames}
 
     def decode(self, can_id: int, data: bytes) -> tuple[FrameSpec, dict[str, float | int]] | None:
         """The frame's spec and signal values; None for an identifier not described or a DLC that does not fit."""
-        spec = self._by_id.get(can_id)
-        if spec is None or len(data) != spec.dlc:
+        found = self._by_id.get(can_id)
+        if found is None or len(data) != found[0].dlc:
             return None
-        payload = int.from_bytes(data, "little")
-        return spec, {s.name: s.decode(payload) for s in spec.signals}
-
+        spec, values = found
+        return spec, dict(zip(values.names, values(data), strict=True))

@@ -102,7 +102,7 @@ def test_object_json_is_json_dumps(values: list) -> None:
 
 
 def test_object_json_refuses_a_key_with_a_colon() -> None:
-    """After a colon comes a value: what the non-finite values' replacement relies on."""
+    """Keys are plain names: one with a colon is refused, as it always was."""
     from hil.log.encode import ObjectJson
 
     with pytest.raises(ValueError, match="colon"):
@@ -111,22 +111,25 @@ def test_object_json_refuses_a_key_with_a_colon() -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(st.data())
-def test_decoded_json_is_the_dbc_decoders(data: st.DataObject) -> None:
-    """The writer's /can/decoded/<frame> message: the values drivers.dbc's FrameDecoder gives, in its JSON."""
-    from drivers.dbc import FrameDecoder, config_frames
+def test_decoded_json_is_what_cantools_decodes(data: st.DataObject) -> None:
+    """The writer's /can/decoded/<frame> message: the values cantools gives for the DBC of the same frames (an
+    independent decoder), of the same types, in json.dumps's JSON."""
+    import cantools
+
+    from drivers.dbc import config_frames, render_dbc
     from hil.config import load_config
     from hil.log.writer import DecodedJson
 
     cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "paper.yaml")
     specs = [f for f in config_frames(cfg.drives, cfg.encoder.resolution) if f.signals]
+    db = cantools.database.load_string(render_dbc(specs, "test"), database_format="dbc")
     spec = data.draw(st.sampled_from(specs))
     frame = data.draw(st.binary(min_size=spec.dlc, max_size=spec.dlc))
-    got = FrameDecoder(specs).decode(spec.can_id, frame)
-    assert got is not None
+    want = db.decode_message(spec.can_id, frame, decode_choices=False)
     enc = DecodedJson(spec)
-    assert enc.values(frame) == tuple(got[1].values())
-    assert [type(v) for v in enc.values(frame)] == [type(v) for v in got[1].values()]
-    assert enc.encode(frame) == dumps(got[1])
+    assert enc.values(frame) == tuple(want.values())
+    assert [type(v) for v in enc.values(frame)] == [type(v) for v in want.values()]
+    assert enc.encode(frame) == dumps(dict(want))
 
 
 @settings(max_examples=300, deadline=None)

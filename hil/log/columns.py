@@ -69,14 +69,14 @@ class ColumnBuffer:
 
     def encode(self) -> bytes:
         """The message of the rows so far, and start a new block."""
-        doc: dict[str, object] = {_ROWS: self.rows}
         for name, col in zip(self._names, self._cols, strict=True):
             if col.itemsize != 8:
                 raise ValueError(f"column {name}: itemsize {col.itemsize}, need 8")
-            doc[name] = base64.b64encode(col.tobytes()).decode("ascii")
+        data = _message(self.rows, [(name, col.tobytes()) for name, col in zip(self._names, self._cols, strict=True)])
+        for col in self._cols:
             del col[:]
         self.rows = 0
-        return json.dumps(doc, separators=(",", ":")).encode()
+        return data
 
 
 class PackedColumns:
@@ -102,12 +102,18 @@ class PackedColumns:
     def encode(self) -> bytes:
         """The message of the rows so far, and start a new block."""
         raw = np.frombuffer(b"".join(self._payloads), dtype=np.uint8).reshape(self.rows, len(self._names), 8)
-        doc: dict[str, object] = {_ROWS: self.rows}
-        for j, name in enumerate(self._names):
-            doc[name] = base64.b64encode(raw[:, j, :].tobytes()).decode("ascii")
+        data = _message(self.rows, [(name, raw[:, j, :].tobytes()) for j, name in enumerate(self._names)])
         self._payloads.clear()
         self.rows = 0
-        return json.dumps(doc, separators=(",", ":")).encode()
+        return data
+
+
+def _message(rows: int, columns: Sequence[tuple[str, bytes]]) -> bytes:
+    """A /hil/columns message: ``rows``, then each column's little-endian bytes in base64, compact JSON."""
+    doc: dict[str, object] = {_ROWS: rows}
+    for name, raw in columns:
+        doc[name] = base64.b64encode(raw).decode("ascii")
+    return json.dumps(doc, separators=(",", ":")).encode()
 
 
 def decode_columns(data: bytes, fields: Sequence[str]) -> dict[str, npt.NDArray[np.generic]]:

@@ -12,7 +12,7 @@ with orjson (one C call for the whole message) and brings orjson's notation to P
   written again by ``float.__repr__`` (read back exactly, as orjson's digits round-trip).
 
 Whether that gives Python's text is checked once at import on numbers at every boundary of both notations
-(:data:`FAST`); if not (another orjson), the ``%r`` templates write every message, as they did before.
+(:data:`FAST`); if not (another orjson), every message is written by :func:`dumps` itself.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from typing import Any
 import orjson
 
 _SEPARATORS = (",", ":")
-_NON_FINITE = re.compile(r"(?<=:)(?:nan|-?inf)(?=[,}])")  # a value of a template written with %r
 _EXPONENT_END = frozenset(b",]")  # what follows a one-digit exponent in orjson's array
 _SMALL_FIXED = re.compile(rb"[\[,]-?0\.0000\d+")  # [1e-5, 1e-4) in orjson's fixed notation, with the byte before it
 
@@ -79,12 +78,6 @@ def dumps(doc: dict[str, Any]) -> bytes:
     return s.encode()
 
 
-def finite_text(text: str) -> bool:
-    """No NaN or ±inf written by %r ("nan", "inf"); a key that holds those letters only sends a message down the
-    slow path, never a wrong one out."""
-    return "nan" not in text and "inf" not in text
-
-
 def frame_doc(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: bytes, rx: bool, ext: bool,
               err: bool) -> dict[str, Any]:
     """A ``/can/frames`` message as a document (``hil.CanFrame``)."""
@@ -105,10 +98,7 @@ def frame_json(t: float, t_ns: int, ts: float, can_id: int, dlc: int, data: byte
         t_text, ts_text, data_text = numbers[1:-1].split(b",", 2)
         return _FRAME % (t_text, t_ns, ts_text, can_id, dlc, data_text, _BOOL[bool(rx)], _BOOL[bool(ext)],
                          _BOOL[bool(err)])
-    s = (f'{{"t":{t!r},"t_ns":{t_ns!r},"bus_timestamp":{ts!r},"id":{can_id!r},"dlc":{dlc!r},'
-         f'"data":[{",".join(map(str, data))}],"is_rx":{"true" if rx else "false"},'
-         f'"is_extended":{"true" if ext else "false"},"is_error":{"true" if err else "false"}}}')
-    return s.encode() if finite_text(s) else dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
+    return dumps(frame_doc(t, t_ns, ts, can_id, dlc, data, rx, ext, err))
 
 
 class ObjectJson:
@@ -117,22 +107,20 @@ class ObjectJson:
 
     def __init__(self, keys: Sequence[str]) -> None:
         self.keys = tuple(keys)
-        for k in self.keys:  # the template writes keys as they are: JSON needs nothing escaped in them
+        for k in self.keys:  # plain names: the template writes them as they are, nothing escaped
             if json.dumps(k) != f'"{k}"':
                 raise ValueError(f"key {k!r} needs escaping in JSON")
-            if ":" in k:  # so that only a value follows a colon (the non-finite values' replacement)
+            if ":" in k:
                 raise ValueError(f"key {k!r} holds a colon")
-            if "%" in k:  # the templates' placeholders
+            if "%" in k:  # the template's placeholders
                 raise ValueError(f"key {k!r} holds a %")
-        self._template = "{" + ",".join(f'"{k}":%r' for k in self.keys) + "}"
-        self._numbers = self._template.replace("%r", "%s").encode()  # filled with number_array's texts
+        self._numbers = ("{" + ",".join(f'"{k}":%s' for k in self.keys) + "}").encode()  # number_array's texts
 
     def encode(self, values: Sequence[float | int]) -> bytes:
         numbers = number_array(values)
         if numbers is not None and len(self.keys) > 0:
             return self._numbers % tuple(numbers[1:-1].split(b","))
-        s = self._template % tuple(values)
-        return s.encode() if finite_text(s) else _NON_FINITE.sub("null", s).encode()
+        return dumps(dict(zip(self.keys, values, strict=True)))
 
 
 class CycleJson:

@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, IndexType
 
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, ColumnBuffer, columns_schema
-from hil.log.encode import finite_text, number_array
+from hil.log.encode import number_array
 from hil.log.errors import LogError
 from hil.log.mcapfast import FastWriter
 from hil.log.truth import DESCRIPTIONS, FIELDS, JSON_KEY, SCHEMA, TOPIC, TOPIC_COLUMNS
@@ -28,10 +28,9 @@ from hil.log.wire import Kind
 from hil.log.writer import Chunks, run_writer
 
 TAIL = 64  # records of a new part held before it starts (hil.log.split.SplitFile's ``lazy``)
-# A /plant/truth message as json.dumps writes it (its default separators; a float as float.__repr__, which %r
-# is too); a record with a value that is not finite goes through json.dumps itself (NaN, Infinity)
-_TEMPLATE = "{" + ", ".join(JSON_KEY.format(k) + "%r" for k in FIELDS) + "}"
-_NUMBERS = _TEMPLATE.replace("%r", "%s").encode()  # filled with hil.log.encode.number_array's texts
+# A /plant/truth message as json.dumps writes it (its default separators), filled with hil.log.encode.number_array's
+# texts; a record with a value that is not finite goes through json.dumps itself (NaN, Infinity)
+_NUMBERS = ("{" + ", ".join(JSON_KEY.format(k) + "%s" for k in FIELDS) + "}").encode()
 
 
 def truth_json(values: tuple[float, ...]) -> bytes:
@@ -39,8 +38,7 @@ def truth_json(values: tuple[float, ...]) -> bytes:
     numbers = number_array(values)
     if numbers is not None and numbers.find(b"null") < 0:  # (json.dumps writes NaN and Infinity)
         return _NUMBERS % tuple(numbers[1:-1].split(b","))
-    s = _TEMPLATE % values
-    return s.encode() if finite_text(s) else json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
+    return json.dumps(dict(zip(FIELDS, values, strict=True))).encode()
 
 
 class TruthFile:

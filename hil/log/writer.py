@@ -43,7 +43,7 @@ from typing import IO, Any
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
-from drivers.dbc import FrameSpec
+from drivers.dbc import FrameSpec, FrameValues
 from hil.log import wire as logwire
 from hil.log.columns import BLOCK, COLUMNS_SCHEMA, TOPIC_COLUMNS, PackedColumns, columns_schema
 from hil.log.encode import CycleJson, ObjectJson, dumps, frame_json
@@ -135,34 +135,19 @@ class Chunks:
 
 
 class DecodedJson:
-    """The ``/can/decoded/<frame>`` message of one DBC frame: its signals in SI units, as
-    :meth:`drivers.dbc.FrameDecoder.decode` gives them (the same operations on the same integers), in JSON.
+    """The ``/can/decoded/<frame>`` message of one DBC frame: its signals in SI units
+    (:class:`drivers.dbc.FrameValues`, what :meth:`drivers.dbc.FrameDecoder.decode` gives), in JSON. Four of these a
+    cycle in a 1 kHz run log."""
 
-    Each signal is ``length`` bits from bit ``start`` of the data read as one little-endian integer, two's
-    complement when signed, then ``raw·factor + offset`` when scaled. Four of these a cycle in a 1 kHz run log.
-    """
-
-    __slots__ = ("_json", "_signals", "channel", "dlc", "name", "topic")
+    __slots__ = ("_json", "channel", "dlc", "name", "topic", "values")
 
     def __init__(self, spec: FrameSpec) -> None:
         self.name = spec.name
         self.topic = TOPIC_DECODED + spec.name
         self.dlc = spec.dlc
         self.channel = 0  # its MCAP channel, once the file is open
-        self._json = ObjectJson(tuple(sg.name for sg in spec.signals))
-        self._signals = tuple((sg.start, (1 << sg.length) - 1, (1 << (sg.length - 1)) if sg.signed else 0,
-                               1 << sg.length, sg.factor, sg.offset, sg.scaled) for sg in spec.signals)
-
-    def values(self, data: bytes) -> tuple[float | int, ...]:
-        """The signals' values in the data of a frame of ``dlc`` bytes."""
-        payload = int.from_bytes(data, "little")
-        out: list[float | int] = []
-        for start, mask, sign_bit, span, factor, offset, scaled in self._signals:
-            raw = (payload >> start) & mask
-            if sign_bit and raw & sign_bit:
-                raw -= span
-            out.append(raw * factor + offset if scaled else raw)
-        return tuple(out)
+        self.values = FrameValues(spec)
+        self._json = ObjectJson(self.values.names)
 
     def encode(self, data: bytes) -> bytes:
         return self._json.encode(self.values(data))
